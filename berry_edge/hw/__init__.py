@@ -1,0 +1,1 @@
+"""The emulated accelerator: chip profiles, fault maps, bit-level SRAM, quantization, energy."""

@@ -1,0 +1,45 @@
+"""Where the bundled data (chips/, sim/, policies/) lives, installed or in a checkout."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from berry_edge.errors import BerryError
+
+_PACKAGE = Path(__file__).resolve().parent
+
+
+def data_dir(kind: str) -> Path:
+    """The bundled directory `kind` ('chips', 'sim/worlds', 'sim/uavs', 'policies').
+
+    A wheel carries the data under berry_edge/_data; a source checkout (or an editable
+    install) has it at the top of the repository.
+    """
+    for root in (_PACKAGE / "_data", _PACKAGE.parent):
+        path = root / kind
+        if path.is_dir():
+            return path
+    raise BerryError(f"bundled data directory '{kind}' is missing from this installation")
+
+
+def bundled_names(kind: str, suffix: str) -> list[str]:
+    """Names of the bundled files of one kind, without their suffix, sorted."""
+    return sorted(p.name[: -len(suffix)] for p in data_dir(kind).glob(f"*{suffix}"))
+
+
+def resolve(kind: str, name_or_path: str | Path, suffix: str, what: str) -> Path:
+    """A bundled name ('chip2') or a path to a file ('my/chip.yaml') -> an existing file.
+
+    `what` names the thing in the error message ('chip', 'world', 'policy', ...).
+    """
+    text = str(name_or_path)
+    path = Path(text).expanduser()
+    if text.endswith(suffix) or path.parent != Path("."):
+        if not path.is_file():
+            raise BerryError(f"{what} file not found: {text}")
+        return path
+    bundled = data_dir(kind) / f"{text}{suffix}"
+    if bundled.is_file():
+        return bundled
+    names = ", ".join(bundled_names(kind, suffix)) or "none"
+    raise BerryError(f"unknown {what} '{text}' (bundled: {names}; or give a path to a {suffix} file)")
