@@ -1,0 +1,45 @@
+"""Optimizers and gradient clipping against hand-written reference updates."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from berry_edge.nn.optim import SGD, Adam, clip_grad_norm
+
+
+def test_adam_matches_reference_formula():
+    rng = np.random.default_rng(0)
+    p0 = rng.standard_normal((4, 3))
+    grads = [rng.standard_normal((4, 3)) for _ in range(3)]
+    params = {"w": p0.copy()}
+    opt = Adam(lr=0.01, betas=(0.9, 0.99), eps=1e-4)
+    m = v = np.zeros_like(p0)
+    ref = p0.copy()
+    for t, g in enumerate(grads, start=1):
+        opt.step(params, {"w": g})
+        m = 0.9 * m + 0.1 * g
+        v = 0.99 * v + 0.01 * g * g
+        mhat, vhat = m / (1 - 0.9**t), v / (1 - 0.99**t)
+        ref = ref - 0.01 * mhat / (np.sqrt(vhat) + 1e-4)
+        np.testing.assert_allclose(params["w"], ref, rtol=1e-10)
+
+
+def test_sgd_momentum():
+    params = {"w": np.array([1.0, -2.0])}
+    opt = SGD(lr=0.1, momentum=0.5)
+    opt.step(params, {"w": np.array([1.0, 1.0])})
+    opt.step(params, {"w": np.array([1.0, 1.0])})
+    np.testing.assert_allclose(params["w"], [1.0 - 0.1 - 0.15, -2.0 - 0.1 - 0.15])
+
+
+def test_adam_keeps_float32():
+    params = {"w": np.ones(5, dtype=np.float32)}
+    Adam().step(params, {"w": np.ones(5, dtype=np.float32)})
+    assert params["w"].dtype == np.float32
+
+
+def test_clip_grad_norm():
+    grads = {"a": np.array([3.0]), "b": np.array([4.0])}
+    assert clip_grad_norm(grads, 1.0) == 5.0
+    np.testing.assert_allclose([grads["a"][0], grads["b"][0]], [0.6, 0.8])
+    assert clip_grad_norm(grads, 10.0) < 1.0 + 1e-9
