@@ -1,0 +1,310 @@
+"""The emulated accelerator: int8 Q and target networks in a bit-level weight SRAM.
+
+Memory map (ARCHITECTURE §3). Faulty at vdd:
+- weight SRAM: the int8 codes of every conv / linear weight of the Q network, then of the
+  target network, row-major, from `weight_offset` on (`Accelerator.layout`);
+- activation SRAM (its own cells of the same die, just after the weight SRAM): the int8
+  input of each conv / linear layer. The device runs a batch one sample after the other
+  through one buffer, so every sample of a batch sees the same faulty cells.
+Protected (nominal-voltage domain, never faulty): the float master weights and the biases,
+the per-layer weight scales, the per-sample activation scales, the optimizer state and the
+PE-local int32 accumulators.
+
+One layer on the device: quantize its float input per sample (symmetric, max|x|/127,
+rounding) -> int8 codes -> activation SRAM -> im2col -> int8 x int8 -> int32 GEMM
+(`berry_edge.hw.kernels`) with the weight codes read back from the weight SRAM -> dequantize
+(x_scale * w_scale), add the bias; ReLU, max-pool, flatten and the goal concatenation run in
+the output stage before the next requantization (so the goal shares the features' scale).
+The last layer's dequantized outputs are the Q-values.
+
+The three uses and their calls::
+
+    acc = Accelerator(chip=None)                    # (a) offline BERRY: fault-free SRAM
+    acc.load(qnet, target)                          # writes both networks' codes
+    q, cache = acc.forward(obs, "q")                # clean pass
+    qp, cache_p = acc.forward(obs, "q", weight_errors=RandomBitErrors(p, seed))
+    grads = acc.backward(cache, dq)                 # grads of the float master weights
+    ...optimizer step on qnet.params()...; acc.write_back("q")
+
+    acc = Accelerator(Chip.load("chip2"), vdd=0.70, die=0)   # (b) on-device learning
+    acc.load(qnet)         # target = copy; every read/write-back goes through the fault map
+    q, cache = acc.forward(obs); grads = acc.backward(cache, dq); step; acc.write_back()
+    acc.sync_target()      # hard target copy: master weights copied, target codes rewritten
+
+    for die in range(k):                            # (c) many fault maps: one die each
+        acc = Accelerator(chip, vdd, die=die); acc.load(qnet); acc.q_values(obs)
+
+`weight_errors` / `activation_errors` take any callable that corrupts an int8 array
+(e.g. `berry_edge.hw.biterrors.RandomBitErrors(p, seed)`, a fresh pattern per call): it
+acts on the codes as read, on top of the persistent faults.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from berry_edge.errors import BerryError
+from berry_edge.hw import quant
+from berry_edge.hw.chip import Chip
+from berry_edge.hw.kernels import gemm_int8
+from berry_edge.hw.sram import SRAM, apply_stuck_reference
+from berry_edge.hw.systolic import ArrayConfig, NetworkCost, network_cost
+from berry_edge.nn import functional as F
+from berry_edge.nn.network import Network, Obs
+
+Corruptor = Callable[[np.ndarray], np.ndarray]
+NETWORKS = ("q", "target")
+
+
+@dataclass(frozen=True)
+class QuantConfig:
+    """Weight quantization settings: per-tensor symmetric int8 with rounding.
+
+    `clip` is an absolute weight clip (RandBET's w_max); `clip_std` clips each layer at
+    clip_std x its standard deviation. Both None: no clipping (scale = max|w| / 127).
+    """
+
+    clip: float | None = None
+    clip_std: float | None = None
+
+    def layer_clip(self, w: np.ndarray) -> float | None:
+        clips = [c for c in (self.clip, None if self.clip_std is None
+                             else self.clip_std * float(np.std(w))) if c is not None]
+        return min(clips) if clips else None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"bits": 8, "scheme": "per-tensor-symmetric", "clip": self.clip,
+                "clip_std": self.clip_std}
+
+
+@dataclass
+class Cache:
+    """What `Accelerator.backward` needs from one `forward`."""
+
+    which: str
+    steps: list[tuple] = field(default_factory=list)
+
+
+def quantize_per_sample(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Symmetric int8 codes of each sample of `x` (B, ...) and the per-sample scales (B,)."""
+    flat = x.reshape(x.shape[0], -1)
+    peak = np.max(np.abs(flat), axis=1) if flat.shape[1] else np.zeros(x.shape[0])
+    scale = np.where(peak > 0, peak / quant.QMAX, 1.0).astype(np.float32)
+    codes = np.rint(flat / scale[:, None])
+    return np.clip(codes, -quant.QMAX, quant.QMAX).astype(np.int8).reshape(x.shape), scale
+
+
+class Accelerator:
+    """A systolic int8 accelerator on die `die` of `chip` (None: fault-free) at `vdd`.
+
+    vdd is in multiples of V_min (the chip's nominal supply if None). `activation_faults`
+    False keeps the activation SRAM fault-free (the paper faults activations too).
+    """
+
+    def __init__(self, chip: Chip | None = None, vdd: float | None = None, die: int = 0, *,
+                 array: ArrayConfig = ArrayConfig(), quant_config: QuantConfig = QuantConfig(),
+                 weight_offset: int = 0, activation_faults: bool = True) -> None:
+        if weight_offset < 0:
+            raise BerryError(f"weight offset must be >= 0, got {weight_offset}")
+        self.chip, self.die, self.array = chip, int(die), array
+        self.quant_config, self.weight_offset = quant_config, int(weight_offset)
+        self.activation_faults = activation_faults
+        self._vdd = vdd if vdd is not None else (chip.nominal_rel if chip else None)
+        self.nets: dict[str, Network] = {}
+        self.layout: dict[str, dict[int, tuple[int, tuple[int, ...]]]] = {}
+        self.scales: dict[str, dict[int, float]] = {}
+        self.weight_sram: SRAM | None = None
+        self.act_sram: SRAM | None = None
+
+    # -- memory ----------------------------------------------------------------------------
+    @property
+    def vdd(self) -> float | None:
+        return self._vdd
+
+    @vdd.setter
+    def vdd(self, value: float) -> None:
+        """Changes the supply of both SRAMs (newly faulty cells take their stuck values)."""
+        self._vdd = value
+        for sram in (self.weight_sram, self.act_sram):
+            if sram is not None:
+                sram.vdd = value
+
+    def load(self, qnet: Network, target: Network | None = None) -> None:
+        """Takes `qnet` (and `target`, default a copy) as the master weights and writes the
+        int8 codes of both into the weight SRAM. The networks are used, not copied: an
+        optimizer step on `qnet.params()` followed by `write_back()` updates the device."""
+        target = target if target is not None else qnet.clone()
+        if target.arch["layers"] != qnet.arch["layers"] or target.arch["obs"] != qnet.arch["obs"]:
+            raise BerryError("Q and target networks must have the same architecture")
+        self.nets = {"q": qnet, "target": target}
+        addr = self.weight_offset
+        self.layout = {}
+        for which in NETWORKS:
+            self.layout[which] = {}
+            for i, layer in enumerate(self.nets[which].layers):
+                if layer.kind in ("conv2d", "linear"):
+                    w = layer.params["W"]
+                    self.layout[which][i] = (addr, w.shape)
+                    addr += w.size
+        act_bytes = max(int(np.prod(qnet.shapes[i])) for i in self.layout["q"])
+        die_args = {"chip": self.chip, "vdd": self._vdd, "die": self.die}
+        self.weight_sram = SRAM(addr, **die_args)
+        act_chip = die_args if self.activation_faults else {"chip": None}
+        self.act_sram = SRAM(act_bytes, **act_chip, **({"origin": addr}
+                                                       if self.activation_faults else {}))
+        self.scales = {}
+        for which in NETWORKS:
+            self.write_back(which)
+
+    def write_back(self, which: str = "q") -> None:
+        """Re-quantizes the master weights of `which` (new scales from the clean weights)
+        and writes the codes to the weight SRAM, where faulty cells keep their stuck bits."""
+        self._check_loaded(which)
+        net = self.nets[which]
+        self.scales[which] = {}
+        for i, (addr, _) in self.layout[which].items():
+            w = net.layers[i].params["W"]
+            q = quant.quantize(w, clip=self.quant_config.layer_clip(w))
+            self.weight_sram.write(addr, q.codes)
+            self.scales[which][i] = q.scale
+
+    def sync_target(self) -> None:
+        """Hard target update: target master weights <- Q's, then target codes rewritten."""
+        self._check_loaded("target")
+        self.nets["target"].set_params(self.nets["q"].params())
+        self.write_back("target")
+
+    def read_weights(self, which: str, index: int) -> np.ndarray:
+        """The int8 codes of layer `index` of `which` as the weight SRAM returns them now."""
+        addr, shape = self.layout[which][index]
+        return self.weight_sram.read(addr, int(np.prod(shape))).view(np.int8).reshape(shape)
+
+    def _through_act_sram(self, codes: np.ndarray) -> np.ndarray:
+        """Each sample written to and read back from the activation buffer at address 0.
+
+        Vectorized over the batch: a store-and-load of the SRAM is exactly
+        (x & ~mask) | (stuck & mask) with its faulty-cell mask and stuck values.
+        """
+        sram = self.act_sram
+        if sram is None or sram.chip is None:
+            return codes
+        n = codes[0].size
+        mask, stuck = sram.faulty_mask(0, n), sram.stuck_values(0, n)
+        flat = codes.reshape(codes.shape[0], n).view(np.uint8)
+        sram.write(0, flat[-1])  # the buffer holds the last sample afterwards
+        return apply_stuck_reference(flat, mask, stuck).view(np.int8).reshape(codes.shape)
+
+    def _check_loaded(self, which: str) -> None:
+        if which not in NETWORKS:
+            raise ValueError(f"which must be 'q' or 'target', got {which!r}")
+        if not self.nets:
+            raise RuntimeError("no network loaded: call Accelerator.load(qnet) first")
+
+    # -- compute ---------------------------------------------------------------------------
+    def forward(self, obs: Obs, which: str = "q", weight_errors: Corruptor | None = None,
+                activation_errors: Corruptor | None = None) -> tuple[np.ndarray, Cache]:
+        """Q-values (B, n_actions) float32 of network `which` on the device, and the cache
+        for `backward`. Weights are read from the weight SRAM at every call."""
+        self._check_loaded(which)
+        net = self.nets[which]
+        batch = net.check_obs(obs)
+        cache = Cache(which)
+        x = np.asarray(obs[net.arch["input"]], dtype=np.float32)
+        for i, layer in enumerate(net.layers):
+            kind = layer.kind
+            if kind in ("conv2d", "linear"):
+                codes, xs = quantize_per_sample(x)
+                codes = self._through_act_sram(codes)
+                if activation_errors is not None:
+                    codes = activation_errors(codes)
+                w = self.read_weights(which, i)
+                if weight_errors is not None:
+                    w = weight_errors(w)
+                ws = self.scales[which][i]
+                b = layer.params["b"]
+                if kind == "conv2d":
+                    cols = F.im2col(codes, layer.kernel, layer.stride, layer.padding)
+                    _, oh, ow = net.shapes[i + 1]
+                    row_scale = np.repeat(xs, oh * ow)
+                    acc = gemm_int8(cols, w.reshape(w.shape[0], -1))
+                    y = acc.astype(np.float32) * (row_scale * np.float32(ws))[:, None] + b
+                    x_next = F.gemm_rows_to_nchw(y, batch, oh, ow)
+                    cache.steps.append((i, kind, cols, row_scale, w, ws, codes.shape))
+                else:
+                    acc = gemm_int8(codes, w)
+                    x_next = acc.astype(np.float32) * (xs * np.float32(ws))[:, None] + b
+                    cache.steps.append((i, kind, codes, xs, w, ws, codes.shape))
+            elif kind == "relu":
+                cache.steps.append((i, kind, x > 0))
+                x_next = np.maximum(x, 0)
+            elif kind == "maxpool2d":
+                x_next, idx = F.maxpool_forward(x, layer.kernel)
+                cache.steps.append((i, kind, idx, x.shape))
+            elif kind == "flatten":
+                cache.steps.append((i, kind, x.shape))
+                x_next = x.reshape(batch, -1)
+            else:  # concat
+                cache.steps.append((i, kind, x.shape[1]))
+                x_next = np.concatenate([x, np.asarray(obs[layer.key], np.float32)], axis=1)
+            x = x_next
+        return x, cache
+
+    def q_values(self, obs: Obs, which: str = "q") -> np.ndarray:
+        """Forward pass without keeping the cache (evaluation, target values)."""
+        return self.forward(obs, which)[0]
+
+    def backward(self, cache: Cache, dq: np.ndarray) -> dict[str, np.ndarray]:
+        """Gradients of the loss wrt the float master weights of `cache.which`.
+
+        This is where the protected domain meets the faulty one: gradients flow through the
+        dequantized weights and activations that were actually used (codes as read, with
+        their faults and injected bit errors, times their scales) and are applied to the
+        float master weights unchanged: a straight-through estimator for the rounding, the
+        clipping and the corruption. Keys match `Network.params()` ("<layer>.W", "<layer>.b").
+        """
+        grads: dict[str, np.ndarray] = {}
+        dy = np.asarray(dq, dtype=np.float32)
+        first_gemm = min(s[0] for s in cache.steps if s[1] in ("conv2d", "linear"))
+        for step in reversed(cache.steps):
+            i, kind = step[0], step[1]
+            if kind in ("conv2d", "linear"):
+                _, _, a_codes, a_scale, w_codes, ws, x_shape = step
+                x_used = a_codes.astype(np.float32) * a_scale.reshape(-1, 1)
+                w_used = quant.dequantize(w_codes, ws)
+                need_dx = i != first_gemm
+                if kind == "conv2d":
+                    layer = self.nets[cache.which].layers[i]
+                    dy, grads[f"{i}.W"], grads[f"{i}.b"] = F.conv_backward(
+                        dy, x_used, w_used, x_shape, layer.stride, layer.padding, need_dx)
+                else:
+                    dy, grads[f"{i}.W"], grads[f"{i}.b"] = F.linear_backward(
+                        dy, x_used, w_used, need_dx)
+                if not need_dx:
+                    break
+            elif kind == "relu":
+                dy = dy * step[2]
+            elif kind == "maxpool2d":
+                dy = F.maxpool_backward(dy, step[2], step[3], self.nets[cache.which].layers[i].kernel)
+            elif kind == "flatten":
+                dy = dy.reshape(step[2])
+            else:
+                dy = dy[:, :step[2]]
+        return grads
+
+    # -- accounting ------------------------------------------------------------------------
+    def cost(self, batch: int = 1, which: str = "q") -> NetworkCost:
+        """Systolic counts of one forward pass of `which` over `batch` samples."""
+        self._check_loaded(which)
+        return network_cost(self.nets[which], batch, self.array)
+
+    def summary(self) -> Mapping[str, Any]:
+        """Where things are: SRAM sizes, faulty cells and the vdd."""
+        return {"chip": self.chip.name if self.chip else None, "die": self.die,
+                "vdd": self._vdd,
+                "weight_sram_bytes": self.weight_sram.size if self.weight_sram else 0,
+                "activation_sram_bytes": self.act_sram.size if self.act_sram else 0,
+                "weight_faulty_cells": self.weight_sram.faulty_cells if self.weight_sram else 0}
