@@ -42,4 +42,5 @@ def resolve(kind: str, name_or_path: str | Path, suffix: str, what: str) -> Path
     if bundled.is_file():
         return bundled
     names = ", ".join(bundled_names(kind, suffix)) or "none"
-    raise BerryError(f"unknown {what} '{text}' (bundled: {names}; or give a path to a {suffix} file)")
+    raise BerryError(f"unknown {what} '{text}' (bundled: {names}; "
+                     f"or give a path to a {suffix} file)")

@@ -1,0 +1,185 @@
+"""Random bit errors for offline BERRY (the paper's BErr_p), in O(p * n) time.
+
+Each of n stored bits flips independently with probability p. Drawing one random number per
+bit would cost more than a whole training update (9 M bits per network), so the pattern is
+built from the bits that do flip:
+
+1. how many: K = F^-1(u) for Binomial(n, p) at one uniform u, summing the pmf over
+   mean +- 10 sd: O(sqrt(n p)) work, and for a fixed u, K never decreases as p grows.
+   (The pmf comes from lgamma, so the count's distribution is Binomial to about 1e-8.)
+2. where: the first K distinct values of a hashed index sequence, a uniformly random subset
+   of that size.
+
+Both steps read counter-based hashes of (seed, stream) (`berry_edge.hw.hashing`), so one
+(seed, stream) is one fixed pattern, and because a lower p only takes a shorter prefix of the
+same position sequence, the pattern at a lower p is a subset of the pattern at a higher p. A fresh pattern
+per perturbed pass is a fresh `stream`; `RandomBitErrors` counts them.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from berry_edge.hw.hashing import derive_key, hash_index_nb, hash_indices, to_unit
+from berry_edge.hw.sram import as_bytes
+
+_COUNT, _POSITION = 11, 12
+_CHUNK = 4096
+_UNIT = 1.0 / (1 << 53)
+
+
+def _chunk_of(key: int, start: int, size: int) -> np.ndarray:
+    return hash_indices(key, np.arange(start, start + size, dtype=np.uint64))
+
+
+def _check_rate(p: float) -> None:
+    if not 0.0 <= p <= 1.0:
+        raise ValueError(f"bit error rate must be in [0, 1], got {p}")
+
+
+def _keys(seed: int, stream: int) -> tuple[np.uint64, np.uint64]:
+    return (np.uint64(derive_key(seed, stream, _COUNT)),
+            np.uint64(derive_key(seed, stream, _POSITION)))
+
+
+@njit(cache=True)
+def _binomial_quantile_nb(n, p, u):  # pragma: no cover - numba
+    """F^-1(u) of Binomial(n, p): the pmf summed upward from mean - 10 sd (the mass below is
+    < 1e-23). O(sqrt(n p)) steps; for a fixed u the result never decreases as p grows."""
+    if p <= 0.0 or n == 0:
+        return 0
+    if p >= 1.0:
+        return n
+    mean = n * p
+    sd = math.sqrt(mean * (1.0 - p))
+    lo = max(0, int(mean - 10.0 * sd - 10.0))
+    hi = min(n, int(mean + 10.0 * sd + 10.0))
+    pmf = math.exp(math.lgamma(n + 1.0) - math.lgamma(lo + 1.0) - math.lgamma(n - lo + 1.0)
+                   + lo * math.log(p) + (n - lo) * math.log1p(-p))
+    odds = p / (1.0 - p)
+    k = lo
+    cdf = pmf
+    while cdf < u and k < hi:
+        pmf *= (n - k) / (k + 1.0) * odds
+        k += 1
+        cdf += pmf
+    return k
+
+
+def _count_uniform(key_count: np.uint64) -> float:
+    return float(to_unit(hash_indices(int(key_count), np.zeros(1, np.uint64)))[0])
+
+
+@njit(cache=True)
+def _distinct_positions_nb(n_bits, count, key_position):  # pragma: no cover - numba
+    """The first `count` distinct values of the hashed position sequence, in order."""
+    out = np.empty(count, np.int64)
+    seen = np.zeros((n_bits + 7) // 8, np.uint8)
+    found = 0
+    i = 0
+    while found < count:
+        u = np.float64(hash_index_nb(key_position, np.uint64(i)) >> np.uint64(11)) * _UNIT
+        pos = np.int64(u * n_bits)
+        i += 1
+        bit = np.uint8(1 << (pos & 7))
+        if not seen[pos >> 3] & bit:
+            seen[pos >> 3] |= bit
+            out[found] = pos
+            found += 1
+    return out
+
+
+@njit(cache=True)
+def _xor_bits_nb(flat, positions):  # pragma: no cover - numba
+    for pos in positions:
+        flat[pos >> 3] ^= np.uint8(1 << (pos & 7))
+
+
+def _positions(n_bits: int, p: float, seed: int, stream: int) -> np.ndarray:
+    """Unsorted flip positions (numba path)."""
+    _check_rate(p)
+    key_count, key_position = _keys(seed, stream)
+    count = _binomial_quantile_nb(int(n_bits), float(p), _count_uniform(key_count))
+    return _distinct_positions_nb(int(n_bits), count, key_position)
+
+
+def random_bit_positions(n_bits: int, p: float, seed: int, stream: int = 0) -> np.ndarray:
+    """Sorted int64 indices of the bits that flip (each w.p. p, independently)."""
+    return np.sort(_positions(n_bits, p, seed, stream))
+
+
+def _binomial_quantile_reference(n: int, p: float, u: float) -> int:
+    """Plain twin of `_binomial_quantile_nb` (the same float operations, vectorised)."""
+    if p <= 0.0 or n == 0:
+        return 0
+    if p >= 1.0:
+        return n
+    mean = n * p
+    sd = math.sqrt(mean * (1.0 - p))
+    lo = max(0, int(mean - 10.0 * sd - 10.0))
+    hi = min(n, int(mean + 10.0 * sd + 10.0))
+    pmf0 = math.exp(math.lgamma(n + 1.0) - math.lgamma(lo + 1.0) - math.lgamma(n - lo + 1.0)
+                    + lo * math.log(p) + (n - lo) * math.log1p(-p))
+    k = np.arange(lo, hi, dtype=np.float64)
+    ratios = (n - k) / (k + 1.0) * (p / (1.0 - p))
+    pmf = np.cumprod(np.concatenate([[pmf0], ratios]))
+    cdf = np.cumsum(pmf)
+    return lo + min(int(np.searchsorted(cdf, u, side="left")), hi - lo)
+
+
+def random_bit_positions_reference(n_bits: int, p: float, seed: int,
+                                   stream: int = 0) -> np.ndarray:
+    """Plain-numpy twin of `random_bit_positions`."""
+    _check_rate(p)
+    key_count, key_position = (int(k) for k in _keys(seed, stream))
+    count = _binomial_quantile_reference(n_bits, p, _count_uniform(np.uint64(key_count)))
+    drawn, seen = 0, np.zeros(0, np.int64)
+    while seen.size < count:
+        size = max(_CHUNK, int((count - seen.size) * 1.1) + 64)
+        fresh = (to_unit(_chunk_of(key_position, drawn, size)) * n_bits).astype(np.int64)
+        drawn += size
+        candidates = np.concatenate([seen, fresh])
+        _, first = np.unique(candidates, return_index=True)
+        seen = candidates[np.sort(first)]  # distinct values in order of first appearance
+    return np.sort(seen[:count])
+
+
+def flip_count(n_bits: int, p: float, seed: int, stream: int = 0) -> int:
+    """How many of `n_bits` flip at rate p: Binomial(n_bits, p), nondecreasing in p."""
+    _check_rate(p)
+    key_count, _ = _keys(seed, stream)
+    return _binomial_quantile_nb(int(n_bits), float(p), _count_uniform(key_count))
+
+
+def flip_random_bits(data: np.ndarray, p: float, seed: int, stream: int = 0) -> np.ndarray:
+    """A copy of `data` (uint8 or int8 codes) with each bit flipped independently w.p. p."""
+    out = np.array(data, copy=True)
+    flat = as_bytes(out)
+    _xor_bits_nb(flat, _positions(flat.size * 8, p, seed, stream))
+    return out
+
+
+def flip_random_bits_reference(data: np.ndarray, p: float, seed: int,
+                               stream: int = 0) -> np.ndarray:
+    """Plain-numpy twin of `flip_random_bits`."""
+    out = np.array(data, copy=True)
+    flat = as_bytes(out)
+    pos = random_bit_positions_reference(flat.size * 8, p, seed, stream)
+    np.bitwise_xor.at(flat, pos >> 3, (1 << (pos & 7)).astype(np.uint8))
+    return out
+
+
+class RandomBitErrors:
+    """BErr_p with a fresh pattern per call: call i uses stream i of `seed`."""
+
+    def __init__(self, p: float, seed: int):
+        _check_rate(p)
+        self.p, self.seed, self.calls = float(p), int(seed), 0
+
+    def __call__(self, data: np.ndarray) -> np.ndarray:
+        out = flip_random_bits(data, self.p, self.seed, self.calls)
+        self.calls += 1
+        return out

@@ -1,0 +1,55 @@
+"""`berry-edge chip list` and `berry-edge chip show CHIP [--vdd V] [--die D] [--json] [--plot]`."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from berry_edge.cliutil import print_json, print_table
+from berry_edge.hw.chip import Chip
+from berry_edge.hw.report import chip_report, plot_chip
+from berry_edge.reference import sweep_points
+from berry_edge.resources import bundled_names
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    chip = sub.add_parser("chip", help="profiled chips: list them, show one at a voltage")
+    chip_sub = chip.add_subparsers(dest="chip_command", required=True,
+                                   parser_class=type(chip))
+    lst = chip_sub.add_parser("list", help="the bundled chip profiles")
+    lst.set_defaults(func=_list)
+    show = chip_sub.add_parser(
+        "show", help="BER, observed flip rate and energy savings of one die at a voltage",
+        description="Generate the die's persistent fault map at --vdd on an SRAM spanning the "
+                    "chip's geometry and report what it holds.")
+    show.add_argument("chip", help="bundled name (chip1, chip2) or path to a profile YAML")
+    show.add_argument("--vdd", default="0.70",
+                      help="supply in multiples of Vmin (0.70), in volts with a V suffix "
+                           "(0.49V), or 'nominal' (default: 0.70)")
+    show.add_argument("--die", type=int, default=0, help="fault map (die) index (default 0)")
+    show.add_argument("--json", action="store_true", help="print one JSON object")
+    show.add_argument("--plot", type=Path, metavar="FILE.png",
+                      help="draw the BER curve and a section of the fault map")
+    show.set_defaults(func=_show)
+
+
+def _list(args: argparse.Namespace) -> int:
+    for name in bundled_names("chips", ".yaml"):
+        chip = Chip.load(name)
+        print(f"{name:8s} {chip.pattern:15s} p(stuck-at-1)={chip.p_stuck_at_1:.2f}  "
+              f"BER at 0.70 Vmin = {chip.ber(0.70):.3%}")
+    return 0
+
+
+def _show(args: argparse.Namespace) -> int:
+    chip = Chip.load(args.chip)
+    vdd = chip.parse_vdd(args.vdd)
+    report = chip_report(chip, vdd, die=args.die)
+    if args.plot:
+        plot_chip(chip, vdd, args.plot, die=args.die, reference=sweep_points())
+        report["plot"] = str(args.plot)
+    if args.json:
+        print_json(report)
+    else:
+        print_table(report, title=f"chip {chip.name}: {chip.description}")
+    return 0

@@ -1,0 +1,49 @@
+"""Per-layer symmetric 8-bit quantization with rounding (the paper), optional clipping.
+
+codes = rint(clip(w, -c, c) / scale) in [-127, 127] with scale = max|clip(w)| / 127, computed
+from the clean master weights; the scale travels with the codes (`QTensor`). Faults may turn a
+code into -128; dequantization handles every int8 value. The round-trip error is at most half
+a step (scale / 2) for weights inside the clipping range.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+QMAX = 127
+
+
+@dataclass(frozen=True)
+class QTensor:
+    """int8 codes and the float scale that turns them back into weights."""
+
+    codes: np.ndarray
+    scale: float
+
+    def dequantize(self) -> np.ndarray:
+        return dequantize(self.codes, self.scale)
+
+
+def scale_for(w: np.ndarray, clip: float | None = None) -> float:
+    """The symmetric scale of a tensor: max |w| (after clipping) / 127; 1.0 for all zeros."""
+    peak = float(np.max(np.abs(w))) if np.size(w) else 0.0
+    if clip is not None:
+        if clip <= 0:
+            raise ValueError(f"clip must be positive, got {clip}")
+        peak = min(peak, float(clip))
+    return peak / QMAX if peak > 0 else 1.0
+
+
+def quantize(w: np.ndarray, clip: float | None = None, scale: float | None = None) -> QTensor:
+    """Symmetric int8 codes of `w` (values beyond +-clip saturate); `scale` overrides the
+    computed one (e.g. to reuse a scale from the protected domain)."""
+    s = scale_for(w, clip) if scale is None else float(scale)
+    codes = np.clip(np.rint(np.asarray(w, dtype=np.float64) / s), -QMAX, QMAX).astype(np.int8)
+    return QTensor(codes, s)
+
+
+def dequantize(codes: np.ndarray, scale: float) -> np.ndarray:
+    """int8 codes -> float32 weights."""
+    return codes.astype(np.float32) * np.float32(scale)
