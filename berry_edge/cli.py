@@ -17,6 +17,7 @@ from berry_edge.errors import BerryError
 
 COMMAND_MODULES = [
     "berry_edge.hw.commands",
+    "berry_edge.nn.commands",
 ]
 
 

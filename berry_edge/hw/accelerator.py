@@ -52,7 +52,7 @@ from berry_edge.hw import quant
 from berry_edge.hw.chip import Chip
 from berry_edge.hw.kernels import gemm_int8
 from berry_edge.hw.sram import SRAM, apply_stuck_reference
-from berry_edge.hw.systolic import ArrayConfig, NetworkCost, network_cost
+from berry_edge.hw.systolic import DEFAULT_ARRAY, ArrayConfig, NetworkCost, network_cost
 from berry_edge.nn import functional as F
 from berry_edge.nn.network import Network, Obs
 
@@ -106,12 +106,13 @@ class Accelerator:
     """
 
     def __init__(self, chip: Chip | None = None, vdd: float | None = None, die: int = 0, *,
-                 array: ArrayConfig = ArrayConfig(), quant_config: QuantConfig = QuantConfig(),
+                 array: ArrayConfig = DEFAULT_ARRAY, quant_config: QuantConfig | None = None,
                  weight_offset: int = 0, activation_faults: bool = True) -> None:
         if weight_offset < 0:
             raise BerryError(f"weight offset must be >= 0, got {weight_offset}")
         self.chip, self.die, self.array = chip, int(die), array
-        self.quant_config, self.weight_offset = quant_config, int(weight_offset)
+        self.quant_config = quant_config if quant_config is not None else QuantConfig()
+        self.weight_offset = int(weight_offset)
         self.activation_faults = activation_faults
         self._vdd = vdd if vdd is not None else (chip.nominal_rel if chip else None)
         self.nets: dict[str, Network] = {}
@@ -288,7 +289,8 @@ class Accelerator:
             elif kind == "relu":
                 dy = dy * step[2]
             elif kind == "maxpool2d":
-                dy = F.maxpool_backward(dy, step[2], step[3], self.nets[cache.which].layers[i].kernel)
+                kernel = self.nets[cache.which].layers[i].kernel
+                dy = F.maxpool_backward(dy, step[2], step[3], kernel)
             elif kind == "flatten":
                 dy = dy.reshape(step[2])
             else:

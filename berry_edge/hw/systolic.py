@@ -48,6 +48,10 @@ class ArrayConfig:
             raise ValueError(f"dataflow must be one of {DATAFLOWS}, got {self.dataflow!r}")
 
 
+DEFAULT_ARRAY = ArrayConfig()
+"""32 x 32, weight-stationary."""
+
+
 @dataclass(frozen=True)
 class GemmCost:
     """Counts for one layer call (one GEMM)."""
@@ -77,7 +81,7 @@ class GemmCost:
         return pj * 1e-12
 
 
-def gemm_cost(m: int, k: int, n: int, array: ArrayConfig = ArrayConfig(),
+def gemm_cost(m: int, k: int, n: int, array: ArrayConfig = DEFAULT_ARRAY,
               name: str = "gemm") -> GemmCost:
     """Closed-form counts of an (M x K) @ (K x N) GEMM on `array`."""
     r, c = array.rows, array.cols
@@ -144,7 +148,7 @@ def gemm_shapes(layers: list, shapes: list[tuple[int, ...]], batch: int
     return out
 
 
-def network_cost(net, batch: int = 1, array: ArrayConfig = ArrayConfig()) -> NetworkCost:
+def network_cost(net, batch: int = 1, array: ArrayConfig = DEFAULT_ARRAY) -> NetworkCost:
     """Counts of one forward pass of `net` (a Network) over `batch` samples on `array`."""
     return NetworkCost([gemm_cost(m, k, n, array, name=f"{i}:{kind}")
                         for i, kind, m, k, n in gemm_shapes(net.layers, net.shapes, batch)])

@@ -1,0 +1,102 @@
+"""Policy checkpoints: one `.npz` file, loaded without pickle.
+
+Contents: `format` and `version`, the architecture spec, observation shape, quantization
+settings and training config (JSON strings), the git commit of the code that wrote it, and
+every float master weight as `param/<layer>.<W|b>`. Writes are atomic (temp file + rename).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import zipfile
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from berry_edge.errors import BerryError
+from berry_edge.nn.network import Network
+
+FORMAT = "berry-edge-policy"
+VERSION = 1
+_META = ("format", "version", "arch", "obs_shape", "quant", "train_config", "git_commit")
+
+
+def git_commit() -> str:
+    """The commit of the checkout this package runs from, or 'unknown'."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent,
+                             capture_output=True, text=True, timeout=5, check=True)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+@dataclass
+class Checkpoint:
+    """A loaded checkpoint: the network with its master weights and the metadata."""
+
+    network: Network
+    quant: dict[str, Any] = field(default_factory=dict)
+    train_config: dict[str, Any] = field(default_factory=dict)
+    git_commit: str = "unknown"
+
+
+def save_checkpoint(path: str | Path, network: Network, quant: Mapping[str, Any] | None = None,
+                    train_config: Mapping[str, Any] | None = None) -> Path:
+    """Writes `network` (float master weights and architecture) with its metadata."""
+    path = Path(path)
+    if path.suffix != ".npz":
+        raise BerryError(f"checkpoint file must end in .npz: {path}")
+    arrays: dict[str, np.ndarray] = {
+        "format": np.array(FORMAT), "version": np.array(VERSION),
+        "arch": np.array(json.dumps(network.arch)),
+        "obs_shape": np.array(json.dumps(network.arch["obs"])),
+        "quant": np.array(json.dumps(dict(quant or {}))),
+        "train_config": np.array(json.dumps(dict(train_config or {}))),
+        "git_commit": np.array(git_commit()),
+    }
+    arrays.update({f"param/{k}": v for k, v in network.params().items()})
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}.npz")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)
+    return path
+
+
+def load_checkpoint(path: str | Path) -> Checkpoint:
+    """Reads a checkpoint; a missing, corrupt or mismatched file is a `BerryError`."""
+    path = Path(path)
+    if not path.is_file():
+        raise BerryError(f"checkpoint file not found: {path}")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            contents = {k: data[k] for k in data.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise BerryError(f"{path}: not a readable .npz checkpoint ({exc})") from exc
+    missing = [k for k in _META if k not in contents]
+    if missing:
+        raise BerryError(f"{path}: not a berry-edge policy (missing {', '.join(missing)})")
+    if str(contents["format"]) != FORMAT or int(contents["version"]) != VERSION:
+        raise BerryError(f"{path}: unsupported checkpoint format {contents['format']} "
+                         f"v{contents['version']} (expected {FORMAT} v{VERSION})")
+    try:
+        meta = {k: json.loads(str(contents[k])) for k in ("arch", "obs_shape", "quant",
+                                                           "train_config")}
+    except json.JSONDecodeError as exc:
+        raise BerryError(f"{path}: corrupt metadata ({exc})") from exc
+    if meta["obs_shape"] != meta["arch"].get("obs"):
+        raise BerryError(f"{path}: observation shape does not match the architecture")
+    network = Network(meta["arch"])
+    params = {k[len("param/"):]: v for k, v in contents.items() if k.startswith("param/")}
+    try:
+        network.set_params(params)
+    except BerryError as exc:
+        raise BerryError(f"{path}: {exc}") from exc
+    if not all(np.isfinite(v).all() for v in params.values()):
+        raise BerryError(f"{path}: weights contain NaN or infinity")
+    return Checkpoint(network, meta["quant"], meta["train_config"], str(contents["git_commit"]))

@@ -1,0 +1,73 @@
+"""What `berry-edge policy show` reports: size, systolic counts, energy and latency."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from berry_edge.errors import BerryError
+from berry_edge.hw import energy
+from berry_edge.hw.chip import Chip, parse_vdd
+from berry_edge.hw.systolic import DEFAULT_ARRAY, ArrayConfig, network_cost
+from berry_edge.nn.checkpoint import load_checkpoint
+from berry_edge.nn.network import Network
+from berry_edge.nn.policies import ARCHITECTURES
+from berry_edge.resources import resolve
+
+
+def load_policy(name_or_path: str | Path, seed: int = 0) -> Network:
+    """'c3f2' / 'c5f4' (untrained, seeded init), a bundled policy name, or a `.npz` file."""
+    text = str(name_or_path)
+    if text in ARCHITECTURES:
+        return Network(ARCHITECTURES[text](), seed=seed)
+    try:
+        path = resolve("policies", text, ".npz", "policy")
+    except BerryError as exc:
+        if text.endswith(".npz"):
+            raise
+        raise BerryError(f"{exc}; architectures: {', '.join(ARCHITECTURES)}") from exc
+    return load_checkpoint(path).network
+
+
+def policy_summary(name_or_path: str | Path, vdd: str | float = "0.70",
+                   chip: str | Path | None = None,
+                   array: ArrayConfig = DEFAULT_ARRAY) -> dict[str, Any]:
+    """Parameters, int8 bytes and the per-inference (batch 1) systolic counts, energy and
+    latency of a policy at `vdd` (multiples of V_min, '0.49V' or 'nominal') and at nominal.
+
+    int8 bytes count the weight codes one network keeps in the weight SRAM (biases stay in
+    the protected domain). With `chip`, vdd is checked against its profile and its BER shown.
+    """
+    net = load_policy(name_or_path)
+    if chip is not None:
+        profile = Chip.load(chip)
+        vdd_rel = profile.parse_vdd(vdd)
+        vmin, nominal = profile.vmin_volts, profile.nominal_volts
+    else:
+        vmin, nominal = energy.VMIN_VOLTS, energy.NOMINAL_VOLTS
+        vdd_rel = parse_vdd(vdd, vmin, nominal)
+    volts = vdd_rel * vmin
+    cost = network_cost(net, batch=1, array=array)
+    row: dict[str, Any] = {
+        "policy": net.name,
+        "params": net.n_params(),
+        "int8_bytes": int(sum(layer.params["W"].size for layer in net.layers
+                              if layer.kind in ("conv2d", "linear"))),
+        "macs": cost.macs,
+        "cycles": cost.cycles,
+        "sram_weight_reads": cost.total("weight_reads"),
+        "sram_input_reads": cost.total("input_reads"),
+        "sram_accesses": cost.sram_accesses,
+        "array": f"{array.rows}x{array.cols} {array.dataflow}",
+        "vdd_vmin": vdd_rel,
+        "vdd_volts": volts,
+        "energy_per_inference_J": cost.energy_j(volts, nominal),
+        "energy_per_inference_nominal_J": cost.energy_j(nominal, nominal),
+        "energy_savings": energy.energy_savings(volts, nominal),
+        "latency_s": cost.latency_s(volts),
+        "latency_nominal_s": cost.latency_s(nominal),
+    }
+    if chip is not None:
+        row["chip"] = profile.name
+        row["ber"] = profile.ber(vdd_rel)
+    return row

@@ -1,0 +1,201 @@
+"""The Accelerator: memory map, fault semantics of weight/activation reads and write-backs,
+bit errors, int8 forward against an integer reference, and the straight-through backward."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from berry_edge.errors import BerryError
+from berry_edge.hw import quant
+from berry_edge.hw.accelerator import Accelerator, QuantConfig, quantize_per_sample
+from berry_edge.hw.biterrors import RandomBitErrors
+from berry_edge.hw.chip import Chip
+from berry_edge.hw.kernels import gemm_int8_reference
+from berry_edge.nn.losses import huber_loss
+from berry_edge.nn.network import Network
+from berry_edge.nn.optim import Adam
+
+TINY = {"name": "tiny", "input": "depth", "obs": {"depth": [1, 12, 12], "goal": [4]},
+        "layers": [{"type": "conv2d", "out": 4, "kernel": 3, "stride": 2, "padding": 1},
+                   {"type": "relu"}, {"type": "maxpool2d", "kernel": 2},
+                   {"type": "conv2d", "out": 6, "kernel": 2}, {"type": "relu"},
+                   {"type": "flatten"}, {"type": "concat", "key": "goal"},
+                   {"type": "linear", "out": 16}, {"type": "relu"},
+                   {"type": "linear", "out": 5}]}
+
+
+def _obs(batch: int, seed: int = 0) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return {"depth": rng.random((batch, 1, 12, 12), dtype=np.float32),
+            "goal": rng.uniform(-1, 1, (batch, 4)).astype(np.float32)}
+
+
+@pytest.fixture(scope="module")
+def chip() -> Chip:
+    return Chip.load("chip1")
+
+
+def test_memory_map_row_major_with_offset():
+    net = Network(TINY, seed=1)
+    target = Network(TINY, seed=2)
+    acc = Accelerator(weight_offset=100)
+    acc.load(net, target)
+    addr = 100
+    for which, n in (("q", net), ("target", target)):
+        for i in (0, 3, 7, 9):
+            w = n.layers[i].params["W"]
+            assert acc.layout[which][i] == (addr, w.shape)
+            raw = acc.weight_sram.read(addr, w.size).view(np.int8)
+            np.testing.assert_array_equal(raw, quant.quantize(w).codes.ravel())
+            addr += w.size
+    assert acc.weight_sram.size == addr
+
+
+def test_fault_free_forward_matches_integer_reference_and_float_net():
+    lin = {"name": "lin", "input": "depth", "obs": {"depth": [1, 12, 12], "goal": [4]},
+           "layers": [{"type": "flatten"}, {"type": "linear", "out": 5}]}
+    net = Network(lin, seed=3)
+    net.layers[1].params["b"][:] = np.arange(5)
+    acc = Accelerator()
+    acc.load(net)
+    obs = _obs(3)
+    codes, xs = quantize_per_sample(obs["depth"].reshape(3, -1))
+    assert codes.min() >= 0 and codes.max() == 127  # depth in [0, 1]: per-sample max -> 127
+    ref = gemm_int8_reference(codes, acc.read_weights("q", 1)).astype(np.float32)
+    ref = ref * (xs * np.float32(acc.scales["q"][1]))[:, None] + net.layers[1].params["b"]
+    np.testing.assert_array_equal(acc.q_values(obs), ref)
+    # and the whole int8 network stays close to the float one
+    net = Network(TINY, seed=3)
+    acc.load(net)
+    q, qf = acc.q_values(obs), net.forward(obs)
+    assert np.abs(q - qf).max() < 0.05 * np.abs(qf).max()
+
+
+def test_same_inputs_same_bits_and_bit_errors_are_seeded():
+    net = Network(TINY, seed=4)
+    acc = Accelerator()
+    acc.load(net)
+    obs = _obs(4)
+    clean = acc.q_values(obs)
+    np.testing.assert_array_equal(clean, acc.q_values(obs))
+    p1, _ = acc.forward(obs, weight_errors=RandomBitErrors(0.05, seed=7))
+    p2, _ = acc.forward(obs, weight_errors=RandomBitErrors(0.05, seed=7))
+    np.testing.assert_array_equal(p1, p2)
+    assert not np.array_equal(p1, clean)
+    pa, _ = acc.forward(obs, activation_errors=RandomBitErrors(0.05, seed=7))
+    assert not np.array_equal(pa, clean)
+    np.testing.assert_array_equal(clean, acc.q_values(obs))  # errors never stick
+
+
+def test_faulty_weight_reads_and_write_back_keep_stuck_bits(chip):
+    net = Network(TINY, seed=5)
+    acc = Accelerator(chip, vdd=0.60, die=3)
+    acc.load(net)
+    wsram = acc.weight_sram
+    mask = wsram.faulty_mask(0, wsram.size)
+    stuck = wsram.stuck_values(0, wsram.size)
+    assert mask.any(), "expected faulty cells at 0.60 Vmin"
+    for _ in range(2):  # before and after an optimizer step + write-back
+        for which in ("q", "target"):
+            for i, (addr, _shape) in acc.layout[which].items():
+                ideal = quant.quantize(acc.nets[which].layers[i].params["W"]).codes
+                expect = (ideal.view(np.uint8).ravel() & ~mask[addr:addr + ideal.size]) | (
+                    stuck[addr:addr + ideal.size] & mask[addr:addr + ideal.size])
+                np.testing.assert_array_equal(acc.read_weights(which, i).view(np.uint8).ravel(),
+                                              expect)
+        obs = _obs(2)
+        q, cache = acc.forward(obs)
+        grads = acc.backward(cache, huber_loss(q, np.zeros_like(q))[1])
+        Adam(lr=1e-2).step(net.params(), grads)
+        acc.write_back("q")
+
+
+def test_activation_faults_switch(chip):
+    net = Network(TINY, seed=6)
+    obs = _obs(3)
+    on = Accelerator(chip, vdd=0.60, die=1)
+    off = Accelerator(chip, vdd=0.60, die=1, activation_faults=False)
+    on.load(net)
+    off.load(net)
+    assert on.act_sram.faulty_mask(0, on.act_sram.size).any()
+    assert not off.act_sram.faulty_mask(0, off.act_sram.size).any()
+    np.testing.assert_array_equal(on.read_weights("q", 7), off.read_weights("q", 7))
+    assert not np.array_equal(on.q_values(obs), off.q_values(obs))
+    # every sample of a batch sees the same faulty activation cells
+    same = {"depth": np.repeat(obs["depth"][:1], 3, axis=0),
+            "goal": np.repeat(obs["goal"][:1], 3, axis=0)}
+    q = on.q_values(same)
+    np.testing.assert_array_equal(q[0], q[2])
+    np.testing.assert_array_equal(q[:1], on.q_values({k: v[:1] for k, v in same.items()}))
+
+
+def test_lowering_vdd_adds_faults(chip):
+    acc = Accelerator(chip, vdd=0.70)
+    acc.load(Network(TINY))
+    before = acc.weight_sram.faulty_cells
+    acc.vdd = 0.60
+    assert acc.weight_sram.faulty_cells > before
+    assert acc.act_sram.vdd == 0.60
+
+
+def test_backward_uses_the_weights_actually_read():
+    net = Network(TINY, seed=8)
+    acc = Accelerator()
+    acc.load(net)
+    obs = _obs(3)
+    errors = RandomBitErrors(0.1, seed=1)
+    q, cache = acc.forward(obs, weight_errors=errors)
+    dq = np.random.default_rng(0).standard_normal(q.shape).astype(np.float32)
+    grads = acc.backward(cache, dq)
+    # last layer: dW = dq^T x_used; the layer before sees dq @ W_used (with the bit errors)
+    i, _, x_codes, xs, w_codes, ws, _ = cache.steps[-1]
+    assert i == 9
+    x_used = x_codes.astype(np.float32) * xs[:, None]
+    np.testing.assert_allclose(grads["9.W"], dq.T @ x_used, rtol=1e-5)
+    w_used = quant.dequantize(w_codes, ws)
+    assert not np.array_equal(w_codes, acc.read_weights("q", 9))  # errors were injected
+    relu_mask = cache.steps[-2][2]
+    dh = (dq @ w_used) * relu_mask
+    _, _, h_codes, hs, _, _, _ = cache.steps[-3]
+    np.testing.assert_allclose(grads["7.W"], dh.T @ (h_codes * hs[:, None]), rtol=1e-4,
+                               atol=1e-6)
+    assert set(grads) == set(net.params())
+
+
+def test_backward_close_to_float_gradients():
+    net = Network(TINY, seed=9)
+    acc = Accelerator()
+    acc.load(net)
+    obs = _obs(8)
+    q, cache = acc.forward(obs)
+    dq = np.ones_like(q) / q.size
+    grads = acc.backward(cache, dq)
+    net.forward(obs)
+    net.backward(dq)
+    for name, g in net.grads().items():
+        assert np.linalg.norm(grads[name] - g) <= 0.1 * np.linalg.norm(g) + 1e-6, name
+
+
+def test_sync_target_and_clipping():
+    q, target = Network(TINY, seed=1), Network(TINY, seed=2)
+    acc = Accelerator(quant_config=QuantConfig(clip_std=3.0))
+    acc.load(q, target)
+    obs = _obs(2)
+    assert not np.array_equal(acc.q_values(obs, "q"), acc.q_values(obs, "target"))
+    acc.sync_target()
+    np.testing.assert_array_equal(acc.q_values(obs, "q"), acc.q_values(obs, "target"))
+    w = q.layers[7].params["W"]
+    assert acc.scales["q"][7] == pytest.approx(min(3.0 * w.std(), np.abs(w).max()) / 127)
+
+
+def test_unloaded_and_mismatched():
+    acc = Accelerator()
+    with pytest.raises(RuntimeError):
+        acc.forward(_obs(1))
+    other = dict(TINY, layers=[*TINY["layers"][:-1], {"type": "linear", "out": 3}])
+    with pytest.raises(BerryError):
+        acc.load(Network(TINY), Network(other))
+    acc.load(Network(TINY))
+    with pytest.raises(BerryError):
+        acc.forward({"depth": np.zeros((1, 1, 10, 10), np.float32), "goal": np.zeros((1, 4))})

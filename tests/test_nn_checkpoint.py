@@ -1,0 +1,93 @@
+"""Checkpoints round-trip without pickle; corrupt or mismatched files are clear errors;
+the named policies have the paper's sizes; `berry-edge policy show` reports them."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from berry_edge.cli import main
+from berry_edge.errors import BerryError
+from berry_edge.nn.checkpoint import load_checkpoint, save_checkpoint
+from berry_edge.nn.network import Network
+from berry_edge.nn.policies import c3f2, c5f4
+
+TINY = {"name": "tiny", "input": "depth", "obs": {"depth": [1, 8, 8], "goal": [4]},
+        "layers": [{"type": "conv2d", "out": 2, "kernel": 3}, {"type": "relu"},
+                   {"type": "flatten"}, {"type": "concat", "key": "goal"},
+                   {"type": "linear", "out": 25}]}
+
+
+def test_policy_sizes():
+    small, big = Network(c3f2()), Network(c5f4())
+    assert 1.0e6 <= small.n_params() <= 1.4e6
+    assert abs(big.n_params() / small.n_params() - 1.98) <= 0.198
+    assert small.n_outputs == big.n_outputs == 25
+    convs = [sum(layer.kind == k for layer in n.layers) for n in (small, big)
+             for k in ("conv2d", "linear")]
+    assert convs == [3, 2, 5, 4]
+
+
+def test_roundtrip(tmp_path):
+    net = Network(TINY, seed=11)
+    path = save_checkpoint(tmp_path / "p.npz", net, quant={"clip_std": 3.0},
+                           train_config={"lr": 1e-4})
+    ck = load_checkpoint(path)
+    assert ck.network.arch == net.arch
+    assert ck.quant == {"clip_std": 3.0} and ck.train_config == {"lr": 1e-4}
+    assert len(ck.git_commit) > 0
+    for k, v in net.params().items():
+        np.testing.assert_array_equal(ck.network.params()[k], v)
+    with np.load(path, allow_pickle=False) as data:
+        assert "param/4.W" in data.files
+
+
+def _rewrite(path, **changes):
+    with np.load(path, allow_pickle=False) as data:
+        contents = {k: data[k] for k in data.files}
+    contents.update(changes)
+    for k in [k for k, v in changes.items() if v is None]:
+        del contents[k]
+    np.savez(path, **contents)
+
+
+@pytest.mark.parametrize("change,message", [
+    ({"param/4.W": np.zeros((25, 3), np.float32)}, "shape"),
+    ({"format": np.array("something-else")}, "format"),
+    ({"arch": np.array("{not json")}, "corrupt"),
+    ({"obs_shape": np.array(json.dumps({"depth": [1, 9, 9], "goal": [4]}))}, "observation"),
+    ({"git_commit": None}, "missing"),
+    ({"param/0.b": np.full(2, np.nan, np.float32)}, "NaN"),
+])
+def test_mismatched_files(tmp_path, change, message):
+    path = save_checkpoint(tmp_path / "p.npz", Network(TINY))
+    _rewrite(path, **change)
+    with pytest.raises(BerryError, match=message):
+        load_checkpoint(path)
+
+
+def test_corrupt_and_missing(tmp_path):
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"this is not a zip file")
+    with pytest.raises(BerryError, match="readable"):
+        load_checkpoint(bad)
+    with pytest.raises(BerryError, match="not found"):
+        load_checkpoint(tmp_path / "none.npz")
+
+
+def test_policy_show_cli(tmp_path, capsys):
+    assert main(["policy", "show", "c3f2", "--json", "--vdd", "0.70"]) == 0
+    row = json.loads(capsys.readouterr().out)
+    for key in ("policy", "params", "int8_bytes", "macs", "cycles", "energy_per_inference_J",
+                "energy_per_inference_nominal_J", "latency_s"):
+        assert key in row
+    assert row["energy_per_inference_J"] == pytest.approx(
+        0.49**2 * row["energy_per_inference_nominal_J"])  # 0.70 Vmin = 0.49 V
+    path = save_checkpoint(tmp_path / "t.npz", Network(TINY))
+    assert main(["policy", "show", str(path), "--chip", "chip2", "--vdd", "nominal"]) == 0
+    assert "tiny" in capsys.readouterr().out
+    assert main(["policy", "show", "nope"]) == 2
+    assert "unknown policy" in capsys.readouterr().err
+    assert main(["policy", "show", str(tmp_path / "x.npz")]) == 2
