@@ -1,0 +1,42 @@
+"""The physical side: pymunk 2.5D worlds, the depth camera, the Gymnasium env, airframes and
+the flight-energy chain.
+
+    import gymnasium as gym
+    import berry_edge.nav                      # registers berry_edge/UavNav-v0
+    env = gym.make("berry_edge/UavNav-v0", world="medium", uav="crazyflie", vdd=0.77)
+
+    from berry_edge.nav import Airframe, reference_mission
+    chain = Airframe.load("crazyflie").chain(0.77)    # vdd in multiples of Vmin
+    reference_mission(chain, 14.89).energy_J
+"""
+
+import gymnasium
+
+from berry_edge.nav.env import UavNavEnv
+from berry_edge.nav.flight import (
+    Airframe,
+    Chain,
+    flight_time,
+    fly_leg,
+    mission_energy,
+    missions,
+    reference_mission,
+)
+from berry_edge.nav.world import Layout, World
+
+ENV_ID = "berry_edge/UavNav-v0"
+gymnasium.register(id=ENV_ID, entry_point="berry_edge.nav.env:UavNavEnv")
+
+__all__ = [
+    "ENV_ID",
+    "Airframe",
+    "Chain",
+    "Layout",
+    "UavNavEnv",
+    "World",
+    "flight_time",
+    "fly_leg",
+    "mission_energy",
+    "missions",
+    "reference_mission",
+]

@@ -1,0 +1,152 @@
+"""The Gymnasium environment `berry_edge/UavNav-v0`: goal-seeking flight in a 2.5D world."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pymunk
+from gymnasium import spaces
+
+from berry_edge.hw.chip import parse_vdd
+from berry_edge.nav import actions
+from berry_edge.nav.camera import HEIGHT, WIDTH, DepthCamera
+from berry_edge.nav.flight import Airframe, fly_leg, mission_energy
+from berry_edge.nav.world import WALL, Layout, LayoutSpace, World
+
+GOAL_DISTANCE_SCALE_M = 15.0
+"""The goal distance in the observation is divided by this (the start-goal distance)."""
+_EVERYTHING = pymunk.ShapeFilter()
+SUBSTEPS = 5
+"""Collision and goal checks per leg (0.08 m apart, well under the UAV's radius)."""
+
+
+class UavNavEnv(gym.Env):
+    """Fly from the start to within the goal radius without touching an obstacle or a wall.
+
+    Observation, a Dict:
+      "depth": (1, 48, 48) float32 in [0, 1], the forward depth image / 10 m range
+               (1 = nothing within range; see berry_edge.nav.camera);
+      "goal":  (4,) float32 [sin b, cos b, goal distance / 15 m, altitude / ceiling], b the goal
+               bearing relative to the heading (counter-clockwise positive).
+    Action, Discrete(25): yaw index a // 5 and climb index a % 5 into the offsets
+      {-36, -18, 0, +18, +36} degrees, +-3 degrees uniform noise on both, then one 0.4 m leg
+      (berry_edge.nav.actions). Altitude is clipped to the world's altitude band.
+    Reward (the world's `reward:` block; defaults): 0.25 x metres gained toward the goal per
+      0.4 m, -0.01 per step, +10 on reaching the goal, -10 on a collision.
+    Terminated on goal or collision, truncated after the world's `max_steps`.
+    Info, every step (cumulative over the episode): success, collided, flight_distance_m,
+      flight_time_s, flight_energy_J, the time and energy from the airframe's flight chain at
+      `vdd` (berry_edge.nav.flight). All randomness comes from `reset(seed=...)`.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012 (Gymnasium convention)
+
+    def __init__(self, world: str | Path | World = "medium",
+                 uav: str | Path | Airframe = "crazyflie", vdd: float | str = "nominal",
+                 velocity_mode: str | None = None):
+        self.world = world if isinstance(world, World) else World.load(world)
+        self.airframe = uav if isinstance(uav, Airframe) else Airframe.load(uav)
+        self.vdd_rel = parse_vdd(vdd)
+        self.chain = self.airframe.chain(self.vdd_rel, velocity_mode)
+        self.camera = DepthCamera()
+        self._space = LayoutSpace(self.world)
+        self.observation_space = spaces.Dict({
+            "depth": spaces.Box(0.0, 1.0, (1, HEIGHT, WIDTH), np.float32),
+            "goal": spaces.Box(-np.inf, np.inf, (4,), np.float32),
+        })
+        self.action_space = spaces.Discrete(actions.N_ACTIONS)
+        self.layout: Layout | None = None
+
+    # -- Gymnasium API ------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        super().reset(seed=seed)
+        self.layout = self.world.generate(self.np_random)
+        self.space = self._space.load(self.layout)
+        self.position = self.layout.start.copy()
+        self.altitude = self.layout.altitude
+        self.heading = self.layout.heading
+        self._direction = np.array([math.cos(self.heading), math.sin(self.heading), 0.0])
+        self._speed = 0.0
+        self.steps = 0
+        self.success = self.collided = False
+        self.flight_distance_m = self.flight_time_s = 0.0
+        return self._observation(), self._info()
+
+    def step(self, action: int) -> tuple[dict[str, np.ndarray], float, bool, bool,
+                                         dict[str, Any]]:
+        if self.layout is None:
+            raise RuntimeError("call reset() before step()")
+        yaw, climb = actions.noisy_angles(int(action), self.np_random)
+        self.heading = math.remainder(self.heading + yaw, math.tau)
+        ahead = np.array([math.cos(self.heading), math.sin(self.heading)])
+        floor, ceiling = self.world.altitude_m
+        rise = min(max(self.altitude + actions.LEG_LENGTH_M * math.sin(climb), floor),
+                   ceiling) - self.altitude
+        run = actions.LEG_LENGTH_M * math.cos(climb)
+        before = self._goal_distance()
+        start, z0 = self.position, self.altitude
+        for k in range(1, SUBSTEPS + 1):
+            f = k / SUBSTEPS
+            self.position = start + f * run * ahead
+            self.altitude = z0 + f * rise
+            self.collided = self._collides()
+            self.success = not self.collided and self._goal_distance() <= self.world.goal_radius_m
+            if self.collided or self.success:
+                break
+        self._fly(f * run, f * rise)
+        self.steps += 1
+        r = self.world.reward
+        reward = r.progress * (before - self._goal_distance()) / actions.LEG_LENGTH_M + r.step
+        reward += r.goal * self.success + r.collision * self.collided
+        terminated = self.success or self.collided
+        truncated = not terminated and self.steps >= self.world.max_steps
+        return self._observation(), float(reward), terminated, truncated, self._info()
+
+    # -- internals ----------------------------------------------------------------------------
+    def _fly(self, run: float, rise: float) -> None:
+        """Account the leg just flown: its length, and its time from the flight chain."""
+        length = math.hypot(run, rise)
+        if length == 0.0:
+            return
+        direction = np.array([run * math.cos(self.heading), run * math.sin(self.heading),
+                              rise]) / length
+        turn = math.acos(min(max(float(direction @ self._direction), -1.0), 1.0))
+        dt, self._speed = fly_leg(self.chain, self._speed, turn, length)
+        self._direction = direction
+        self.flight_distance_m += length
+        self.flight_time_s += dt
+
+    def _collides(self) -> bool:
+        """Whether the UAV, a disc of the world's radius at its altitude, touches a wall or the
+        footprint of an obstacle taller than its altitude."""
+        hits = self.space.point_query(tuple(self.position), self.world.uav_radius_m,
+                                      _EVERYTHING)
+        for hit in hits:
+            kind = hit.shape.collision_type
+            if kind == WALL or self.altitude < self.layout.heights[kind - 1]:
+                return True
+        return False
+
+    def _goal_distance(self) -> float:
+        return float(math.dist(self.position, self.layout.goal))
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        dx, dy = self.layout.goal - self.position
+        bearing = math.atan2(dy, dx) - self.heading
+        goal = np.array([math.sin(bearing), math.cos(bearing),
+                         math.hypot(dx, dy) / GOAL_DISTANCE_SCALE_M,
+                         self.altitude / self.world.ceiling_m], dtype=np.float32)
+        depth = self.camera.render(self.space, self.layout, self.position, self.altitude,
+                                   self.heading)
+        return {"depth": depth, "goal": goal}
+
+    def _info(self) -> dict[str, Any]:
+        return {"success": self.success, "collided": self.collided,
+                "flight_distance_m": self.flight_distance_m, "flight_time_s": self.flight_time_s,
+                "flight_energy_J": mission_energy(self.chain, self.flight_time_s)}
+

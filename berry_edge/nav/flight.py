@@ -1,0 +1,232 @@
+"""Airframes and the cyber-physical chain from supply voltage to missions per battery.
+
+ARCHITECTURE §5, one function per link:
+
+    compute power  P_c(V) = P_c,nom * (V / V_nom)^2          (berry_edge.hw.energy.energy_scale)
+    TDP            = P_c(V)   (the accelerator runs at a fixed decision rate: its sustained power)
+    heatsink       m_hs = offset + grams_per_W * TDP
+    mass           m = m_frame + m_hs
+    acceleration   a_max = F_max / m - g
+    safe velocity  paper_fit:          v = v_ref * (a_max / a_ref)^beta
+                   stopping_distance:  v = sqrt(2 * a_max * d_stop)  (stop within d_stop)
+    flight time    from the flown legs (`fly_leg`): per leg a fixed command overhead, slowing
+                   for the corner, then accelerating at a_max up to v_safe
+    flight energy  E = (P_rotor(m) + P_c) * T,  P_rotor(m) = P_ref * (m / m_ref)^k
+    missions       N = SR * E_battery / E_mission
+
+The constants in `sim/uavs/*.yaml` are calibrated to the paper, each at the voltage where the
+paper states its number (the heatsink/acceleration/velocity pairs at 1.28 and 0.79 Vmin, the
+baseline mission at nominal 1 V); each is marked there with the number it reproduces. The
+rotor exponent k is fitted to the paper's 0.77 Vmin row (44.88 J in 6.35 s): k ~ 0.54, well
+below momentum theory's 1.5 (which would overshoot that row's savings about threefold).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from berry_edge.hw.energy import NOMINAL_VOLTS, VMIN_VOLTS, energy_scale, rel_to_volts
+from berry_edge.nav.actions import LEG_LENGTH_M
+from berry_edge.nav.schema import Section, read_yaml
+from berry_edge.resources import resolve
+
+GRAVITY = 9.81
+VELOCITY_MODES = ("paper_fit", "stopping_distance")
+SCHEMA_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Chain:
+    """The chain evaluated at one supply voltage (SI units, masses in grams)."""
+
+    uav: str
+    vdd_rel: float
+    vdd_volts: float
+    compute_power_W: float
+    tdp_W: float
+    heatsink_g: float
+    mass_g: float
+    a_max_mps2: float
+    v_safe_mps: float
+    velocity_mode: str
+    rotor_power_W: float
+    total_power_W: float
+    leg_overhead_s: float
+
+    @property
+    def compute_share(self) -> float:
+        """Compute power as a fraction of the total power."""
+        return self.compute_power_W / self.total_power_W
+
+    def as_dict(self) -> dict[str, float | str]:
+        return {**asdict(self), "compute_share": self.compute_share}
+
+
+@dataclass(frozen=True)
+class Mission:
+    distance_m: float
+    time_s: float
+    energy_J: float
+
+
+@dataclass(frozen=True)
+class Airframe:
+    """One UAV: the physical constants of `sim/uavs/NAME.yaml` (see the file for each one)."""
+
+    name: str
+    description: str
+    battery_J: float
+    frame_mass_g: float
+    max_thrust_N: float
+    compute_nominal_W: float
+    heatsink_g_per_W: float
+    heatsink_offset_g: float
+    velocity_mode: str
+    v_ref_mps: float
+    a_ref_mps2: float
+    velocity_exponent: float
+    stopping_distance_m: float
+    rotor_ref_W: float
+    rotor_ref_mass_g: float
+    rotor_exponent: float
+    leg_overhead_s: float
+    reference_distance_m: float
+
+    @classmethod
+    def load(cls, name_or_path: str | Path) -> Airframe:
+        """A bundled airframe ('crazyflie', 'tello') or a path to a UAV YAML file."""
+        return _parse(resolve("sim/uavs", name_or_path, ".yaml", "uav"))
+
+    def chain(self, vdd_rel: float, velocity_mode: str | None = None) -> Chain:
+        """Every link of the chain at `vdd_rel` (multiples of V_min = 0.70 V)."""
+        if not math.isfinite(vdd_rel) or vdd_rel <= 0:
+            raise ValueError(f"vdd must be positive, got {vdd_rel}")
+        mode = velocity_mode or self.velocity_mode
+        if mode not in VELOCITY_MODES:
+            raise ValueError(f"velocity mode must be one of {VELOCITY_MODES}, got {mode!r}")
+        volts = rel_to_volts(vdd_rel)
+        compute = self.compute_nominal_W * energy_scale(volts, NOMINAL_VOLTS)
+        tdp = compute
+        heatsink = max(self.heatsink_offset_g + self.heatsink_g_per_W * tdp, 0.0)
+        mass = self.frame_mass_g + heatsink
+        a_max = self.max_thrust_N / (mass * 1e-3) - GRAVITY
+        if a_max <= 0:
+            raise ValueError(f"{self.name}: thrust {self.max_thrust_N} N cannot lift {mass:.1f} g")
+        if mode == "paper_fit":
+            v_safe = self.v_ref_mps * (a_max / self.a_ref_mps2) ** self.velocity_exponent
+        else:
+            v_safe = math.sqrt(2.0 * a_max * self.stopping_distance_m)
+        rotor = self.rotor_ref_W * (mass / self.rotor_ref_mass_g) ** self.rotor_exponent
+        return Chain(self.name, vdd_rel, volts, compute, tdp, heatsink, mass, a_max, v_safe,
+                     mode, rotor, rotor + compute, self.leg_overhead_s)
+
+    def missions(self, success_rate: float, mission_energy_J: float) -> float:
+        return missions(success_rate, mission_energy_J, self.battery_J)
+
+
+def nominal_vdd_rel() -> float:
+    """The nominal 1.00 V supply in multiples of V_min (the paper's baseline rows)."""
+    return NOMINAL_VOLTS / VMIN_VOLTS
+
+
+def fly_leg(chain: Chain, speed_in: float, turn_rad: float, length_m: float) -> tuple[float, float]:
+    """(time, speed at the end) of one straight leg entered at `speed_in` after a `turn_rad` turn.
+
+    The corner is flown on the widest arc that fits the leg geometry (tangent at mid-leg,
+    radius R = (L/2) / tan(turn/2)), so the UAV slows to at most sqrt(a_max R) and pays the
+    time that braking to it costs over cruising; along the leg it accelerates at a_max up to
+    v_safe. Each leg also costs the fixed command overhead (sense, infer, command, settle),
+    calibrated so the reference mission takes the paper's baseline time.
+    """
+    a, v = chain.a_max_mps2, chain.v_safe_mps
+    s = min(speed_in, v)
+    half_turn = min(abs(turn_rad), math.pi) / 2
+    corner = s
+    if half_turn > 0.0:
+        radius = 0.5 * length_m / math.tan(half_turn) if half_turn < math.pi / 2 else 0.0
+        corner = min(s, math.sqrt(a * radius))
+    braking = (s - corner) ** 2 / (2.0 * a * s) if s > 0.0 else 0.0
+    ramp = (v * v - corner * corner) / (2.0 * a)
+    if ramp >= length_m:
+        end = math.sqrt(corner * corner + 2.0 * a * length_m)
+        cruise = (end - corner) / a
+    else:
+        end = v
+        cruise = (v - corner) / a + (length_m - ramp) / v
+    return chain.leg_overhead_s + braking + cruise, end
+
+
+def flight_time(chain: Chain, legs: Iterable[tuple[float, float]]) -> float:
+    """Time to fly (length_m, turn_rad) legs in order, starting from hover."""
+    total, speed = 0.0, 0.0
+    for length, turn in legs:
+        dt, speed = fly_leg(chain, speed, turn, length)
+        total += dt
+    return total
+
+
+def mission_energy(chain: Chain, time_s: float) -> float:
+    """Flight energy of a mission of `time_s` seconds: (rotor + compute power) x time."""
+    return chain.total_power_W * time_s
+
+
+def missions(success_rate: float, mission_energy_J: float, battery_J: float) -> float:
+    """Successful missions per battery charge, N = SR x E_battery / E_mission."""
+    if mission_energy_J <= 0:
+        raise ValueError(f"mission energy must be positive, got {mission_energy_J}")
+    return success_rate * battery_J / mission_energy_J
+
+
+def reference_mission(chain: Chain, distance_m: float) -> Mission:
+    """A straight mission of `distance_m` flown in LEG_LENGTH_M legs from hover."""
+    full = int(distance_m // LEG_LENGTH_M)
+    legs = [(LEG_LENGTH_M, 0.0)] * full
+    rest = distance_m - full * LEG_LENGTH_M
+    if rest > 1e-9:
+        legs.append((rest, 0.0))
+    time = flight_time(chain, legs)
+    return Mission(distance_m, time, mission_energy(chain, time))
+
+
+def _parse(path: Path) -> Airframe:
+    top = Section(path, read_yaml(path), "", {"schema", "name", "description", "battery", "mass",
+                                              "compute", "heatsink", "safe_velocity",
+                                              "rotor_power", "autonomy", "reference_mission"})
+    if top.integer("schema", lo=1) != SCHEMA_VERSION:
+        top.fail("schema", f"this version reads schema {SCHEMA_VERSION}")
+    battery = top.section("battery", {"volts", "capacity_mAh"})
+    mass = top.section("mass", {"frame_g", "max_thrust_N"})
+    compute = top.section("compute", {"nominal_power_W"})
+    heatsink = top.section("heatsink", {"grams_per_W", "offset_g"})
+    velocity = top.section("safe_velocity", {"mode", "v_ref_mps", "a_ref_mps2", "exponent",
+                                             "stopping_distance_m"})
+    rotor = top.section("rotor_power", {"ref_W", "ref_mass_g", "exponent"})
+    autonomy = top.section("autonomy", {"leg_overhead_s"})
+    reference = top.section("reference_mission", {"distance_m"})
+    airframe = Airframe(
+        name=top.text("name"),
+        description=top.text("description", ""),
+        battery_J=battery.number("volts", positive=True)
+        * battery.number("capacity_mAh", positive=True) * 3.6,
+        frame_mass_g=mass.number("frame_g", positive=True),
+        max_thrust_N=mass.number("max_thrust_N", positive=True),
+        compute_nominal_W=compute.number("nominal_power_W", lo=0.0),
+        heatsink_g_per_W=heatsink.number("grams_per_W", lo=0.0),
+        heatsink_offset_g=heatsink.number("offset_g"),
+        velocity_mode=velocity.choice("mode", VELOCITY_MODES),
+        v_ref_mps=velocity.number("v_ref_mps", positive=True),
+        a_ref_mps2=velocity.number("a_ref_mps2", positive=True),
+        velocity_exponent=velocity.number("exponent", lo=0.0),
+        stopping_distance_m=velocity.number("stopping_distance_m", positive=True),
+        rotor_ref_W=rotor.number("ref_W", positive=True),
+        rotor_ref_mass_g=rotor.number("ref_mass_g", positive=True),
+        rotor_exponent=rotor.number("exponent", lo=0.0),
+        leg_overhead_s=autonomy.number("leg_overhead_s", lo=0.0),
+        reference_distance_m=reference.number("distance_m", positive=True),
+    )
+    if airframe.max_thrust_N <= airframe.frame_mass_g * 1e-3 * GRAVITY:
+        mass.fail("mass.max_thrust_N", f"cannot lift the {airframe.frame_mass_g:g} g frame")
+    return airframe
