@@ -18,6 +18,7 @@ from berry_edge.errors import BerryError
 COMMAND_MODULES = [
     "berry_edge.hw.commands",
     "berry_edge.nn.commands",
+    "berry_edge.nav.commands",
 ]
 
 

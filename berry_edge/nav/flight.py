@@ -28,6 +28,7 @@ from collections.abc import Iterable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from berry_edge.errors import BerryError
 from berry_edge.hw.energy import NOMINAL_VOLTS, VMIN_VOLTS, energy_scale, rel_to_volts
 from berry_edge.nav.actions import LEG_LENGTH_M
 from berry_edge.nav.schema import Section, read_yaml
@@ -103,10 +104,10 @@ class Airframe:
     def chain(self, vdd_rel: float, velocity_mode: str | None = None) -> Chain:
         """Every link of the chain at `vdd_rel` (multiples of V_min = 0.70 V)."""
         if not math.isfinite(vdd_rel) or vdd_rel <= 0:
-            raise ValueError(f"vdd must be positive, got {vdd_rel}")
+            raise BerryError(f"vdd must be positive, got {vdd_rel}")
         mode = velocity_mode or self.velocity_mode
         if mode not in VELOCITY_MODES:
-            raise ValueError(f"velocity mode must be one of {VELOCITY_MODES}, got {mode!r}")
+            raise BerryError(f"velocity mode must be one of {VELOCITY_MODES}, got {mode!r}")
         volts = rel_to_volts(vdd_rel)
         compute = self.compute_nominal_W * energy_scale(volts, NOMINAL_VOLTS)
         tdp = compute
@@ -114,7 +115,8 @@ class Airframe:
         mass = self.frame_mass_g + heatsink
         a_max = self.max_thrust_N / (mass * 1e-3) - GRAVITY
         if a_max <= 0:
-            raise ValueError(f"{self.name}: thrust {self.max_thrust_N} N cannot lift {mass:.1f} g")
+            raise BerryError(f"uav '{self.name}': max_thrust_N {self.max_thrust_N:g} cannot lift "
+                             f"{mass:.1f} g (with the heatsink at {vdd_rel:g} Vmin)")
         if mode == "paper_fit":
             v_safe = self.v_ref_mps * (a_max / self.a_ref_mps2) ** self.velocity_exponent
         else:

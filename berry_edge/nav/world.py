@@ -177,7 +177,7 @@ class LayoutSpace:
                 shape.unsafe_set_radius(float(layout.half[i, 0]))
                 shape.unsafe_set_offset(center)
             else:
-                shape.unsafe_set_vertices(_box_corners(center, layout.half[i], layout.angles[i]))
+                shape.unsafe_set_vertices(box_corners(center, layout.half[i], layout.angles[i]))
             shape.collision_type = i + 1
         for kind, pool in self._pools.items():
             while len(pool) > used[kind]:
@@ -189,10 +189,10 @@ class LayoutSpace:
         body = self.space.static_body
         if kind == CYLINDER:
             return pymunk.Circle(body, 1.0)
-        return pymunk.Poly(body, _box_corners((0.0, 0.0), (1.0, 1.0), 0.0))
+        return pymunk.Poly(body, box_corners((0.0, 0.0), (1.0, 1.0), 0.0))
 
 
-def _box_corners(center: tuple[float, float], half: np.ndarray | tuple[float, float],
+def box_corners(center: tuple[float, float], half: np.ndarray | tuple[float, float],
                  angle: float) -> list[tuple[float, float]]:
     c, s = math.cos(angle), math.sin(angle)
     hu, hv = float(half[0]), float(half[1])

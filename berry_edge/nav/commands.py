@@ -1,0 +1,101 @@
+"""`berry-edge flight` (the flight chain at a voltage) and `berry-edge world show`."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from berry_edge.cliutil import print_json, print_table
+from berry_edge.errors import BerryError
+from berry_edge.hw.chip import parse_vdd
+from berry_edge.nav.env import UavNavEnv
+from berry_edge.nav.flight import VELOCITY_MODES, Airframe, reference_mission
+from berry_edge.nav.planner import fly
+
+VDD_HELP = ("supply in multiples of Vmin (0.77), in volts with a V suffix (0.54V), or 'nominal' "
+            "(1.00 V, the default)")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    flight = sub.add_parser(
+        "flight", help="the flight-energy chain of a UAV at a voltage",
+        description="Compute power -> TDP -> heatsink -> mass -> a_max -> safe velocity -> "
+                    "reference mission (straight, flown in 0.4 m legs) -> energy -> missions.")
+    flight.add_argument("--uav", default="crazyflie",
+                        help="bundled airframe (crazyflie, tello) or path to a UAV YAML")
+    flight.add_argument("--vdd", default="nominal", help=VDD_HELP)
+    flight.add_argument("--success-rate", type=float, default=0.884,
+                        help="success rate, a fraction, for the missions per battery "
+                             "(default 0.884, the paper's baseline)")
+    flight.add_argument("--distance", type=float, default=None, metavar="M",
+                        help="reference mission length (default: the airframe's, 14.89 m)")
+    flight.add_argument("--velocity-mode", choices=VELOCITY_MODES, default=None,
+                        help="safe-velocity model (default: the airframe's)")
+    flight.add_argument("--json", action="store_true", help="print one JSON object")
+    flight.set_defaults(func=_flight)
+
+    world = sub.add_parser("world", help="navigation worlds")
+    world_sub = world.add_subparsers(dest="world_command", required=True,
+                                     parser_class=type(world))
+    show = world_sub.add_parser(
+        "show", help="one seeded layout flown by the scripted pilot",
+        description="Generate the layout of --seed, fly it with the scripted pilot and report "
+                    "the mission; --png draws it top-down with a strip of depth images.")
+    show.add_argument("world", help="bundled world (sparse, medium, dense) or path to a YAML")
+    show.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
+    show.add_argument("--uav", default="crazyflie", help="airframe for time and energy")
+    show.add_argument("--vdd", default="nominal", help=VDD_HELP)
+    show.add_argument("--png", type=Path, metavar="FILE.png", help="write the picture here")
+    show.add_argument("--json", action="store_true", help="print one JSON object")
+    show.set_defaults(func=_world_show)
+
+
+def flight_report(uav: str | Path, vdd: str | float, success_rate: float,
+                  distance_m: float | None = None, velocity_mode: str | None = None
+                  ) -> dict[str, Any]:
+    """Every link of the chain at `vdd` and the reference mission, as `flight --json` prints."""
+    if not 0.0 <= success_rate <= 1.0:
+        raise BerryError(f"success rate must be a fraction in [0, 1], got {success_rate:g}")
+    if distance_m is not None and distance_m <= 0:
+        raise BerryError(f"mission distance must be positive, got {distance_m:g}")
+    airframe = Airframe.load(uav)
+    chain = airframe.chain(parse_vdd(vdd), velocity_mode)
+    mission = reference_mission(chain, distance_m or airframe.reference_distance_m)
+    return {**chain.as_dict(), "battery_J": airframe.battery_J,
+            "mission_distance_m": mission.distance_m, "mission_time_s": mission.time_s,
+            "mission_energy_J": mission.energy_J, "success_rate": success_rate,
+            "missions": airframe.missions(success_rate, mission.energy_J)}
+
+
+def _flight(args: argparse.Namespace) -> int:
+    report = flight_report(args.uav, args.vdd, args.success_rate, args.distance,
+                           args.velocity_mode)
+    if args.json:
+        print_json(report)
+    else:
+        print_table(report, title=f"flight chain of {report['uav']} at "
+                                  f"{report['vdd_rel']:.4g} Vmin ({report['vdd_volts']:.3g} V)")
+    return 0
+
+
+def _world_show(args: argparse.Namespace) -> int:
+    env = UavNavEnv(args.world, args.uav, args.vdd)
+    episode = fly(env, args.seed, keep_depth=args.png is not None)
+    layout = env.layout
+    report = {"world": env.world.name, "seed": args.seed, "obstacles": len(layout.kind),
+              "start": layout.start.round(3).tolist(), "goal": layout.goal.round(3).tolist(),
+              "start_goal_m": float(((layout.goal - layout.start) ** 2).sum() ** 0.5),
+              "steps": episode.steps, "return": episode.reward, **episode.info}
+    if args.png:
+        from berry_edge.nav.picture import draw  # matplotlib only when drawing
+
+        draw(layout, episode, f"{env.world.name} seed {args.seed}: scripted pilot "
+             f"{'reached the goal' if episode.info['success'] else 'failed'} in "
+             f"{episode.steps} steps, {episode.info['flight_distance_m']:.2f} m", args.png)
+        report["png"] = str(args.png)
+    if args.json:
+        print_json(report)
+    else:
+        print_table(report, title=f"world {env.world.name}: {env.world.description}")
+    return 0
