@@ -28,12 +28,14 @@ def _dot_int8(x: np.ndarray, y: np.ndarray) -> np.int32:
     return acc
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True)
 def _gemm_int8_numba(a: np.ndarray, bt: np.ndarray, out: np.ndarray) -> None:
-    # Output columns in parallel (one weight row stays in L1 while every activation row
-    # streams past it: weight-stationary, as on the array).
+    # Weight-row outer loop: one weight row stays in L1 while every activation row streams
+    # past it (weight-stationary, as on the array). Single-threaded on purpose: on this
+    # 2-core machine `parallel=True` (OpenMP layer) was no faster and its spinning threads
+    # slowed the float32 BLAS of the backward pass that runs right after.
     m, n = a.shape[0], bt.shape[0]
-    for j in numba.prange(n):
+    for j in range(n):
         bj = bt[j]
         for i in range(m):
             out[i, j] = _dot_int8(a[i], bj)

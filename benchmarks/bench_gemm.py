@@ -1,0 +1,95 @@
+"""int8 GEMM kernel vs numpy float32 BLAS on the C3F2 / C5F4 layer shapes (batch 1 and 32).
+
+    python benchmarks/bench_gemm.py [--repeats 30]
+
+Same run, same shapes; each figure is the best of `repeats` calls. The int8 result is checked
+bit-exact against the numpy integer reference. Prints which BLAS numpy runs (threadpoolctl,
+if installed). Ratio = float32 BLAS time / int8 kernel time (> 1: the int8 kernel is faster).
+
+The float32 side runs in a child process that never imports numba: on this machine, once
+`numba.np.ufunc` is imported, 2-thread OpenBLAS calls take ~30 ms instead of ~0.5 ms (thread
+hand-over stalls), which would flatter the int8 kernel. The child gives BLAS its best case.
+Note: OPENBLAS_CORETYPE / OPENBLAS_L2_SIZE, if set on this machine, slow numpy's BLAS;
+unset both for an honest comparison (see the environment notes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import os
+import time
+
+import numpy as np
+
+
+def best_of(fn, repeats: int) -> float:
+    fn()
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return min(times)
+
+
+def blas_info() -> str:
+    try:
+        from threadpoolctl import threadpool_info
+    except ImportError:
+        return "threadpoolctl not installed"
+    return "; ".join(f"{i.get('internal_api')} {i.get('version')} {i.get('architecture')} "
+                     f"threads={i.get('num_threads')}" for i in threadpool_info())
+
+
+def time_blas(shapes: list[tuple[int, int, int]], repeats: int) -> tuple[str, list[float]]:
+    """float32 (M,K) @ (K,N) timings, run in a fresh process without numba."""
+    rng = np.random.default_rng(0)
+    times = []
+    for m, k, n in shapes:
+        a = rng.integers(-128, 128, (m, k)).astype(np.float32)
+        b = rng.integers(-128, 128, (k, n)).astype(np.float32)
+        times.append(best_of(lambda a=a, b=b: a @ b, repeats))
+    return blas_info(), times
+
+
+def main() -> None:
+    from berry_edge.hw.kernels import gemm_int8, gemm_int8_reference
+    from berry_edge.hw.systolic import gemm_shapes
+    from berry_edge.nn.network import Network
+    from berry_edge.nn.policies import ARCHITECTURES
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=30)
+    args = parser.parse_args()
+    rng = np.random.default_rng(0)
+    cases = []
+    for name, arch in ARCHITECTURES.items():
+        net = Network(arch())
+        for batch in (1, 32):
+            for i, kind, m, k, n in gemm_shapes(net.layers, net.shapes, batch):
+                a = rng.integers(-128, 128, (m, k), dtype=np.int8)
+                bt = rng.integers(-128, 128, (n, k), dtype=np.int8)
+                assert np.array_equal(gemm_int8(a, bt), gemm_int8_reference(a, bt))
+                cases.append((name, f"{i}:{kind}", batch, a, bt))
+    shapes = [(a.shape[0], a.shape[1], bt.shape[0]) for *_, a, bt in cases]
+    with multiprocessing.get_context("spawn").Pool(1) as pool:
+        info, t_f = pool.apply(time_blas, (shapes, args.repeats))
+    print(f"BLAS: {info}; OPENBLAS_CORETYPE={os.environ.get('OPENBLAS_CORETYPE')}")
+    t_i = [best_of(lambda a=a, bt=bt: gemm_int8(a, bt), args.repeats) for *_, a, bt in cases]
+    print(f"{'policy':6s} {'layer':10s} {'batch':>5s} {'M':>6s} {'K':>5s} {'N':>5s} "
+          f"{'f32 us':>8s} {'int8 us':>8s} {'ratio':>6s}")
+    totals: dict[tuple[str, int], list[float]] = {}
+    for (name, layer, batch, a, bt), tf, ti in zip(cases, t_f, t_i, strict=True):
+        acc = totals.setdefault((name, batch), [0.0, 0.0])
+        acc[0] += tf
+        acc[1] += ti
+        print(f"{name:6s} {layer:10s} {batch:5d} {a.shape[0]:6d} {a.shape[1]:5d} "
+              f"{bt.shape[0]:5d} {tf * 1e6:8.1f} {ti * 1e6:8.1f} {tf / ti:6.2f}")
+    for (name, batch), (tf, ti) in totals.items():
+        print(f"total {name} batch {batch}: f32 {tf * 1e6:.0f} us, int8 {ti * 1e6:.0f} us, "
+              f"ratio {tf / ti:.2f}")
+
+
+if __name__ == "__main__":
+    main()
