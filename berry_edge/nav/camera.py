@@ -135,10 +135,10 @@ def _render(out, columns, types, entries, dx, dy, px, py, z, roof, kind, centers
             # the ray is inside [0, height] for t in [lo, hi]
             if s < 0:
                 lo, hi = (z - height) / -s, z / -s
+            elif s > 0:
+                lo, hi = -math.inf, (height - z) / s
             else:
-                lo, hi = -math.inf, (height - z) / s if s > 0 else math.inf
-                if z > height:
-                    hi = -math.inf
+                lo, hi = (-math.inf, math.inf) if z <= height else (math.inf, -math.inf)
             t = max(t_in, lo)
             if t <= min(t_out, hi) and t < horizontal[i, j]:
                 horizontal[i, j] = t

@@ -38,6 +38,7 @@ class UavNavEnv(gym.Env):
     Reward (the world's `reward:` block; defaults): 0.25 x metres gained toward the goal per
       0.4 m, -0.01 per step, +10 on reaching the goal, -10 on a collision.
     Terminated on goal or collision, truncated after the world's `max_steps`.
+    `reset(options={"layout": layout})` flies a given `Layout` instead of a generated one.
     Info, every step (cumulative over the episode): success, collided, flight_distance_m,
       flight_time_s, flight_energy_J, the time and energy from the airframe's flight chain at
       `vdd` (berry_edge.nav.flight). All randomness comes from `reset(seed=...)`.
@@ -65,7 +66,8 @@ class UavNavEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         super().reset(seed=seed)
-        self.layout = self.world.generate(self.np_random)
+        given = (options or {}).get("layout")
+        self.layout = given if given is not None else self.world.generate(self.np_random)
         self.space = self._space.load(self.layout)
         self.position = self.layout.start.copy()
         self.altitude = self.layout.altitude
