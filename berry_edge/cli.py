@@ -19,6 +19,8 @@ COMMAND_MODULES = [
     "berry_edge.hw.commands",
     "berry_edge.nn.commands",
     "berry_edge.nav.commands",
+    "berry_edge.rl.commands",
+    "berry_edge.experiments.commands",
 ]
 
 

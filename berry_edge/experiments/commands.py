@@ -1,0 +1,76 @@
+"""`berry-edge evaluate --policy P (--chip C --vdd V | --ber P) [--maps K] [--episodes E]`."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+from pathlib import Path
+
+from berry_edge.cliutil import print_json, print_table
+from berry_edge.errors import BerryError
+from berry_edge.experiments.evaluate import Case, evaluate
+from berry_edge.hw.chip import Chip
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "evaluate", help="deploy a policy on faulty hardware and fly seeded missions",
+        description="Load the policy into the emulated accelerator on dies 0..K-1 of a chip at "
+                    "--vdd (each die's persistent fault map corrupts every weight and "
+                    "activation read), or on K random bit-error maps at rate --ber, and fly E "
+                    "missions per map. Maps and missions depend only on their index, so two "
+                    "policies are compared on the same ones.")
+    p.add_argument("--policy", required=True, help="bundled policy name or FILE.npz")
+    p.add_argument("--chip", help="bundled chip name or profile YAML")
+    p.add_argument("--vdd", help="with --chip: x Vmin (0.70), volts (0.49V) or nominal")
+    p.add_argument("--ber", type=float, help="random bit-error rate p in [0, 1] instead of a chip")
+    p.add_argument("--maps", type=int, default=10, help="fault maps (dies) K (default 10)")
+    p.add_argument("--episodes", type=int, default=10, help="missions per map E (default 10)")
+    p.add_argument("--world", default="medium")
+    p.add_argument("--uav", default="crazyflie")
+    p.add_argument("--weights-only", action="store_true",
+                   help="fault the weights only (default: weights and activations)")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                   help="processes (default: all cores)")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument("--out", type=Path, metavar="FILE.csv", help="write the per-episode rows")
+    p.set_defaults(func=_evaluate)
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    if (args.chip is None) == (args.ber is None):
+        raise BerryError("give either --chip CHIP --vdd V, or --ber P")
+    vdd = None
+    if args.chip is not None:
+        if args.vdd is None:
+            raise BerryError("--chip needs --vdd")
+        vdd = Chip.load(args.chip).parse_vdd(args.vdd)
+    elif args.vdd is not None:
+        raise BerryError("--vdd goes with --chip (with --ber the voltage follows from p)")
+    if args.out is not None and args.out.exists():
+        raise BerryError(f"{args.out} already exists: not overwriting it")
+    case = Case(policy=args.policy, chip=args.chip, vdd_rel=vdd, ber=args.ber, world=args.world,
+                uav=args.uav, episodes=args.episodes, activation_faults=not args.weights_only)
+    rows, summary = evaluate(case, args.maps, workers=args.workers, progress=not args.json)
+    if args.out is not None:
+        write_rows(args.out, rows)
+        summary["rows_csv"] = str(args.out)
+    if args.json:
+        print_json({"summary": summary})
+    else:
+        print_table(summary, title="evaluation")
+    return 0
+
+
+def write_rows(path: Path, rows: list[dict]) -> None:
+    """Per-episode rows as CSV, written atomically."""
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        with tmp.open("w", newline="") as fh:
+            writer = csv.DictWriter(fh, list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise BerryError(f"cannot write {path}: {exc.strerror}") from None

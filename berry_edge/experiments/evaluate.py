@@ -1,0 +1,221 @@
+"""Deploy a policy on faulty hardware and fly seeded missions: `berry-edge evaluate`.
+
+One task is one fault map: die k of a chip at a voltage (its persistent fault map corrupts
+every weight and activation read), or random bit-error map k at rate p. A task flies E
+missions with batched greedy inference and returns one row per episode. Tasks are seeded by
+identity, never by position: map k's bit-error pattern and mission seeds depend only on k
+(and p nests: the flips at a lower p are a subset of those at a higher p), so two policies
+evaluated on the same case fly the same maps and missions (paired comparisons), and any
+subset of tasks re-runs bit-identically on any number of processes.
+
+Random-error maps are persistent like a chip's: the flipped weight bits are fixed for the
+map, and each activation buffer has fixed flipped positions, the same for every sample.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from berry_edge.errors import BerryError
+from berry_edge.hw.accelerator import Accelerator
+from berry_edge.hw.biterrors import flip_random_bits
+from berry_edge.hw.chip import Chip
+from berry_edge.hw.hashing import derive_key
+from berry_edge.nav.env import UavNavEnv
+from berry_edge.nav.flight import Airframe
+from berry_edge.nn.summary import load_policy
+from berry_edge.rl.rollout import REPORT_SEED_BASE, fly_missions
+
+RANDOM_MAP_SEED = 0xBE22
+"""Root seed of the random bit-error maps (the same for every policy: paired maps)."""
+REFERENCE_CHIP = "chip1"
+"""The paper maps a random BER p to a voltage through chip 1's V-BER curve."""
+
+
+@dataclass(frozen=True)
+class Case:
+    """What one evaluation deploys: a policy on a chip at a vdd, or at random BER p."""
+
+    policy: str
+    chip: str | None = None
+    vdd_rel: float | None = None
+    ber: float | None = None
+    world: str = "medium"
+    uav: str = "crazyflie"
+    episodes: int = 10
+    activation_faults: bool = True
+    seed_offset: int = 0
+    """Shifts the mission seeds (0: the report maps)."""
+
+
+class PersistentFlips:
+    """A fixed random bit-error map at rate p for one forward pass at a time.
+
+    Layer k of the weights (or of the activation buffer) always gets the same flip mask;
+    activations get one mask per sample-sized buffer, broadcast over the batch.
+    """
+
+    def __init__(self, p: float, map_index: int, kind: str):
+        self.p, self.map_index, self.kind = p, map_index, kind
+        self._masks: dict[tuple[int, int], np.ndarray] = {}
+
+    def forward_pass(self) -> _LayerFlips:
+        return _LayerFlips(self)
+
+    def mask(self, layer: int, shape: tuple[int, ...]) -> np.ndarray:
+        size = int(np.prod(shape))
+        key = (layer, size)
+        if key not in self._masks:
+            stream = derive_key(self.map_index, layer, {"w": 1, "a": 2}[self.kind])
+            zeros = np.zeros(size, np.uint8)
+            self._masks[key] = flip_random_bits(zeros, self.p, RANDOM_MAP_SEED, stream)
+        return self._masks[key].reshape(shape)
+
+
+class _LayerFlips:
+    def __init__(self, owner: PersistentFlips):
+        self.owner, self.layer = owner, 0
+
+    def __call__(self, codes: np.ndarray) -> np.ndarray:
+        shape = codes.shape if self.owner.kind == "w" else codes.shape[1:]
+        mask = self.owner.mask(self.layer, shape)
+        self.layer += 1
+        return (codes.view(np.uint8) ^ mask).view(np.int8)
+
+
+def case_vdd(case: Case) -> float:
+    """The supply of a case in multiples of V_min (for --ber: where chip 1 reaches p)."""
+    if case.chip is not None:
+        return float(case.vdd_rel)
+    ref = Chip.load(REFERENCE_CHIP)
+    if not case.ber:
+        return ref.nominal_rel
+    return min(ref.nominal_rel, ref.curve.vdd_at(case.ber))
+
+
+def mission_seeds(case: Case, map_index: int) -> list[int]:
+    base = REPORT_SEED_BASE + case.seed_offset + map_index * case.episodes
+    return list(range(base, base + case.episodes))
+
+
+def run_task(case: Case, map_index: int) -> list[dict[str, Any]]:
+    """Flies the case's missions on fault map `map_index`: one row per episode."""
+    net = load_policy(case.policy).astype(np.float32)
+    vdd = case_vdd(case)
+    if case.chip is not None:
+        chip = Chip.load(case.chip)
+        acc = Accelerator(chip, vdd, die=map_index, activation_faults=case.activation_faults)
+        acc.load(net)
+        ber = chip.ber(vdd)
+
+        def q_function(obs):
+            return acc.q_values(obs)
+    else:
+        acc = Accelerator(None)
+        acc.load(net)
+        ber = float(case.ber or 0.0)
+        weights = PersistentFlips(ber, map_index, "w")
+        acts = PersistentFlips(ber, map_index, "a") if case.activation_faults else None
+
+        def q_function(obs):
+            if not ber:
+                return acc.q_values(obs)
+            act = acts.forward_pass() if acts else None
+            return acc.forward(obs, "q", weights.forward_pass(), act)[0]
+
+    infos = fly_missions(q_function, lambda: UavNavEnv(case.world, case.uav, vdd=vdd),
+                         mission_seeds(case, map_index))
+    return [{"policy": case.policy, "chip": case.chip or "random", "die": map_index,
+             "vdd_rel": round(vdd, 6), "ber": ber, "world": case.world, "uav": case.uav,
+             "seed": i["seed"], "success": int(i["success"]), "collided": int(i["collided"]),
+             "steps": i["steps"], "flight_distance_m": i["flight_distance_m"],
+             "flight_time_s": i["flight_time_s"], "flight_energy_J": i["flight_energy_J"]}
+            for i in infos]
+
+
+def _worker_init() -> None:
+    import numba
+
+    numba.set_num_threads(1)  # the processes share the cores; no nested threading
+
+
+def run_tasks(tasks: Sequence[tuple[Case, int]], workers: int | None = None,
+              progress: bool = False) -> list[list[dict[str, Any]]]:
+    """Runs (case, map) tasks on `workers` processes (1: in this process), in task order."""
+    from tqdm import tqdm
+
+    workers = workers or os.cpu_count() or 1
+    if workers == 1 or len(tasks) == 1:
+        return [run_task(c, k) for c, k in tqdm(tasks, disable=not progress, unit="map")]
+    import multiprocessing as mp
+
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
+                             initializer=_worker_init) as pool:
+        futures = [pool.submit(run_task, c, k) for c, k in tasks]
+        return [f.result() for f in tqdm(futures, disable=not progress, unit="map")]
+
+
+def validate_case(case: Case) -> Case:
+    """Loads everything once in the parent so bad input fails fast with one clear line."""
+    net = load_policy(case.policy)
+    if net.arch["obs"] != {"depth": [1, 48, 48], "goal": [4]}:
+        raise BerryError(f"policy {case.policy} expects observations {net.arch['obs']}, "
+                         "the navigation world gives depth (1, 48, 48) and goal (4,)")
+    if (case.chip is None) == (case.ber is None):
+        raise BerryError("give either --chip with --vdd, or --ber")
+    if case.ber is not None and not 0.0 <= case.ber <= 1.0:
+        raise BerryError(f"--ber must be in [0, 1], got {case.ber}")
+    if case.chip is not None:
+        chip = Chip.load(case.chip)
+        chip.check_vdd(case.vdd_rel)
+    if case.episodes < 1:
+        raise BerryError(f"--episodes must be >= 1, got {case.episodes}")
+    UavNavEnv(case.world, case.uav)
+    return case
+
+
+def summarize(case: Case, rows_per_map: Sequence[Sequence[dict[str, Any]]]) -> dict[str, Any]:
+    """Success rate (mean and spread over maps), flight figures of the successful missions,
+    missions per battery, BER and processing energy savings."""
+    per_map = [np.mean([r["success"] for r in rows]) for rows in rows_per_map]
+    rows = [r for m in rows_per_map for r in m]
+    ok = [r for r in rows if r["success"]] or rows
+    vdd = case_vdd(case)
+    airframe = Airframe.load(case.uav)
+    energy = float(np.mean([r["flight_energy_J"] for r in ok]))
+    sr = float(np.mean(per_map))
+    ref = Chip.load(case.chip or REFERENCE_CHIP)
+    return {
+        **{k: v for k, v in asdict(case).items() if k != "seed_offset"},
+        "vdd_rel": vdd, "vdd_volts": vdd * ref.vmin_volts, "maps": len(rows_per_map),
+        "episodes_total": len(rows),
+        "success_rate": sr,
+        "success_rate_std": float(np.std(per_map, ddof=1)) if len(per_map) > 1 else 0.0,
+        "success_rate_ci95": 1.96 * math.sqrt(max(sr * (1 - sr), 1e-12) / len(rows)),
+        "flight_distance_m": float(np.mean([r["flight_distance_m"] for r in ok])),
+        "flight_time_s": float(np.mean([r["flight_time_s"] for r in ok])),
+        "flight_energy_J": energy,
+        "missions": airframe.missions(sr, energy),
+        "ber": rows[0]["ber"] if rows else case.ber,
+        "energy_savings_vs_nominal": ref.energy_savings(vdd),
+    }
+
+
+def evaluate(case: Case, maps: int, workers: int | None = None,
+             progress: bool = False) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """Per-episode rows and the summary of `case` over fault maps 0 .. maps-1."""
+    if maps < 1:
+        raise BerryError(f"--maps must be >= 1, got {maps}")
+    validate_case(case)
+    results = run_tasks([(case, k) for k in range(maps)], workers, progress)
+    return [r for m in results for r in m], summarize(case, results)
+
+
+

@@ -1,0 +1,109 @@
+"""One DQN update on the accelerator, classical or BERRY (the paper's Algorithm 1).
+
+A TD pass: Double-DQN targets y = R + discount * Q_target(s', argmax_a Q(s', a)), the Huber
+loss on Q(s, a), and gradients of the float master weights through the weights and
+activations the device actually used (`Accelerator.backward`).
+
+BERRY adds a perturbed pass: the quantized weights of both the Q network and the target
+network carry fresh random bit errors at rate p (one pattern per network and layer per
+update, the O(p n) injector), the loss and the gradient are computed again, and the step uses
+the average of the clean and perturbed gradients. The master weights stay clean: the errors
+live only in the codes read for that pass.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from berry_edge.hw.accelerator import Accelerator, Corruptor
+from berry_edge.hw.biterrors import flip_random_bits
+from berry_edge.hw.hashing import derive_key
+from berry_edge.nn.losses import huber_loss
+from berry_edge.nn.optim import Adam, clip_grad_norm
+
+
+class LayerPattern:
+    """BErr_p for one network in one update: layer k of every forward pass built from the
+    same (seed, update, network) sees the same fresh pattern, so the online pass on s' (for
+    the argmax) and on s share the perturbed weights, as in Algorithm 1."""
+
+    def __init__(self, p: float, seed: int, update: int, network: str):
+        self.p, self.seed = p, seed
+        self.base = derive_key(update, {"q": 1, "target": 2, "act": 3}[network])
+        self.layer = 0
+
+    def __call__(self, codes: np.ndarray) -> np.ndarray:
+        stream = derive_key(self.base, self.layer)
+        self.layer += 1
+        return flip_random_bits(codes, self.p, self.seed, stream)
+
+
+@dataclass
+class UpdateStats:
+    loss: float
+    q_mean: float
+    grad_norm: float
+
+
+def _clean(network: str) -> Corruptor | None:
+    return None
+
+
+def td_pass(acc: Accelerator, batch: dict, delta: float,
+            make_errors: Callable[[str], Corruptor | None] = _clean
+            ) -> tuple[float, float, dict[str, np.ndarray]]:
+    """Loss, mean Q(s, a) and master-weight gradients of one TD pass.
+
+    `make_errors(name)` gives the corruptor of one forward pass for the weights of network
+    'q' or 'target', or for the activations ('act'); None means clean.
+    """
+    obs, next_obs = batch["obs"], batch["next_obs"]
+    rows, action = np.arange(batch["action"].size), batch["action"]
+
+    def forward(o, net):
+        return acc.forward(o, net, make_errors(net), make_errors("act"))
+
+    best = np.argmax(forward(next_obs, "q")[0], axis=1)
+    y = batch["ret"] + batch["discount"] * forward(next_obs, "target")[0][rows, best]
+    q, cache = forward(obs, "q")
+    loss, dq_sa = huber_loss(q[rows, action], y.astype(np.float32), delta)
+    dq = np.zeros_like(q)
+    dq[rows, action] = dq_sa
+    return loss, float(q[rows, action].mean()), acc.backward(cache, dq)
+
+
+def clip_weights(acc: Accelerator, k_std: float | None) -> None:
+    """Per-layer clip of the Q network's master weights to +-k x each layer's std."""
+    if k_std is None:
+        return
+    for name, w in acc.nets["q"].params().items():
+        if name.endswith(".W"):
+            bound = k_std * float(w.std())
+            np.clip(w, -bound, bound, out=w)
+
+
+def dqn_update(acc: Accelerator, opt: Adam, batch: dict, *, update: int, delta: float,
+               max_grad_norm: float, weight_clip_std: float | None, berry_p: float | None,
+               perturb_activations: bool, seed: int) -> UpdateStats:
+    """One optimizer step: clean pass (+ BERRY's perturbed pass), average, clip, step,
+    clip the weights, write the new codes back to the weight SRAM."""
+    loss, q_mean, grads = td_pass(acc, batch, delta)
+    if berry_p is not None:
+        def errors(net: str) -> Corruptor | None:
+            if net == "act" and not perturb_activations:
+                return None
+            return LayerPattern(berry_p, seed, update, net)
+
+        p_loss, p_q, p_grads = td_pass(acc, batch, delta, errors)
+        grads = {k: 0.5 * (g + p_grads[k]) for k, g in grads.items()}
+        loss, q_mean = 0.5 * (loss + p_loss), 0.5 * (q_mean + p_q)
+    norm = clip_grad_norm(grads, max_grad_norm)
+    if not np.isfinite(norm) or not np.isfinite(loss):
+        raise FloatingPointError(f"update {update}: loss {loss}, gradient norm {norm}")
+    opt.step(acc.nets["q"].params(), grads)
+    clip_weights(acc, weight_clip_std)
+    acc.write_back("q")
+    return UpdateStats(float(loss), q_mean, norm)

@@ -1,0 +1,38 @@
+"""Run directories: created fresh, never overwritten without --force, checked writable."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+from berry_edge.errors import BerryError
+
+
+def prepare_run_dir(path: str | Path, force: bool = False) -> Path:
+    """An empty directory for a new run. An existing non-empty one is an error unless
+    `force`, which empties it. Unwritable locations are a one-line error, and nothing is
+    written before every check has passed."""
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise BerryError(f"output path exists and is not a directory: {out}")
+    if out.is_dir() and any(out.iterdir()):
+        if not force:
+            raise BerryError(f"output directory {out} already exists and is not empty "
+                             "(use --force to replace it, or --resume to continue it)")
+        _check_writable(out)
+        shutil.rmtree(out)
+    parent = out.parent if not out.exists() else out
+    while not parent.exists():
+        parent = parent.parent
+    _check_writable(parent)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise BerryError(f"cannot create output directory {out}: {exc.strerror}") from None
+    return out
+
+
+def _check_writable(path: Path) -> None:
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise BerryError(f"output location {path} is not writable")

@@ -1,0 +1,109 @@
+"""Evaluation over fault maps: reproducible, paired across policies, one-line errors."""
+
+import csv
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import EASY_WORLD, TINY_ARCH
+
+from berry_edge.cli import main
+from berry_edge.errors import BerryError
+from berry_edge.hw.chip import Chip
+from berry_edge.experiments.evaluate import Case, PersistentFlips, evaluate, mission_seeds
+from berry_edge.nn.checkpoint import save_checkpoint
+from berry_edge.nn.network import Network
+
+
+@pytest.fixture(scope="module")
+def other_policy(tmp_path_factory):
+    path = tmp_path_factory.mktemp("other") / "other.npz"
+    save_checkpoint(path, Network(TINY_ARCH, seed=5).astype(np.float32))
+    return str(path)
+
+
+def test_same_case_same_rows_on_any_number_of_workers(tiny_policy):
+    case = Case(policy=tiny_policy, chip="chip2", vdd_rel=0.66, world=EASY_WORLD, episodes=3)
+    one, s1 = evaluate(case, maps=3, workers=1)
+    two, s2 = evaluate(case, maps=3, workers=2)
+    assert one == two and s1 == s2
+    assert [r["die"] for r in one] == [0] * 3 + [1] * 3 + [2] * 3
+    assert s1["ber"] == pytest.approx(Chip.load("chip2").ber(0.66))
+
+
+def test_policies_fly_the_same_maps_and_missions(tiny_policy, other_policy):
+    rows = {}
+    for policy in (tiny_policy, other_policy):
+        rows[policy], _ = evaluate(Case(policy=policy, ber=0.02, world=EASY_WORLD, episodes=4),
+                                   maps=2, workers=1)
+    a, b = rows.values()
+    assert [(r["die"], r["seed"]) for r in a] == [(r["die"], r["seed"]) for r in b]
+    assert mission_seeds(Case(policy="x", episodes=4), 1) == [r["seed"] for r in a[4:]]
+
+
+def test_random_error_maps_are_fixed_and_nested():
+    codes = np.zeros((6, 500), np.int8)
+    low, high = PersistentFlips(0.01, 3, "a"), PersistentFlips(0.05, 3, "a")
+    a = low.forward_pass()(codes)
+    assert np.array_equal(a, low.forward_pass()(codes)), "the map is persistent"
+    assert all(np.array_equal(a[0], row) for row in a), "one mask per sample-sized buffer"
+    b = high.forward_pass()(codes)
+    assert np.all((a.view(np.uint8) & ~b.view(np.uint8)) == 0), "lower p flips a subset"
+    assert not np.array_equal(a, PersistentFlips(0.01, 4, "a").forward_pass()(codes))
+
+
+def test_summary_fields(tiny_policy):
+    _, s = evaluate(Case(policy=tiny_policy, ber=0.0, world=EASY_WORLD, episodes=4), maps=2,
+                    workers=1)
+    for key in ("success_rate", "success_rate_std", "flight_distance_m", "flight_time_s",
+                "flight_energy_J", "missions", "ber", "energy_savings_vs_nominal"):
+        assert key in s
+    assert 0.0 <= s["success_rate"] <= 1.0
+    assert s["energy_savings_vs_nominal"] == pytest.approx(1.0)
+
+
+def test_cli_writes_rows_and_never_overwrites(tiny_policy, tmp_path, capsys):
+    out = tmp_path / "rows.csv"
+    args = ["evaluate", "--policy", tiny_policy, "--ber", "0.001", "--maps", "2",
+            "--episodes", "2", "--world", EASY_WORLD, "--workers", "1", "--json"]
+    assert main([*args, "--out", str(out)]) == 0
+    with out.open() as fh:
+        assert len(list(csv.DictReader(fh))) == 4
+    before = out.read_text()
+    assert main([*args, "--out", str(out)]) == 2
+    assert out.read_text() == before
+
+
+def test_mismatched_observation_shape(tmp_path):
+    arch = {**TINY_ARCH, "obs": {"depth": [1, 32, 32], "goal": [4]}}
+    path = tmp_path / "small.npz"
+    save_checkpoint(path, Network(arch).astype(np.float32))
+    with pytest.raises(BerryError, match="expects observations"):
+        evaluate(Case(policy=str(path), ber=0.0), maps=1)
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--policy", "nothere.npz", "--ber", "0.01"], "policy file not found"),
+    (["--policy", "nosuchpolicy", "--ber", "0.01"], "unknown policy"),
+    (["--policy", "POLICY", "--ber", "1.5"], "--ber must be in [0, 1]"),
+    (["--policy", "POLICY", "--ber", "-0.1"], "--ber must be in [0, 1]"),
+    (["--policy", "POLICY", "--chip", "chip2"], "--chip needs --vdd"),
+    (["--policy", "POLICY"], "give either"),
+    (["--policy", "POLICY", "--chip", "chip2", "--vdd", "0.1"], "outside chip"),
+    (["--policy", "POLICY", "--ber", "0.1", "--maps", "0"], "--maps must be >= 1"),
+])
+def test_bad_input_is_one_line_exit_2(tiny_policy, args, message):
+    args = [tiny_policy if a == "POLICY" else a for a in args]
+    result = subprocess.run([sys.executable, "-m", "berry_edge.cli", "evaluate", *args],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], result.stderr
+
+
+def test_corrupt_policy_file(tmp_path):
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a zip file at all")
+    with pytest.raises(BerryError, match="not a readable"):
+        evaluate(Case(policy=str(bad), ber=0.0), maps=1)

@@ -1,0 +1,142 @@
+"""The DQN pieces and a short training run that demonstrably learns."""
+
+import json
+
+import numpy as np
+import pytest
+from conftest import EASY_WORLD, TINY_ARCH
+
+from berry_edge.cli import main
+from berry_edge.experiments.evaluate import Case, evaluate
+from berry_edge.hw.accelerator import Accelerator
+from berry_edge.hw.quant import quantize
+from berry_edge.nn.network import Network
+from berry_edge.nn.optim import Adam
+from berry_edge.rl.config import TrainConfig
+from berry_edge.rl.replay import NStep, ReplayBuffer, decode_depth, encode_depth
+from berry_edge.rl.train import train
+from berry_edge.rl.update import LayerPattern, dqn_update, td_pass
+
+
+def _obs(value: float) -> dict:
+    return {"depth": np.full((1, 48, 48), value, np.float32), "goal": np.full(4, value, np.float32)}
+
+
+def test_n_step_returns_bootstrap_and_terminal():
+    ns = NStep(3, 0.5)
+    out = []
+    for k in range(4):
+        out += ns.push(_obs(k), k, 1.0, _obs(k + 1), False, False)
+    assert [a for _, a, *_ in out] == [0, 1]
+    _, _, ret, nxt, disc = out[0]
+    assert ret == pytest.approx(1 + 0.5 + 0.25) and disc == pytest.approx(0.125)
+    assert nxt["goal"][0] == 3
+    tail = ns.push(_obs(4), 4, 2.0, _obs(5), True, False)
+    assert [a for _, a, *_ in tail] == [2, 3, 4]
+    assert tail[-1][2] == pytest.approx(2.0) and tail[-1][4] == 0.0  # terminal: no bootstrap
+    trunc = NStep(3, 0.5)
+    (t,) = trunc.push(_obs(0), 0, 1.0, _obs(1), False, True)
+    assert t[4] == pytest.approx(0.5), "a timeout bootstraps from the final observation"
+
+
+def test_replay_stores_depth_within_half_a_code():
+    depth = np.random.default_rng(0).random((1, 48, 48)).astype(np.float32)
+    assert np.max(np.abs(decode_depth(encode_depth(depth)) - depth)) <= 0.5 / 255 + 1e-7
+    buf = ReplayBuffer(4, (1, 48, 48), 4)
+    for k in range(6):
+        buf.add(_obs(k / 10), k, float(k), _obs(k / 10 + 0.05), 0.9)
+    assert buf.size == 4
+    batch = buf.sample(64, np.random.default_rng(1))
+    assert set(batch["action"].tolist()) == {2, 3, 4, 5}  # the ring kept the newest four
+
+
+def _batch(rng, size=16):
+    obs = {"depth": rng.random((size, 1, 48, 48)).astype(np.float32),
+           "goal": rng.standard_normal((size, 4)).astype(np.float32)}
+    return {"obs": obs, "next_obs": {k: v[::-1].copy() for k, v in obs.items()},
+            "action": rng.integers(0, 25, size), "ret": rng.standard_normal(size).astype(np.float32),
+            "discount": np.full(size, 0.9, np.float32)}
+
+
+def test_berry_perturbed_pass_perturbs_both_networks_and_keeps_masters_clean():
+    net = Network(TINY_ARCH, seed=1).astype(np.float32)
+    acc = Accelerator()
+    acc.load(net)
+    masters = {k: v.copy() for k, v in net.params().items()}
+    seen = {"q": [], "target": []}
+
+    def spy(name):
+        if name == "act":
+            return None
+        pattern = LayerPattern(0.05, seed=9, update=0, network=name)
+
+        def corrupt(codes):
+            out = pattern(codes)
+            seen[name].append(int(np.count_nonzero(out != codes)))
+            return out
+        return corrupt
+
+    batch = _batch(np.random.default_rng(2))
+    clean_loss, _, clean_grads = td_pass(acc, batch, 1.0)
+    loss, _, grads = td_pass(acc, batch, 1.0, spy)
+    assert all(n > 0 for n in seen["q"]) and len(seen["q"]) == 2 * 3  # two Q passes, 3 layers
+    assert all(n > 0 for n in seen["target"]) and len(seen["target"]) == 3
+    assert loss != clean_loss
+    assert any(not np.allclose(grads[k], clean_grads[k]) for k in grads)
+    for k, v in net.params().items():
+        assert np.array_equal(v, masters[k]), "a pass must not touch the master weights"
+    # the same update draws the same pattern for both Q passes (argmax and Q(s, a))
+    a, b = LayerPattern(0.05, 9, 0, "q"), LayerPattern(0.05, 9, 0, "q")
+    w = acc.read_weights("q", 0)
+    assert np.array_equal(a(w), b(w))
+    assert not np.array_equal(LayerPattern(0.05, 9, 1, "q")(w), LayerPattern(0.05, 9, 0, "q")(w))
+
+
+def test_berry_update_steps_from_the_average_gradient():
+    rng = np.random.default_rng(3)
+    batch = _batch(rng)
+    accs = []
+    for p in (None, 0.05):
+        net = Network(TINY_ARCH, seed=1).astype(np.float32)
+        acc = Accelerator()
+        acc.load(net)
+        dqn_update(acc, Adam(lr=1e-2), batch, update=0, delta=1.0, max_grad_norm=10.0,
+                   weight_clip_std=None, berry_p=p, perturb_activations=False, seed=4)
+        accs.append(acc)
+    q0, q1 = (a.nets["q"].params() for a in accs)
+    assert any(not np.array_equal(q0[k], q1[k]) for k in q0)
+    # the step was written back: the weight SRAM holds the codes of the new master weights
+    w = accs[1].nets["q"].layers[0].params["W"]
+    assert np.array_equal(accs[1].read_weights("q", 0), quantize(w).codes)
+
+
+def test_short_training_learns(tmp_path, tiny_policy):
+    cfg = TrainConfig(init_from=tiny_policy, world=EASY_WORLD, steps=4000, learning_starts=500,
+                      buffer_size=10_000, eval_every=10**6, target_update=100,
+                      exploration_fraction=0.5, lr=1e-3, seed=3)
+    summary = train(cfg, tmp_path / "run", progress=False)
+    assert summary["updates"] == (4000 - 500) // 4
+    for name in ("config.json", "metrics.csv", "eval.csv", "last.npz", "best.npz",
+                 "learning_curve.png"):
+        assert (tmp_path / "run" / name).is_file()
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["steps"] == 4000
+    rates = {}
+    for policy in (tiny_policy, str(tmp_path / "run" / "last.npz")):
+        _, s = evaluate(Case(policy=policy, ber=0.0, world=EASY_WORLD, episodes=50), maps=2,
+                        workers=1)
+        rates[policy] = s["success_rate"]
+    untrained, trained = rates.values()
+    assert untrained < 0.4
+    assert trained > untrained + 0.4, rates
+
+
+def test_train_refuses_an_existing_run_and_bad_config(tmp_path, capsys):
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "keep.txt").write_text("precious")
+    assert main(["train", "--out", str(tmp_path / "run"), "--steps", "10"]) == 2
+    assert (tmp_path / "run" / "keep.txt").read_text() == "precious"
+    assert main(["train", "--out", str(tmp_path / "new"), "--ber", "2"]) == 2
+    assert main(["train", "--out", str(tmp_path / "new"), "--set", "nonsense=1"]) == 2
+    assert not (tmp_path / "new").exists()
+    err = capsys.readouterr().err
+    assert "already exists" in err and "--ber must be in [0, 1]" in err and "unknown field" in err
