@@ -10,8 +10,8 @@ from conftest import EASY_WORLD, TINY_ARCH
 
 from berry_edge.cli import main
 from berry_edge.errors import BerryError
-from berry_edge.hw.chip import Chip
 from berry_edge.experiments.evaluate import Case, PersistentFlips, evaluate, mission_seeds
+from berry_edge.hw.chip import Chip
 from berry_edge.nn.checkpoint import save_checkpoint
 from berry_edge.nn.network import Network
 

@@ -54,7 +54,8 @@ def _batch(rng, size=16):
     obs = {"depth": rng.random((size, 1, 48, 48)).astype(np.float32),
            "goal": rng.standard_normal((size, 4)).astype(np.float32)}
     return {"obs": obs, "next_obs": {k: v[::-1].copy() for k, v in obs.items()},
-            "action": rng.integers(0, 25, size), "ret": rng.standard_normal(size).astype(np.float32),
+            "action": rng.integers(0, 25, size),
+            "ret": rng.standard_normal(size).astype(np.float32),
             "discount": np.full(size, 0.9, np.float32)}
 
 

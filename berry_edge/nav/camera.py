@@ -1,9 +1,10 @@
 """The forward depth camera of the 2.5D world.
 
 A pinhole camera on the UAV, looking along its heading, pitch 0, 90 x 90 degree field of view,
-10 m range, H x W = 48 x 48 pixels. Every image column shares one horizontal ray; a pymunk
-segment query along it returns all footprints the ray crosses with the distance where it
-enters each (0 when the camera is above a footprint). Each pixel's ray then climbs or sinks
+10 m range, H x W = 48 x 48 pixels. Every image column shares one horizontal ray; pymunk
+segment queries along it return the footprints the ray crosses with the distance where it
+enters each (0 when the camera is above a footprint): all of them up to the nearest wall or
+obstacle that reaches the roof of an indoor world, which hides everything behind it. Each pixel's ray then climbs or sinks
 with its elevation: it stops at the first footprint whose vertical extent [0, height] it is
 inside of while over the footprint (a side, or a top seen from above), at the floor, at the
 roof of an indoor world, or at a wall. The pixel value is the distance along its ray divided
@@ -19,14 +20,16 @@ import numpy as np
 import pymunk
 from pymunk._chipmunk import ffi, lib
 
-from berry_edge.nav.world import BOX, WALL, Layout
+from berry_edge.nav.world import BOX, OCCLUDER, OPEN, WALL, Layout
 
 HEIGHT = 48
 WIDTH = 48
 FOV_DEG = 90.0
 RANGE_M = 10.0
 
-_EVERYTHING = ffi.new("cpShapeFilter *", tuple(pymunk.ShapeFilter()))[0]
+_OCCLUDERS = ffi.new("cpShapeFilter *", tuple(pymunk.ShapeFilter(mask=OCCLUDER)))[0]
+_OPEN = ffi.new("cpShapeFilter *", tuple(pymunk.ShapeFilter(mask=OPEN)))[0]
+_FIRST = ffi.new("cpSegmentQueryInfo *")
 _TYPES: list[int] = []
 _ALPHAS: list[float] = []
 
@@ -37,23 +40,36 @@ def _collect(shape, point, normal, alpha, data):  # Chipmunk's callback signatur
     _ALPHAS.append(alpha)
 
 
-def _cast(space: pymunk.Space, start: tuple[float, float], ends: list[tuple[float, float]]
-          ) -> tuple[list[int], list[float], list[int]]:
-    """Segment queries from `start` to each end: (collision types, entry alphas, hits per end).
+def cast(space: pymunk.Space, start: tuple[float, float], ends: list[tuple[float, float]]
+         ) -> tuple[list[int], list[float], list[int], list[float]]:
+    """The hits that can show in the image along each segment from `start` to an end.
 
-    The same Chipmunk query as `pymunk.Space.segment_query` (all hits, radius 0, no filter),
-    without building a Shape, two Vec2d and a SegmentQueryInfo per hit, which doubles the
-    camera's cost; a test checks that the two agree.
+    Per segment: the nearest OCCLUDER (pymunk's segment_query_first) and every OPEN shape in
+    front of it (pymunk's segment_query), as collision types, entry alphas along the searched
+    part, hits per segment and the searched fraction of each segment. These are Chipmunk's
+    queries called directly, without building a Shape, two Vec2d and a SegmentQueryInfo per
+    hit, which doubles the camera's cost; a test checks them against `Space.segment_query`.
     """
     _TYPES.clear()
     _ALPHAS.clear()
-    counts = []
-    query, handle = lib.cpSpaceSegmentQuery, space._space
+    counts, searched = [], []
+    first, every, handle = lib.cpSpaceSegmentQueryFirst, lib.cpSpaceSegmentQuery, space._space
+    x0, y0 = start
     for end in ends:
         before = len(_TYPES)
-        query(handle, start, end, 0.0, _EVERYTHING, _collect, ffi.NULL)
+        shape = first(handle, start, end, 0.0, _OCCLUDERS, _FIRST)
+        if shape == ffi.NULL:
+            every(handle, start, end, 0.0, _OPEN, _collect, ffi.NULL)
+            searched.append(1.0)
+        else:
+            a = _FIRST.alpha
+            near = (x0 + a * (end[0] - x0), y0 + a * (end[1] - y0))
+            every(handle, start, near, 0.0, _OPEN, _collect, ffi.NULL)
+            _TYPES.append(lib.cpShapeGetCollisionType(shape))
+            _ALPHAS.append(1.0)
+            searched.append(a)
         counts.append(len(_TYPES) - before)
-    return list(_TYPES), list(_ALPHAS), counts
+    return list(_TYPES), list(_ALPHAS), counts, searched
 
 
 class DepthCamera:
@@ -77,13 +93,14 @@ class DepthCamera:
         dx, dy = np.cos(angles), np.sin(angles)
         ends = list(zip((px + self.range_m * dx).tolist(), (py + self.range_m * dy).tolist(),
                         strict=True))
-        types, alphas, counts = _cast(space, (px, py), ends)
+        types, alphas, counts, searched = cast(space, (px, py), ends)
         columns = np.repeat(np.arange(len(ends)), counts)
+        entries = np.array(alphas) * np.repeat(np.array(searched) * self.range_m, counts)
         world = layout.world
         roof = world.ceiling_m if world.roof else math.inf
         image = np.empty((1, *self.tan_elevation.shape), dtype=np.float32)
         _render(image[0], columns, np.array(types, dtype=np.int64),
-                np.array(alphas) * self.range_m, dx, dy, px, py, altitude, roof,
+                entries, dx, dy, px, py, altitude, roof,
                 layout.kind, layout.centers, layout.half, layout.angles, layout.heights,
                 self.tan_elevation, self.stretch, self.range_m)
         return image
