@@ -5,11 +5,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pymunk
 import pytest
 
-from berry_edge.nav.camera import RANGE_M, DepthCamera, cast
-from berry_edge.nav.world import BOX, CYLINDER, WALL, Layout, LayoutSpace, World
+from berry_edge.nav.camera import OBSTACLES, RANGE_M, DepthCamera, _cast
+from berry_edge.nav.world import BOX, CYLINDER, Layout, LayoutSpace, World
 
 CAM = DepthCamera()
 
@@ -114,56 +113,20 @@ def test_box_face_and_walls():
         CAM.column_angles[24])), rel=1e-5)
 
 
-def public_hits(space, start, end):
-    hits = space.segment_query(start, end, 0.0, pymunk.ShapeFilter())
-    return sorted((h.shape.collision_type, h.alpha) for h in hits)
-
-
-@pytest.mark.parametrize("world", ["medium", "dense", "sparse"])
-def test_fast_query_matches_pymunk_segment_query(world):
-    lay = World.load(world).generate(np.random.default_rng(7))
-    space = LayoutSpace(lay.world).load(lay)
+@pytest.mark.parametrize("name", ["sparse", "dense"])
+def test_fast_query_matches_pymunk_segment_query(name):
+    world = World.load(name)
+    lay = world.generate(np.random.default_rng(7))
+    space = LayoutSpace(world).load(lay)
     start = (float(lay.start[0]), float(lay.start[1]))
     ends = [(start[0] + 10 * math.cos(a), start[1] + 10 * math.sin(a))
             for a in np.linspace(0, 2 * math.pi, 48, endpoint=False)]
-    types, alphas, counts, searched = cast(space, start, ends)
-    assert len(types) == sum(counts)
-    offset, pruned = 0, 0
-    for end, n, frac in zip(ends, counts, searched, strict=True):
-        ours = sorted((t, a * frac) for t, a in zip(types[offset:offset + n],
-                                                    alphas[offset:offset + n], strict=True))
+    types, alphas, counts = _cast(space, start, ends)
+    assert sum(counts) == len(types) > len(lay.kind)
+    offset = 0
+    for end, n in zip(ends, counts, strict=True):
+        ours = sorted(zip(types[offset:offset + n], alphas[offset:offset + n], strict=True))
+        hits = space.segment_query(start, end, 0.0, OBSTACLES)
+        theirs = sorted((h.shape.collision_type, h.alpha) for h in hits)
+        assert ours == theirs
         offset += n
-        every = public_hits(space, start, end)
-        occluders = [h for h in every if h[0] == WALL
-                     or lay.heights[h[0] - 1] >= lay.world.ceiling_m and lay.world.roof]
-        if occluders:   # the nearest occluder, and what is in front of it
-            nearest = min(a for _, a in occluders)
-            assert frac == pytest.approx(nearest)
-            every = [h for h in every if h[1] < nearest or h in occluders and h[1] == nearest]
-        pruned += len(public_hits(space, start, end)) - len(every)
-        assert [t for t, _ in ours] == [t for t, _ in every]
-        assert [a for _, a in ours] == pytest.approx([a for _, a in every])
-    assert pruned > 0 if lay.world.roof else pruned == 0
-
-
-@pytest.mark.parametrize("world", ["medium", "dense"])
-def test_pruned_hits_give_the_same_image_as_all_hits(world):
-    from berry_edge.nav.camera import _render
-    for seed in range(3):
-        lay = World.load(world).generate(np.random.default_rng(seed))
-        space = LayoutSpace(lay.world).load(lay)
-        x, y, z, heading = *lay.start, 3.0, lay.heading
-        fast = CAM.render(space, lay, np.array([x, y]), z, heading)[0]
-        angles = heading + CAM.column_angles
-        dx, dy = np.cos(angles), np.sin(angles)
-        columns, types, entries = [], [], []
-        for j in range(48):
-            for t, a in public_hits(space, (x, y), (x + RANGE_M * dx[j], y + RANGE_M * dy[j])):
-                columns.append(j)
-                types.append(t)
-                entries.append(a * RANGE_M)
-        full = np.empty((48, 48), dtype=np.float32)
-        _render(full, np.array(columns), np.array(types), np.array(entries), dx, dy, x, y, z,
-                lay.world.ceiling_m, lay.kind, lay.centers, lay.half, lay.angles, lay.heights,
-                CAM.tan_elevation, CAM.stretch, RANGE_M)
-        assert np.array_equal(fast, full)

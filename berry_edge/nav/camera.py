@@ -1,14 +1,14 @@
 """The forward depth camera of the 2.5D world.
 
 A pinhole camera on the UAV, looking along its heading, pitch 0, 90 x 90 degree field of view,
-10 m range, H x W = 48 x 48 pixels. Every image column shares one horizontal ray; pymunk
-segment queries along it return the footprints the ray crosses with the distance where it
-enters each (0 when the camera is above a footprint): all of them up to the nearest wall or
-obstacle that reaches the roof of an indoor world, which hides everything behind it. Each pixel's ray then climbs or sinks
-with its elevation: it stops at the first footprint whose vertical extent [0, height] it is
-inside of while over the footprint (a side, or a top seen from above), at the floor, at the
-roof of an indoor world, or at a wall. The pixel value is the distance along its ray divided
-by the range, clipped to 1 (1 = nothing within range).
+10 m range, H x W = 48 x 48 pixels. Every image column shares one horizontal ray; a pymunk
+segment query along it returns all footprints the ray crosses with the distance where it
+enters each (0 when the camera is above a footprint). The walls, the sides of the arena's box,
+are left out of that query (a category filter) and met where the ray leaves the box. Each
+pixel's ray then climbs or sinks with its elevation: it stops at the first footprint whose
+vertical extent [0, height] it is inside of while over the footprint (a side, or a top seen
+from above), at the floor, at the roof of an indoor world, or at a wall. The pixel value is the
+distance along its ray divided by the range, clipped to 1 (1 = nothing within range).
 """
 
 from __future__ import annotations
@@ -20,16 +20,15 @@ import numpy as np
 import pymunk
 from pymunk._chipmunk import ffi, lib
 
-from berry_edge.nav.world import BOX, OCCLUDER, OPEN, WALL, Layout
+from berry_edge.nav.world import BOX, WALL_CATEGORY, Layout
 
 HEIGHT = 48
 WIDTH = 48
 FOV_DEG = 90.0
 RANGE_M = 10.0
 
-_OCCLUDERS = ffi.new("cpShapeFilter *", tuple(pymunk.ShapeFilter(mask=OCCLUDER)))[0]
-_OPEN = ffi.new("cpShapeFilter *", tuple(pymunk.ShapeFilter(mask=OPEN)))[0]
-_FIRST = ffi.new("cpSegmentQueryInfo *")
+OBSTACLES = pymunk.ShapeFilter(mask=pymunk.ShapeFilter.ALL_MASKS() ^ WALL_CATEGORY)
+_OBSTACLES = ffi.new("cpShapeFilter *", tuple(OBSTACLES))[0]
 _TYPES: list[int] = []
 _ALPHAS: list[float] = []
 
@@ -40,36 +39,23 @@ def _collect(shape, point, normal, alpha, data):  # Chipmunk's callback signatur
     _ALPHAS.append(alpha)
 
 
-def cast(space: pymunk.Space, start: tuple[float, float], ends: list[tuple[float, float]]
-         ) -> tuple[list[int], list[float], list[int], list[float]]:
-    """The hits that can show in the image along each segment from `start` to an end.
+def _cast(space: pymunk.Space, start: tuple[float, float], ends: list[tuple[float, float]]
+          ) -> tuple[list[int], list[float], list[int]]:
+    """Segment queries from `start` to each end: (collision types, entry alphas, hits per end).
 
-    Per segment: the nearest OCCLUDER (pymunk's segment_query_first) and every OPEN shape in
-    front of it (pymunk's segment_query), as collision types, entry alphas along the searched
-    part, hits per segment and the searched fraction of each segment. These are Chipmunk's
-    queries called directly, without building a Shape, two Vec2d and a SegmentQueryInfo per
-    hit, which doubles the camera's cost; a test checks them against `Space.segment_query`.
+    The same Chipmunk query as `pymunk.Space.segment_query(start, end, 0, OBSTACLES)`, without
+    building a Shape, two Vec2d and a SegmentQueryInfo per hit, which doubles the camera's
+    cost; a test checks that the two agree.
     """
     _TYPES.clear()
     _ALPHAS.clear()
-    counts, searched = [], []
-    first, every, handle = lib.cpSpaceSegmentQueryFirst, lib.cpSpaceSegmentQuery, space._space
-    x0, y0 = start
+    counts = []
+    query, handle = lib.cpSpaceSegmentQuery, space._space
     for end in ends:
         before = len(_TYPES)
-        shape = first(handle, start, end, 0.0, _OCCLUDERS, _FIRST)
-        if shape == ffi.NULL:
-            every(handle, start, end, 0.0, _OPEN, _collect, ffi.NULL)
-            searched.append(1.0)
-        else:
-            a = _FIRST.alpha
-            near = (x0 + a * (end[0] - x0), y0 + a * (end[1] - y0))
-            every(handle, start, near, 0.0, _OPEN, _collect, ffi.NULL)
-            _TYPES.append(lib.cpShapeGetCollisionType(shape))
-            _ALPHAS.append(1.0)
-            searched.append(a)
+        query(handle, start, end, 0.0, _OBSTACLES, _collect, ffi.NULL)
         counts.append(len(_TYPES) - before)
-    return list(_TYPES), list(_ALPHAS), counts, searched
+    return list(_TYPES), list(_ALPHAS), counts
 
 
 class DepthCamera:
@@ -93,14 +79,13 @@ class DepthCamera:
         dx, dy = np.cos(angles), np.sin(angles)
         ends = list(zip((px + self.range_m * dx).tolist(), (py + self.range_m * dy).tolist(),
                         strict=True))
-        types, alphas, counts, searched = cast(space, (px, py), ends)
+        types, alphas, counts = _cast(space, (px, py), ends)
         columns = np.repeat(np.arange(len(ends)), counts)
-        entries = np.array(alphas) * np.repeat(np.array(searched) * self.range_m, counts)
         world = layout.world
         roof = world.ceiling_m if world.roof else math.inf
         image = np.empty((1, *self.tan_elevation.shape), dtype=np.float32)
         _render(image[0], columns, np.array(types, dtype=np.int64),
-                entries, dx, dy, px, py, altitude, roof,
+                np.array(alphas) * self.range_m, dx, dy, px, py, altitude, roof, *world.size_m,
                 layout.kind, layout.centers, layout.half, layout.angles, layout.heights,
                 self.tan_elevation, self.stretch, self.range_m)
         return image
@@ -129,24 +114,22 @@ def _slab_exit(origin, direction, half):
 
 
 @numba.njit(cache=True)
-def _render(out, columns, types, entries, dx, dy, px, py, z, roof, kind, centers, half,
-            angles, heights, tan_e, stretch, range_m):
+def _render(out, columns, types, entries, dx, dy, px, py, z, roof, size_x, size_y, kind,
+            centers, half, angles, heights, tan_e, stretch, range_m):
     n_rows, n_cols = out.shape
     horizontal = np.empty((n_rows, n_cols))
-    for i in range(n_rows):
-        for j in range(n_cols):
+    for j in range(n_cols):
+        wall = min(_slab_exit(px - 0.5 * size_x, dx[j], 0.5 * size_x),
+                   _slab_exit(py - 0.5 * size_y, dy[j], 0.5 * size_y))
+        for i in range(n_rows):
             s = tan_e[i, j]
             t = (-z / s) if s < 0 else ((roof - z) / s if s > 0 else math.inf)
-            horizontal[i, j] = t                          # floor or roof
+            horizontal[i, j] = min(t, wall)               # floor or roof, or a wall
     for k in range(len(columns)):
-        j, t_in = columns[k], entries[k]
-        if types[k] == WALL:
-            height, t_out = math.inf, math.inf
-        else:
-            o = types[k] - 1
-            height = heights[o]
-            t_out = _exit_distance(kind[o], centers[o, 0], centers[o, 1], half[o, 0],
-                                   half[o, 1], angles[o], px, py, dx[j], dy[j])
+        j, t_in, o = columns[k], entries[k], types[k] - 1
+        height = heights[o]
+        t_out = _exit_distance(kind[o], centers[o, 0], centers[o, 1], half[o, 0], half[o, 1],
+                               angles[o], px, py, dx[j], dy[j])
         for i in range(n_rows):
             s = tan_e[i, j]
             # the ray is inside [0, height] for t in [lo, hi]

@@ -25,9 +25,8 @@ SCHEMA_VERSION = 1
 CYLINDER, BOX = 0, 1
 WALL = 0
 """pymunk collision_type of the arena walls; obstacle i has collision_type i + 1."""
-OCCLUDER, OPEN = 0b01, 0b10
-"""pymunk shape categories: walls and obstacles at least as tall as the roof of an indoor
-world hide everything behind them from every pixel (OCCLUDER); the others can be seen over."""
+WALL_CATEGORY = 0b10
+"""pymunk shape category of the walls (obstacles keep the default, 0b01)."""
 
 
 @dataclass(frozen=True)
@@ -151,20 +150,20 @@ class Layout:
 class LayoutSpace:
     """The static pymunk space of one world, re-posed for each of its layouts.
 
-    Walls have collision_type WALL and obstacle i of the loaded layout has i + 1; shapes are
-    in category OCCLUDER or OPEN. The obstacle shapes are kept and moved between layouts
-    (building new pymunk shapes costs five times more, at every reset).
+    Walls have collision_type WALL and category WALL_CATEGORY, obstacle i of the loaded layout
+    has collision_type i + 1. The obstacle
+    shapes are kept and moved between layouts (building new pymunk shapes costs five times
+    more, at every reset).
     """
 
     def __init__(self, world: World):
-        self.occluding_height = world.ceiling_m if world.roof else math.inf
         self.space = pymunk.Space()
         w, h = world.size_m
         corners = [(0.0, 0.0), (w, 0.0), (w, h), (0.0, h)]
         for a, b in zip(corners, corners[1:] + corners[:1], strict=True):
             wall = pymunk.Segment(self.space.static_body, a, b, 0.0)
             wall.collision_type = WALL
-            wall.filter = pymunk.ShapeFilter(categories=OCCLUDER)
+            wall.filter = pymunk.ShapeFilter(categories=WALL_CATEGORY)
             self.space.add(wall)
         self._pools: dict[int, list[pymunk.Shape]] = {CYLINDER: [], BOX: []}
 
@@ -184,8 +183,6 @@ class LayoutSpace:
             else:
                 shape.unsafe_set_vertices(box_corners(center, layout.half[i], layout.angles[i]))
             shape.collision_type = i + 1
-            occludes = layout.heights[i] >= self.occluding_height
-            shape.filter = pymunk.ShapeFilter(categories=OCCLUDER if occludes else OPEN)
         for kind, pool in self._pools.items():
             while len(pool) > used[kind]:
                 self.space.remove(pool.pop())
