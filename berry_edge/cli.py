@@ -8,6 +8,14 @@ stderr and exit code 2, never a traceback.
 
 from __future__ import annotations
 
+import os
+
+# One BLAS thread: beside numba's threads a second OpenBLAS thread made the C3F2 update
+# slower on the 2-core target machine (68 vs 82 ms per classical update, same run), and
+# parallel evaluation uses processes for the cores. Set it before numpy loads OpenBLAS;
+# an explicit OPENBLAS_NUM_THREADS in the environment wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import argparse
 import importlib
 import sys

@@ -43,3 +43,18 @@ def test_clip_grad_norm():
     assert clip_grad_norm(grads, 1.0) == 5.0
     np.testing.assert_allclose([grads["a"][0], grads["b"][0]], [0.6, 0.8])
     assert clip_grad_norm(grads, 10.0) < 1.0 + 1e-9
+
+
+def test_fused_adam_kernel_equals_numpy_twin():
+    from berry_edge.nn.optim import adam_update_nb, adam_update_reference
+
+    rng = np.random.default_rng(7)
+    for size in (1, 17, 100_003):
+        p, g, m = (rng.standard_normal(size).astype(np.float32) for _ in range(3))
+        v = rng.random(size).astype(np.float32)
+        fused, plain = [a.copy() for a in (p, g, m, v)], [a.copy() for a in (p, g, m, v)]
+        args = (0.9, 0.999, 2.5e-3, 0.03, 1e-4)
+        adam_update_nb(*fused, *args)
+        adam_update_reference(*plain, *args)
+        for a, b in zip(fused, plain, strict=True):
+            assert np.array_equal(a, b)

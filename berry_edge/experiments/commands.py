@@ -14,6 +14,11 @@ from berry_edge.hw.chip import Chip
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    register_evaluate(sub)
+    register_sweep(sub)
+
+
+def register_evaluate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "evaluate", help="deploy a policy on faulty hardware and fly seeded missions",
         description="Load the policy into the emulated accelerator on dies 0..K-1 of a chip at "
@@ -33,6 +38,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="fault the weights only (default: weights and activations)")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                    help="processes (default: all cores)")
+    p.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786) instead of "
+                                       "local processes")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--out", type=Path, metavar="FILE.csv", help="write the per-episode rows")
     p.set_defaults(func=_evaluate)
@@ -52,7 +59,8 @@ def _evaluate(args: argparse.Namespace) -> int:
         raise BerryError(f"{args.out} already exists: not overwriting it")
     case = Case(policy=args.policy, chip=args.chip, vdd_rel=vdd, ber=args.ber, world=args.world,
                 uav=args.uav, episodes=args.episodes, activation_faults=not args.weights_only)
-    rows, summary = evaluate(case, args.maps, workers=args.workers, progress=not args.json)
+    rows, summary = evaluate(case, args.maps, workers=args.workers, scheduler=args.scheduler,
+                             progress=not args.json)
     if args.out is not None:
         write_rows(args.out, rows)
         summary["rows_csv"] = str(args.out)
@@ -74,3 +82,38 @@ def write_rows(path: Path, rows: list[dict]) -> None:
         os.replace(tmp, path)
     except OSError as exc:
         raise BerryError(f"cannot write {path}: {exc.strerror}") from None
+
+
+def register_sweep(sub: argparse._SubParsersAction) -> None:
+    from berry_edge.experiments.sweep import GRIDS
+
+    p = sub.add_parser(
+        "sweep", help="the paper's tables as grids of evaluation tasks (resumable)",
+        description="robustness: success rate at random BER p in {0 .. 10%}, weights + "
+                    "activations and weights only; chips: both profiled chips at the paper's "
+                    "two voltages; voltage: both chips across voltage. One file per (case, map) "
+                    "task in DIR/tasks: re-running the same command resumes.")
+    p.add_argument("grid", choices=sorted(GRIDS))
+    p.add_argument("--policies", nargs="+", required=True, help="policy names or files")
+    p.add_argument("--maps", type=int, default=100, help="fault maps per point (default 100)")
+    p.add_argument("--episodes", type=int, default=2, help="missions per map (default 2)")
+    p.add_argument("--world", default="medium")
+    p.add_argument("--uav", default="crazyflie")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786) instead of "
+                                       "local processes")
+    p.add_argument("--out", type=Path, required=True, help="sweep directory (resumed if it exists)")
+    p.set_defaults(func=_sweep)
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from berry_edge.experiments.sweep import GRIDS, markdown, run_sweep
+
+    base = Case(policy=args.policies[0], world=args.world, uav=args.uav,
+                episodes=args.episodes)
+    cases = GRIDS[args.grid](args.policies, base)
+    summaries = run_sweep(cases, args.maps, args.out, args.workers, args.scheduler)
+    table = markdown(args.grid, summaries)
+    (args.out / "table.md").write_text(table)
+    print(table)
+    return 0

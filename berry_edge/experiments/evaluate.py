@@ -15,15 +15,14 @@ map, and each activation buffer has fixed flipped positions, the same for every 
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 
 from berry_edge.errors import BerryError
+from berry_edge.experiments.backends import run_tasks
 from berry_edge.hw.accelerator import Accelerator
 from berry_edge.hw.biterrors import flip_random_bits
 from berry_edge.hw.chip import Chip
@@ -140,26 +139,17 @@ def run_task(case: Case, map_index: int) -> list[dict[str, Any]]:
             for i in infos]
 
 
-def _worker_init() -> None:
-    import numba
-
-    numba.set_num_threads(1)  # the processes share the cores; no nested threading
-
-
-def run_tasks(tasks: Sequence[tuple[Case, int]], workers: int | None = None,
-              progress: bool = False) -> list[list[dict[str, Any]]]:
-    """Runs (case, map) tasks on `workers` processes (1: in this process), in task order."""
+def run_all(tasks: Sequence[tuple[Case, int]], workers: int | None = None,
+            scheduler: Any = None, progress: bool = False) -> list[list[dict[str, Any]]]:
+    """Runs (case, map) tasks locally or on Dask; results in task order."""
     from tqdm import tqdm
 
-    workers = workers or os.cpu_count() or 1
-    if workers == 1 or len(tasks) == 1:
-        return [run_task(c, k) for c, k in tqdm(tasks, disable=not progress, unit="map")]
-    import multiprocessing as mp
-
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
-                             initializer=_worker_init) as pool:
-        futures = [pool.submit(run_task, c, k) for c, k in tasks]
-        return [f.result() for f in tqdm(futures, disable=not progress, unit="map")]
+    results: list[Any] = [None] * len(tasks)
+    with tqdm(total=len(tasks), disable=not progress, unit="map") as bar:
+        for i, rows in run_tasks(run_task, tasks, workers, scheduler):
+            results[i] = rows
+            bar.update()
+    return results
 
 
 def validate_case(case: Case) -> Case:
@@ -208,13 +198,13 @@ def summarize(case: Case, rows_per_map: Sequence[Sequence[dict[str, Any]]]) -> d
     }
 
 
-def evaluate(case: Case, maps: int, workers: int | None = None,
+def evaluate(case: Case, maps: int, workers: int | None = None, scheduler: Any = None,
              progress: bool = False) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """Per-episode rows and the summary of `case` over fault maps 0 .. maps-1."""
     if maps < 1:
         raise BerryError(f"--maps must be >= 1, got {maps}")
     validate_case(case)
-    results = run_tasks([(case, k) for k in range(maps)], workers, progress)
+    results = run_all([(case, k) for k in range(maps)], workers, scheduler, progress)
     return [r for m in results for r in m], summarize(case, results)
 
 

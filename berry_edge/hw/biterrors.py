@@ -12,8 +12,8 @@ built from the bits that do flip:
 
 Both steps read counter-based hashes of (seed, stream) (`berry_edge.hw.hashing`), so one
 (seed, stream) is one fixed pattern, and because a lower p only takes a shorter prefix of the
-same position sequence, the pattern at a lower p is a subset of the pattern at a higher p. A fresh pattern
-per perturbed pass is a fresh `stream`; `RandomBitErrors` counts them.
+same position sequence, the pattern at a lower p is a subset of the pattern at a higher p.
+A fresh pattern per perturbed pass is a fresh `stream`; `RandomBitErrors` counts them.
 """
 
 from __future__ import annotations

@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
+from numba import njit
 
 
 def clip_grad_norm(grads: Mapping[str, np.ndarray], max_norm: float) -> float:
@@ -52,13 +53,42 @@ class Adam:
     def step(self, params: Mapping[str, np.ndarray], grads: Mapping[str, np.ndarray]) -> None:
         self.t += 1
         b1, b2 = self.betas
-        c1, c2 = 1.0 - b1 ** self.t, np.sqrt(1.0 - b2 ** self.t)
+        step_size = self.lr / (1.0 - b1 ** self.t)
+        c2 = float(np.sqrt(1.0 - b2 ** self.t))
         for name, p in params.items():
-            g = grads[name]
             m = self.m.setdefault(name, np.zeros_like(p))
             v = self.v.setdefault(name, np.zeros_like(p))
-            m *= b1
-            m += (1.0 - b1) * g
-            v *= b2
-            v += (1.0 - b2) * (g * g)
-            p -= (self.lr / c1) * m / (np.sqrt(v) / c2 + self.eps)
+            update = adam_update_nb if p.dtype == np.float32 else adam_update_reference
+            update(p.reshape(-1), np.ascontiguousarray(grads[name], p.dtype).reshape(-1),
+                   m.reshape(-1), v.reshape(-1), b1, b2, step_size, c2, self.eps)
+
+
+def adam_update_reference(p: np.ndarray, g: np.ndarray, m: np.ndarray, v: np.ndarray,
+                          b1: float, b2: float, step_size: float, c2: float,
+                          eps: float) -> None:
+    """One Adam step on flat arrays, in place, in the parameters' precision:
+    m = b1 m + (1-b1) g; v = b2 v + (1-b2) g^2; p -= step_size m / (sqrt(v) / c2 + eps)."""
+    t = p.dtype.type
+    m *= t(b1)
+    m += t(1.0 - b1) * g
+    v *= t(b2)
+    v += t(1.0 - b2) * (g * g)
+    p -= t(step_size) * m / (np.sqrt(v) / t(c2) + t(eps))
+
+
+@njit(cache=True)
+def adam_update_nb(p, g, m, v, b1, b2, step_size, c2, eps):  # pragma: no cover - numba
+    """Numba twin of `adam_update_reference` for float32 parameters (one fused pass instead
+    of seven array passes over the 1.1 M weights)."""
+    fb1, fb2 = np.float32(b1), np.float32(b2)
+    ob1, ob2 = np.float32(1.0 - b1), np.float32(1.0 - b2)
+    fs, fc2, fe = np.float32(step_size), np.float32(c2), np.float32(eps)
+    for i in range(p.size):
+        gi = g[i]
+        mi = m[i] * fb1
+        mi += ob1 * gi
+        vi = v[i] * fb2
+        vi += ob2 * (gi * gi)
+        m[i] = mi
+        v[i] = vi
+        p[i] -= fs * mi / (np.sqrt(vi) / fc2 + fe)

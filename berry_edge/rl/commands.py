@@ -29,6 +29,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--policy", default=defaults.policy, help="c3f2 or c5f4 (fresh network)")
     p.add_argument("--from", dest="init_from", metavar="NAME|FILE.npz",
                    help="warm start from a policy (e.g. fine-tune the classical policy)")
+    p.add_argument("--clip-std", type=float, default=None, metavar="K",
+                   help="clip each layer's master weights to +-K std after every step "
+                        "(default: 3 in berry mode, off in classical mode; 0 turns it off)")
     p.add_argument("--world", default=defaults.world)
     p.add_argument("--uav", default=defaults.uav)
     p.add_argument("--steps", type=int, default=defaults.steps, help="total env steps")
@@ -42,9 +45,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
+    clip = args.clip_std if args.clip_std is not None else (3.0 if args.mode == "berry" else 0)
     cfg = TrainConfig(mode=args.mode, ber=args.ber, perturb_activations=args.perturb_activations,
                       policy=args.policy, init_from=args.init_from, world=args.world,
-                      uav=args.uav, steps=args.steps, seed=args.seed)
+                      uav=args.uav, steps=args.steps, seed=args.seed,
+                      weight_clip_std=clip or None)
     cfg = apply_overrides(cfg, args.set).validate()
     out = prepare_run_dir(args.out, args.force)
     print_json(train(cfg, out, progress=not args.no_progress))

@@ -66,9 +66,10 @@ class TrainConfig:
     """Final exploration rate."""
     exploration_fraction: float = 0.4
     """Fraction of `steps` over which epsilon falls linearly from start to end."""
-    weight_clip_std: float | None = 3.0
+    weight_clip_std: float | None = None
     """Per-layer clip of the master weights to +-k x the layer's std after every step
-    (None: off). The feasibility study found it does most of the work against bit errors."""
+    (None: off; `berry-edge train` turns it on at 3 in berry mode). The feasibility study
+    found it does most of the work against bit errors."""
     eval_every: int = 2_500
     """Updates between held-out evaluations (the best one is kept as best.npz)."""
     eval_episodes: int = 100

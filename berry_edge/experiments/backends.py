@@ -1,0 +1,70 @@
+"""Where evaluation tasks run: processes on this machine (default) or a Dask cluster.
+
+Both run the same pure function `run_task(case, map_index)` on the same arguments, so the
+results are identical whichever runs them; only the wall time differs.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from typing import Any
+
+from berry_edge.errors import BerryError
+
+Task = tuple[Any, int]
+
+
+def _single_thread() -> None:
+    import numba
+
+    numba.set_num_threads(1)  # the processes share the cores; no nested threading
+
+
+def run_local(fn: Callable, tasks: Sequence[Task], workers: int | None = None
+              ) -> Iterator[tuple[int, Any]]:
+    """(task index, result) pairs as tasks finish, on `workers` processes (1: inline)."""
+    workers = workers or os.cpu_count() or 1
+    if workers == 1 or len(tasks) <= 1:
+        for i, task in enumerate(tasks):
+            yield i, fn(*task)
+        return
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
+                             initializer=_single_thread) as pool:
+        futures = {pool.submit(fn, *task): i for i, task in enumerate(tasks)}
+        for future in as_completed(futures):
+            yield futures[future], future.result()
+
+
+def run_dask(fn: Callable, tasks: Sequence[Task], scheduler: Any
+             ) -> Iterator[tuple[int, Any]]:
+    """The same on a Dask distributed cluster: `scheduler` is an address
+    ('tcp://host:8786') or an existing `distributed.Client` / `LocalCluster`."""
+    try:
+        from distributed import Client
+        from distributed import as_completed as dask_completed
+    except ImportError:
+        raise BerryError("--scheduler needs Dask: pip install 'berry-edge[dask]'") from None
+    own = isinstance(scheduler, str)
+    try:
+        client = Client(scheduler, timeout="10s") if own else (
+            scheduler if isinstance(scheduler, Client) else Client(scheduler))
+    except (OSError, TimeoutError) as exc:
+        raise BerryError(f"cannot reach the Dask scheduler {scheduler}: {exc}") from None
+    try:
+        futures = [client.submit(fn, *task, pure=False) for task in tasks]
+        index = {f.key: i for i, f in enumerate(futures)}
+        for future in dask_completed(futures):
+            yield index[future.key], future.result()
+    finally:
+        if own:
+            client.close()
+
+
+def run_tasks(fn: Callable, tasks: Sequence[Task], workers: int | None = None,
+              scheduler: Any = None) -> Iterator[tuple[int, Any]]:
+    if scheduler is not None:
+        return run_dask(fn, tasks, scheduler)
+    return run_local(fn, tasks, workers)

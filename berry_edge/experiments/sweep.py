@@ -1,0 +1,151 @@
+"""The paper's tables as grids of evaluation tasks: `berry-edge sweep robustness|chips|voltage`.
+
+Each task is one (case, fault map) pair, seeded by that identity; its rows land in
+DIR/tasks/<id>.json (atomically), so a killed sweep resumes where it stopped and any subset
+re-runs bit-identically, locally or on Dask. When every task is done, the per-case summaries
+are written to DIR/summary.csv and the table to DIR/table.md.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import asdict, replace
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from berry_edge.errors import BerryError
+from berry_edge.experiments.backends import run_tasks
+from berry_edge.experiments.evaluate import Case, run_task, summarize, validate_case
+from berry_edge.hw.chip import Chip
+
+ROBUSTNESS_BERS = (0.0, 1e-4, 5e-4, 1e-3, 5e-3, 1e-2, 2e-2, 5e-2, 1e-1)
+"""The paper's grid (0 to 1 %) extended to 2, 5 and 10 % (TRAINING-NOTES)."""
+PROFILED_BERS = {"chip1": (0.0016, 0.0074), "chip2": (0.00067, 0.0032)}
+"""The paper's profiled-chip table: both chips at the two voltages where chip 1 shows these."""
+VOLTAGE_GRID = (0.86, 0.83, 0.80, 0.77, 0.75, 0.73, 0.71, 0.70, 0.68, 0.66, 0.64)
+ROBUST_FRACTION = 0.85
+"""A policy keeps its ground at p while its success rate is >= 85 % of its error-free rate."""
+
+
+def task_id(case: Case, map_index: int) -> str:
+    blob = json.dumps({"case": asdict(case), "map": map_index}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:20]
+
+
+def robustness_cases(policies: Sequence[str], base: Case) -> list[Case]:
+    return [replace(base, policy=pol, chip=None, vdd_rel=None, ber=p, activation_faults=act)
+            for act in (True, False) for pol in policies for p in ROBUSTNESS_BERS]
+
+
+def chip_cases(policies: Sequence[str], base: Case) -> list[Case]:
+    """Both chips at the two voltages of the profiled-chip table."""
+    ref = Chip.load("chip1")
+    volts = [round(ref.curve.vdd_at(p), 4) for p in PROFILED_BERS["chip1"]]
+    return [replace(base, policy=pol, chip=chip, vdd_rel=v, ber=None)
+            for pol in policies for chip in ("chip1", "chip2") for v in volts]
+
+
+def voltage_cases(policies: Sequence[str], base: Case) -> list[Case]:
+    return [replace(base, policy=pol, chip=chip, vdd_rel=v, ber=None)
+            for pol in policies for chip in ("chip1", "chip2") for v in VOLTAGE_GRID]
+
+
+GRIDS = {"robustness": robustness_cases, "chips": chip_cases, "voltage": voltage_cases}
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(json.dumps(obj))
+    os.replace(tmp, path)
+
+
+def run_sweep(cases: Sequence[Case], maps: int, out_dir: Path, workers: int | None = None,
+              scheduler: Any = None, progress: bool = True) -> list[dict[str, Any]]:
+    """Runs every (case, map) task not yet on disk, then summarises each case."""
+    if maps < 1:
+        raise BerryError(f"--maps must be >= 1, got {maps}")
+    for case in {replace(c, ber=0.0 if c.ber is not None else None) for c in cases}:
+        validate_case(case)
+    tasks_dir = out_dir / "tasks"
+    tasks_dir.mkdir(parents=True, exist_ok=True)
+    tasks = [(c, k) for c in cases for k in range(maps)]
+    todo = [t for t in tasks if not (tasks_dir / f"{task_id(*t)}.json").is_file()]
+    with tqdm(total=len(tasks), initial=len(tasks) - len(todo), disable=not progress,
+              unit="map", desc="sweep") as bar:
+        for i, rows in run_tasks(run_task, todo, workers, scheduler):
+            case, k = todo[i]
+            _write_json(tasks_dir / f"{task_id(case, k)}.json",
+                        {"case": asdict(case), "map": k, "rows": rows})
+            bar.update()
+    summaries = []
+    for case in cases:
+        per_map = [json.loads((tasks_dir / f"{task_id(case, k)}.json").read_text())["rows"]
+                   for k in range(maps)]
+        summaries.append(summarize(case, per_map))
+    write_summary(out_dir / "summary.csv", summaries)
+    return summaries
+
+
+def write_summary(path: Path, summaries: Sequence[dict[str, Any]]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with tmp.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, list(summaries[0]))
+        writer.writeheader()
+        writer.writerows(summaries)
+    os.replace(tmp, path)
+
+
+def robust_ber(rows: Sequence[dict[str, Any]]) -> float:
+    """The highest p at which the policy keeps >= 85 % of its own error-free success rate
+    (scanning up from p = 0 and stopping at the first p that falls below)."""
+    rows = sorted(rows, key=lambda r: r["ber"])
+    clean = rows[0]["success_rate"]
+    best = 0.0
+    for r in rows:
+        if r["success_rate"] < ROBUST_FRACTION * clean:
+            break
+        best = r["ber"]
+    return best
+
+
+def robustness_markdown(summaries: Sequence[dict[str, Any]]) -> str:
+    """Success rate (%) per policy and p, for weights + activations and weights only."""
+    lines = []
+    for act, label in ((True, "weights and activations"), (False, "weights only")):
+        rows = [s for s in summaries if s["activation_faults"] == act]
+        if not rows:
+            continue
+        bers = sorted({s["ber"] for s in rows})
+        lines += [f"Faults in {label} (success rate %, mean over maps; robust BER = highest p "
+                  f"keeping >= {ROBUST_FRACTION:.0%} of the error-free rate):", "",
+                  "| policy | " + " | ".join(f"p={b:g}" for b in bers) + " | robust BER |",
+                  "|---" * (len(bers) + 2) + "|"]
+        for policy in dict.fromkeys(s["policy"] for s in rows):
+            mine = [s for s in rows if s["policy"] == policy]
+            by_ber = {s["ber"]: s for s in mine}
+            cells = [f"{100 * by_ber[b]['success_rate']:.1f}" if b in by_ber else "" for b in bers]
+            lines.append(f"| {Path(policy).stem} | " + " | ".join(cells)
+                         + f" | {robust_ber(mine):g} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def chips_markdown(summaries: Sequence[dict[str, Any]]) -> str:
+    lines = ["| policy | chip | vdd (x Vmin) | BER % | success % | flight energy J | missions |"
+             " savings x |", "|---|---|---|---|---|---|---|---|"]
+    for s in summaries:
+        lines.append(f"| {Path(s['policy']).stem} | {s['chip']} | {s['vdd_rel']:.3f} | "
+                     f"{100 * s['ber']:.3g} | {100 * s['success_rate']:.1f} | "
+                     f"{s['flight_energy_J']:.2f} | {s['missions']:.2f} | "
+                     f"{s['energy_savings_vs_nominal']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def markdown(grid: str, summaries: Sequence[dict[str, Any]]) -> str:
+    return robustness_markdown(summaries) if grid == "robustness" else chips_markdown(summaries)
