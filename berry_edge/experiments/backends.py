@@ -49,7 +49,7 @@ def run_dask(fn: Callable, tasks: Sequence[Task], scheduler: Any
         raise BerryError("--scheduler needs Dask: pip install 'berry-edge[dask]'") from None
     own = isinstance(scheduler, str)
     try:
-        client = Client(scheduler, timeout="10s") if own else (
+        client = Client(scheduler, timeout="5s") if own else (
             scheduler if isinstance(scheduler, Client) else Client(scheduler))
     except (OSError, TimeoutError) as exc:
         raise BerryError(f"cannot reach the Dask scheduler {scheduler}: {exc}") from None
