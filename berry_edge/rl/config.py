@@ -1,8 +1,9 @@
-"""Every hyperparameter of a training run, in one typed config written into the run directory.
+"""Every hyperparameter of a run, in typed configs written resolved into the run directory.
 
-Defaults follow the feasibility study's measured recipe (shared design notes, reproduced in
-the README): Double DQN with 3-step returns on the medium world, C3F2, batch 32, one update
-per 4 env steps over 8 lock-step environments.
+`DQNConfig` holds what offline training and on-device learning share; `TrainConfig`
+(`berry-edge train`) and `LearnConfig` (`berry-edge learn`) add their own. Defaults follow
+the feasibility study's measured recipe (reproduced in the README): Double DQN with 3-step
+returns, batch 32, one update per 4 env steps.
 """
 
 from __future__ import annotations
@@ -11,13 +12,83 @@ import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 from berry_edge.errors import BerryError
 
 
 @dataclass
-class TrainConfig:
+class DQNConfig:
+    gamma: float = 0.98
+    """Discount factor."""
+    n_step: int = 3
+    """n-step returns: transitions carry the discounted sum of n rewards."""
+    lr: float = 2.5e-4
+    """Adam learning rate."""
+    adam_eps: float = 1e-4
+    """Adam epsilon."""
+    batch_size: int = 32
+    """Minibatch size of one update."""
+    buffer_size: int = 100_000
+    """Replay capacity in transitions (depth images are stored as uint8)."""
+    learning_starts: int = 5_000
+    """Env steps of acting before the first update."""
+    train_frequency: int = 4
+    """One update every this many env steps."""
+    target_update: int = 1_000
+    """Hard copy of the Q network into the target network every this many updates."""
+    max_grad_norm: float = 10.0
+    """Global gradient-norm clip."""
+    huber_delta: float = 1.0
+    """Huber loss threshold (TD errors beyond it are penalised linearly)."""
+    epsilon_start: float = 1.0
+    """Initial exploration rate (epsilon-greedy)."""
+    epsilon_end: float = 0.05
+    """Final exploration rate."""
+    exploration_fraction: float = 0.4
+    """Fraction of the run's steps over which epsilon falls linearly from start to end."""
+    weight_clip_std: float | None = None
+    """Per-layer clip of the master weights to +-k x the layer's std after every step
+    (None: off). The feasibility study found it does most of the work against bit errors."""
+
+    _positive = ("n_step", "batch_size", "buffer_size", "train_frequency", "target_update")
+
+    def validate(self) -> Self:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name in self._positive and value < 1:
+                raise BerryError(f"{f.name} must be >= 1, got {value}")
+        if self.learning_starts < self.batch_size:
+            raise BerryError("learning_starts must be at least the batch size")
+        for name in ("epsilon_start", "epsilon_end", "exploration_fraction"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise BerryError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        return self
+
+    def epsilon_at(self, env_step: int, total_steps: int) -> float:
+        span = max(1.0, self.exploration_fraction * total_steps)
+        frac = min(1.0, env_step / span)
+        return self.epsilon_start + frac * (self.epsilon_end - self.epsilon_start)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def save(self, path: Path) -> None:
+        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Self:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise BerryError(f"unknown config key '{unknown[0]}'")
+        return cls(**data).validate()
+
+
+@dataclass
+class TrainConfig(DQNConfig):
+    """`berry-edge train`: offline, on error-free hardware."""
+
     mode: str = "classical"
     """'classical' (plain DQN) or 'berry' (Algorithm 1: clean + perturbed pass, averaged)."""
     ber: float = 0.005
@@ -38,38 +109,6 @@ class TrainConfig:
     """Seeds the network init, the exploration, the replay sampling and the training maps."""
     num_envs: int = 8
     """Lock-step environments (batched action selection)."""
-    gamma: float = 0.98
-    """Discount factor."""
-    n_step: int = 3
-    """n-step returns: transitions carry the discounted sum of n rewards."""
-    lr: float = 2.5e-4
-    """Adam learning rate."""
-    adam_eps: float = 1e-4
-    """Adam epsilon."""
-    batch_size: int = 32
-    """Minibatch size of one update."""
-    buffer_size: int = 100_000
-    """Replay capacity in transitions (depth images are stored as uint8)."""
-    learning_starts: int = 5_000
-    """Env steps of pure exploration before the first update."""
-    train_frequency: int = 4
-    """One update every this many env steps."""
-    target_update: int = 1_000
-    """Hard copy of the Q network into the target network every this many updates."""
-    max_grad_norm: float = 10.0
-    """Global gradient-norm clip."""
-    huber_delta: float = 1.0
-    """Huber loss threshold (TD errors beyond it are penalised linearly)."""
-    epsilon_start: float = 1.0
-    """Initial exploration rate (epsilon-greedy)."""
-    epsilon_end: float = 0.05
-    """Final exploration rate."""
-    exploration_fraction: float = 0.4
-    """Fraction of `steps` over which epsilon falls linearly from start to end."""
-    weight_clip_std: float | None = None
-    """Per-layer clip of the master weights to +-k x the layer's std after every step
-    (None: off; `berry-edge train` turns it on at 3 in berry mode). The feasibility study
-    found it does most of the work against bit errors."""
     eval_every: int = 2_500
     """Updates between held-out evaluations (the best one is kept as best.npz)."""
     eval_episodes: int = 100
@@ -77,30 +116,60 @@ class TrainConfig:
     checkpoint_every: int = 2_500
     """Updates between checkpoints of the run (last.npz)."""
 
-    def validate(self) -> TrainConfig:
+    _positive = (*DQNConfig._positive, "steps", "num_envs", "eval_every", "eval_episodes",
+                 "checkpoint_every")
+
+    def validate(self) -> Self:
         if self.mode not in ("classical", "berry"):
             raise BerryError(f"mode must be classical or berry, got '{self.mode}'")
         if not 0.0 <= self.ber <= 1.0:
             raise BerryError(f"--ber must be in [0, 1], got {self.ber}")
-        for name in ("steps", "num_envs", "n_step", "batch_size", "buffer_size",
-                     "train_frequency", "target_update", "eval_every", "eval_episodes",
-                     "checkpoint_every"):
-            if getattr(self, name) < 1:
-                raise BerryError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.learning_starts < self.batch_size:
-            raise BerryError("learning_starts must be at least the batch size")
-        return self
+        return super().validate()
 
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
 
-    def save(self, path: Path) -> None:
-        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+@dataclass
+class LearnConfig(DQNConfig):
+    """`berry-edge learn`: one UAV learning on die `die` of `chip` at `vdd_rel`.
 
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise BerryError(f"unknown training config key '{unknown[0]}'")
-        return cls(**data).validate()
+    The DQN defaults are a fine-tuning recipe (the warm start already flies): small constant
+    exploration, a lower learning rate, a short replay warm-up.
+    """
+
+    chip: str = "chip2"
+    """Chip name or profile path."""
+    vdd_rel: float = 0.70
+    """Supply in multiples of V_min."""
+    die: int = 0
+    """The die (fault map) the UAV carries."""
+    init_from: str = "c3f2-berry"
+    """Warm start: the shipped offline BERRY policy (or any policy name / checkpoint)."""
+    baseline: str = "c3f2-classical"
+    """The table's baseline row: this policy at the nominal supply."""
+    world: str = "medium"
+    """World name or YAML path."""
+    uav: str = "crazyflie"
+    """Airframe name or YAML path."""
+    steps: int = 6_000
+    """On-device learning steps (legs flown while learning)."""
+    seed: int = 0
+    """Seeds exploration, replay sampling and the learning missions."""
+    eval_episodes: int = 100
+    """Missions flown by each policy in the final table (the same for every row)."""
+    checkpoint_every_episodes: int = 10
+    """Episodes between checkpoints (a checkpoint is always taken between episodes)."""
+    activation_faults: bool = True
+    """Fault the activation SRAM too (the paper does)."""
+    lr: float = 1e-4
+    buffer_size: int = 20_000
+    learning_starts: int = 1_000
+    target_update: int = 250
+    epsilon_start: float = 0.05
+    epsilon_end: float = 0.05
+    weight_clip_std: float | None = 3.0
+
+    _positive = (*DQNConfig._positive, "steps", "eval_episodes", "checkpoint_every_episodes")
+
+    def validate(self) -> Self:
+        if self.die < 0:
+            raise BerryError(f"--die must be >= 0, got {self.die}")
+        return super().validate()

@@ -47,3 +47,34 @@ def plot_learning_curve(run_dir: Path, window: int = 100) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_on_device(run_dir: Path, window: int = 20) -> Path:
+    """Success rate (moving average) and cumulative learning energy over the on-device
+    learning steps, saved as learning.png."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = _read(run_dir / "metrics.csv")
+    fig, ax = plt.subplots(figsize=(7, 4))
+    if rows:
+        k = min(window, len(rows["success"]))
+        smooth = np.convolve(rows["success"], np.ones(k) / k, mode="valid")
+        ax.plot(rows["env_step"][k - 1:], smooth, color="tab:blue",
+                label=f"success ({k}-episode mean)")
+        energy = ax.twinx()
+        energy.plot(rows["env_step"], rows["learning_energy_J"], color="tab:red",
+                    label="learning energy")
+        energy.set_ylabel("learning energy (J)", color="tab:red")
+    ax.set_xlabel("on-device learning steps")
+    ax.set_ylabel("success rate", color="tab:blue")
+    ax.set_ylim(0, 1)
+    ax.grid(alpha=0.3)
+    ax.set_title(f"on-device learning: {run_dir.name}")
+    fig.tight_layout()
+    path = run_dir / "learning.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -29,8 +29,11 @@ class ReplayBuffer:
     ended in a terminal state, so the TD target is R + discount * Q_target(next).
     """
 
+    ARRAYS = ("depth", "next_depth", "goal", "next_goal", "action", "ret", "discount")
+    """The arrays that hold the transitions (what a checkpoint saves)."""
+
     def __init__(self, capacity: int, depth_shape: tuple[int, ...], goal_size: int):
-        self.capacity, self.size, self._next = capacity, 0, 0
+        self.capacity, self.size, self.next_index = capacity, 0, 0
         self.depth = np.zeros((capacity, *depth_shape), np.uint8)
         self.next_depth = np.zeros((capacity, *depth_shape), np.uint8)
         self.goal = np.zeros((capacity, goal_size), np.float32)
@@ -40,13 +43,13 @@ class ReplayBuffer:
         self.discount = np.zeros(capacity, np.float32)
 
     def add(self, obs: Obs, action: int, ret: float, next_obs: Obs, discount: float) -> None:
-        i = self._next
+        i = self.next_index
         self.depth[i] = encode_depth(obs["depth"])
         self.goal[i] = obs["goal"]
         self.next_depth[i] = encode_depth(next_obs["depth"])
         self.next_goal[i] = next_obs["goal"]
         self.action[i], self.ret[i], self.discount[i] = action, ret, discount
-        self._next = (i + 1) % self.capacity
+        self.next_index = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
     def sample(self, batch: int, rng: np.random.Generator) -> dict[str, np.ndarray]:

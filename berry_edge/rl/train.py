@@ -25,14 +25,12 @@ from berry_edge.hw.accelerator import Accelerator, QuantConfig
 from berry_edge.nav.env import UavNavEnv
 from berry_edge.nn.checkpoint import save_checkpoint
 from berry_edge.nn.network import Network
-from berry_edge.nn.optim import Adam
 from berry_edge.nn.policies import ARCHITECTURES
 from berry_edge.nn.summary import load_policy
+from berry_edge.rl.agent import DQNAgent
 from berry_edge.rl.config import TrainConfig
 from berry_edge.rl.plots import plot_learning_curve
-from berry_edge.rl.replay import NStep, ReplayBuffer
-from berry_edge.rl.rollout import SELECTION_SEED_BASE, fly_missions, stack, training_seed
-from berry_edge.rl.update import dqn_update
+from berry_edge.rl.rollout import SELECTION_SEED_BASE, fly_missions, training_seed
 
 EPISODE_FIELDS = ["episode", "env_step", "update", "return", "success", "collided", "length",
                   "epsilon", "loss", "update_ms"]
@@ -46,12 +44,6 @@ def initial_network(cfg: TrainConfig) -> Network:
         raise BerryError(f"unknown policy architecture '{cfg.policy}' "
                          f"(choose {', '.join(ARCHITECTURES)})")
     return Network(ARCHITECTURES[cfg.policy](), seed=cfg.seed)
-
-
-def epsilon_at(cfg: TrainConfig, env_step: int) -> float:
-    span = max(1.0, cfg.exploration_fraction * cfg.steps)
-    frac = min(1.0, env_step / span)
-    return cfg.epsilon_start + frac * (cfg.epsilon_end - cfg.epsilon_start)
 
 
 def selection_success(acc: Accelerator, cfg: TrainConfig) -> tuple[float, float]:
@@ -71,22 +63,18 @@ def train(cfg: TrainConfig, out_dir: Path, progress: bool = True) -> dict[str, A
     cfg.validate()
     out_dir.mkdir(parents=True, exist_ok=True)
     cfg.save(out_dir / "config.json")
-    rng = np.random.default_rng([cfg.seed, 0xD0])  # exploration and replay sampling
-
     net = initial_network(cfg).astype(np.float32)
     acc = Accelerator(chip=None, quant_config=QuantConfig())
     acc.load(net)
-    opt = Adam(lr=cfg.lr, eps=cfg.adam_eps)
+    agent = DQNAgent(acc, cfg, cfg.seed, cfg.num_envs,
+                     berry_p=cfg.ber if cfg.mode == "berry" else None,
+                     perturb_activations=cfg.perturb_activations)
     meta = policy_metadata(cfg, acc)
 
     envs = [UavNavEnv(cfg.world, cfg.uav) for _ in range(cfg.num_envs)]
     episode_of = list(range(cfg.num_envs))  # env i runs episodes i, i + n, i + 2n, ...
     obs = [env.reset(seed=training_seed(cfg.seed, i, 0))[0] for i, env in enumerate(envs)]
-    nsteps = [NStep(cfg.n_step, cfg.gamma) for _ in envs]
     returns, lengths = [0.0] * cfg.num_envs, [0] * cfg.num_envs
-    replay = ReplayBuffer(cfg.buffer_size, tuple(net.arch["obs"]["depth"]),
-                          int(np.prod(net.arch["obs"]["goal"])))
-
     episodes_csv = (out_dir / "metrics.csv").open("w", newline="")
     eval_csv = (out_dir / "eval.csv").open("w", newline="")
     ep_writer = csv.DictWriter(episodes_csv, EPISODE_FIELDS)
@@ -94,28 +82,24 @@ def train(cfg: TrainConfig, out_dir: Path, progress: bool = True) -> dict[str, A
     ep_writer.writeheader()
     ev_writer.writeheader()
 
-    env_step, updates, episodes = 0, 0, 0
-    best = -1.0
+    env_step, episodes, best = 0, 0, -1.0
     last_loss, last_ms = float("nan"), float("nan")
     bar = tqdm(total=cfg.steps, disable=not progress, unit="step", desc=f"train {cfg.mode}")
     started = time.perf_counter()
     try:
         while env_step < cfg.steps:
             # -- act: epsilon-greedy over the batch of lock-step environments --------------
-            eps = epsilon_at(cfg, env_step)
-            greedy = np.argmax(acc.q_values(stack(obs)), axis=1)
-            explore = rng.random(cfg.num_envs) < eps
-            actions = np.where(explore, rng.integers(0, 25, cfg.num_envs), greedy)
+            eps = cfg.epsilon_at(env_step, cfg.steps)
+            actions = agent.act(obs, eps)
             for i, env in enumerate(envs):
                 next_obs, reward, terminated, truncated, info = env.step(int(actions[i]))
-                for transition in nsteps[i].push(obs[i], int(actions[i]), reward, next_obs,
-                                                 terminated, truncated):
-                    replay.add(*transition)
+                agent.observe(i, obs[i], int(actions[i]), reward, next_obs, terminated,
+                              truncated)
                 returns[i] += reward
                 lengths[i] += 1
                 if terminated or truncated:
                     ep_writer.writerow({
-                        "episode": episodes, "env_step": env_step, "update": updates,
+                        "episode": episodes, "env_step": env_step, "update": agent.updates,
                         "return": round(returns[i], 4), "success": int(info["success"]),
                         "collided": int(info["collided"]), "length": lengths[i],
                         "epsilon": round(eps, 4), "loss": last_loss, "update_ms": last_ms})
@@ -128,29 +112,20 @@ def train(cfg: TrainConfig, out_dir: Path, progress: bool = True) -> dict[str, A
             bar.update(cfg.num_envs)
 
             # -- learn: one update per train_frequency env steps after learning_starts -----
-            while (env_step >= cfg.learning_starts
-                   and updates < (env_step - cfg.learning_starts) // cfg.train_frequency):
+            for _ in range(agent.due_updates(env_step)):
                 t0 = time.perf_counter()
-                stats = dqn_update(
-                    acc, opt, replay.sample(cfg.batch_size, rng), update=updates,
-                    delta=cfg.huber_delta, max_grad_norm=cfg.max_grad_norm,
-                    weight_clip_std=cfg.weight_clip_std,
-                    berry_p=cfg.ber if cfg.mode == "berry" else None,
-                    perturb_activations=cfg.perturb_activations, seed=cfg.seed)
-                last_loss, last_ms = round(stats.loss, 5), round(1e3 * (time.perf_counter()
-                                                                        - t0), 2)
-                updates += 1
-                if updates % cfg.target_update == 0:
-                    acc.sync_target()
-                if updates % cfg.checkpoint_every == 0:
+                stats = agent.update()
+                last_loss = round(stats.loss, 5)
+                last_ms = round(1e3 * (time.perf_counter() - t0), 2)
+                if agent.updates % cfg.checkpoint_every == 0:
                     save_checkpoint(out_dir / "last.npz", net, **meta)
-                if updates % cfg.eval_every == 0:
+                if agent.updates % cfg.eval_every == 0:
                     rate, mean_return = selection_success(acc, cfg)
                     is_best = rate > best
                     if is_best:
                         best = rate
                         save_checkpoint(out_dir / "best.npz", net, **meta)
-                    ev_writer.writerow({"update": updates, "env_step": env_step,
+                    ev_writer.writerow({"update": agent.updates, "env_step": env_step,
                                         "success_rate": rate, "mean_return": mean_return,
                                         "best": int(is_best)})
                     eval_csv.flush()
@@ -165,6 +140,6 @@ def train(cfg: TrainConfig, out_dir: Path, progress: bool = True) -> dict[str, A
     if best < 0:  # no evaluation happened during the run: the final weights are the best
         save_checkpoint(out_dir / "best.npz", net, **meta)
     plot_learning_curve(out_dir)
-    return {"out_dir": str(out_dir), "env_steps": env_step, "updates": updates,
+    return {"out_dir": str(out_dir), "env_steps": env_step, "updates": agent.updates,
             "episodes": episodes, "best_selection_success": best if best >= 0 else None,
             "wall_time_s": round(time.perf_counter() - started, 1)}

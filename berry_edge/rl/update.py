@@ -90,6 +90,13 @@ def dqn_update(acc: Accelerator, opt: Adam, batch: dict, *, update: int, delta: 
                perturb_activations: bool, seed: int) -> UpdateStats:
     """One optimizer step: clean pass (+ BERRY's perturbed pass), average, clip, step,
     clip the weights, write the new codes back to the weight SRAM."""
+    with np.errstate(over="ignore", invalid="ignore"):  # non-finite results are checked below
+        return _step(acc, opt, batch, update, delta, max_grad_norm, weight_clip_std, berry_p,
+                     perturb_activations, seed)
+
+
+def _step(acc, opt, batch, update, delta, max_grad_norm, weight_clip_std, berry_p,
+          perturb_activations, seed) -> UpdateStats:
     loss, q_mean, grads = td_pass(acc, batch, delta)
     if berry_p is not None:
         def errors(net: str) -> Corruptor | None:

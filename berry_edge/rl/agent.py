@@ -1,0 +1,100 @@
+"""The DQN agent both loops share: epsilon-greedy acting, n-step replay, scheduled updates.
+
+`berry-edge train` drives it over lock-step environments on error-free hardware;
+`berry-edge learn` drives it with one UAV on a faulty chip. The agent owns everything a
+resumed run needs (`state` / `restore`): master weights of both networks, Adam's moments,
+the replay buffer, the random generator and the update counter.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import numpy as np
+
+from berry_edge.hw.accelerator import Accelerator
+from berry_edge.nn.optim import Adam
+from berry_edge.rl.config import DQNConfig
+from berry_edge.rl.replay import NStep, ReplayBuffer
+from berry_edge.rl.rollout import Obs, stack
+from berry_edge.rl.update import UpdateStats, dqn_update
+
+N_ACTIONS = 25
+
+
+class DQNAgent:
+    """DQN on an `Accelerator` whose networks are already loaded."""
+
+    def __init__(self, acc: Accelerator, cfg: DQNConfig, seed: int, num_envs: int = 1,
+                 berry_p: float | None = None, perturb_activations: bool = False):
+        self.acc, self.cfg, self.seed = acc, cfg, seed
+        self.berry_p, self.perturb_activations = berry_p, perturb_activations
+        self.rng = np.random.default_rng([seed, 0xD0])  # exploration and replay sampling
+        self.opt = Adam(lr=cfg.lr, eps=cfg.adam_eps)
+        q = acc.nets["q"]
+        self.replay = ReplayBuffer(cfg.buffer_size, tuple(q.arch["obs"]["depth"]),
+                                   int(np.prod(q.arch["obs"]["goal"])))
+        self.nsteps = [NStep(cfg.n_step, cfg.gamma) for _ in range(num_envs)]
+        self.updates = 0
+
+    def act(self, observations: list[Obs], epsilon: float) -> np.ndarray:
+        """Epsilon-greedy actions for a batch of observations (one inference on the device)."""
+        greedy = np.argmax(self.acc.q_values(stack(observations)), axis=1)
+        explore = self.rng.random(len(observations)) < epsilon
+        return np.where(explore, self.rng.integers(0, N_ACTIONS, len(observations)), greedy)
+
+    def observe(self, env: int, obs: Obs, action: int, reward: float, next_obs: Obs,
+                terminated: bool, truncated: bool) -> None:
+        for transition in self.nsteps[env].push(obs, action, reward, next_obs, terminated,
+                                                truncated):
+            self.replay.add(*transition)
+
+    def due_updates(self, env_step: int) -> int:
+        """Updates owed after `env_step` env steps: one per train_frequency past the start."""
+        if env_step < self.cfg.learning_starts:
+            return 0
+        return max(0, (env_step - self.cfg.learning_starts) // self.cfg.train_frequency
+                   - self.updates)
+
+    def update(self) -> UpdateStats:
+        """One update, then the hard target copy when it is due."""
+        c = self.cfg
+        stats = dqn_update(self.acc, self.opt, self.replay.sample(c.batch_size, self.rng),
+                           update=self.updates, delta=c.huber_delta,
+                           max_grad_norm=c.max_grad_norm, weight_clip_std=c.weight_clip_std,
+                           berry_p=self.berry_p, perturb_activations=self.perturb_activations,
+                           seed=self.seed)
+        self.updates += 1
+        if self.updates % c.target_update == 0:
+            self.acc.sync_target()
+        return stats
+
+    # -- resume --------------------------------------------------------------------------------
+    def state(self) -> dict[str, np.ndarray]:
+        """Arrays that restore this agent exactly (between episodes: n-step buffers empty)."""
+        out = {f"q/{k}": v for k, v in self.acc.nets["q"].params().items()}
+        out |= {f"target/{k}": v for k, v in self.acc.nets["target"].params().items()}
+        out |= {f"adam_m/{k}": v for k, v in self.opt.m.items()}
+        out |= {f"adam_v/{k}": v for k, v in self.opt.v.items()}
+        r = self.replay
+        out |= {f"replay/{k}": getattr(r, k)[:r.size] for k in ReplayBuffer.ARRAYS}
+        out["counters"] = np.array([self.updates, self.opt.t, r.size, r.next_index], np.int64)
+        out["rng"] = np.array(json.dumps(self.rng.bit_generator.state))
+        return out
+
+    def restore(self, state: dict[str, Any]) -> None:
+        def group(prefix: str) -> dict[str, np.ndarray]:
+            return {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
+
+        self.acc.nets["q"].set_params(group("q/"))
+        self.acc.nets["target"].set_params(group("target/"))
+        self.opt.m = {k: v.copy() for k, v in group("adam_m/").items()}
+        self.opt.v = {k: v.copy() for k, v in group("adam_v/").items()}
+        for k, v in group("replay/").items():
+            getattr(self.replay, k)[: len(v)] = v
+        self.updates, self.opt.t, self.replay.size, self.replay.next_index = (
+            int(x) for x in state["counters"])
+        self.rng.bit_generator.state = json.loads(str(state["rng"]))
+        self.acc.write_back("q")
+        self.acc.write_back("target")

@@ -1,0 +1,190 @@
+"""`berry-edge learn`: resume equivalence, SIGINT, bad input, stuck bits, determinism."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from conftest import EASY_WORLD, TINY_ARCH
+
+from berry_edge.hw.accelerator import Accelerator
+from berry_edge.hw.chip import Chip
+from berry_edge.nn.checkpoint import save_checkpoint
+from berry_edge.nn.network import Network
+from berry_edge.rl.agent import DQNAgent
+from berry_edge.rl.config import LearnConfig
+from berry_edge.rl.ondevice import learn
+
+STEPS = "1200"
+
+
+def learn_cmd(policy, out, *extra):
+    return [sys.executable, "-m", "berry_edge.cli", "learn", "--chip", "chip2", "--vdd", "0.66",
+            "--from", policy, "--baseline", policy, "--world", EASY_WORLD, "--steps", STEPS,
+            "--episodes", "6", "--no-progress", "--out", str(out), *extra]
+
+
+def _rows(path: Path) -> list[str]:
+    return path.read_text().splitlines()
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tiny_policy, tmp_path_factory):
+    out = tmp_path_factory.mktemp("learn") / "whole"
+    result = subprocess.run(learn_cmd(tiny_policy, out), capture_output=True, text=True,
+                            timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert "on_device_berry" in result.stdout and "baseline" in result.stdout
+    return out
+
+
+def test_run_directory_contents(uninterrupted):
+    for name in ("config.json", "metrics.csv", "state.npz", "ondevice.npz", "report.json",
+                 "table.txt", "learning.png"):
+        assert (uninterrupted / name).is_file(), name
+    report = json.loads((uninterrupted / "report.json").read_text())
+    modes = [r["mode"] for r in report["rows"]]
+    assert modes == ["on_device_berry", "offline_berry", "baseline"]
+    on_device = report["rows"][0]
+    assert on_device["learning_steps"] == int(STEPS)
+    assert on_device["learning_energy_J"] > report["learning_processing_energy_J"] > 0
+    assert report["rows"][2]["processing_energy_savings_x"] == 1.0
+
+
+def test_sigint_checkpoints_and_resume_matches_the_uninterrupted_run(tiny_policy, tmp_path,
+                                                                     uninterrupted):
+    out = tmp_path / "cut"
+    proc = subprocess.Popen(learn_cmd(tiny_policy, out), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    metrics = out / "metrics.csv"
+    deadline = time.time() + 120
+    while time.time() < deadline:  # wait until it is past its first checkpoint
+        if (out / "state.npz").is_file() and metrics.is_file() and len(_rows(metrics)) > 15:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "resume with: berry-edge learn --resume" in err
+    assert not (out / "report.json").exists()
+    with np.load(out / "state.npz", allow_pickle=False) as state:
+        progress = json.loads(str(state["progress"]))
+    assert 0 < progress["env_step"] < int(STEPS)
+
+    result = subprocess.run([sys.executable, "-m", "berry_edge.cli", "learn", "--resume",
+                             str(out), "--no-progress"], capture_output=True, text=True,
+                            timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert _rows(out / "metrics.csv") == _rows(uninterrupted / "metrics.csv")
+    assert (json.loads((out / "report.json").read_text())["rows"]
+            == json.loads((uninterrupted / "report.json").read_text())["rows"])
+    a, b = (np.load(d / "ondevice.npz", allow_pickle=False) for d in (out, uninterrupted))
+    assert all(np.array_equal(a[k], b[k]) for k in a.files if k.startswith("param/"))
+
+
+def test_same_seed_same_table_in_process(tiny_policy, tmp_path, uninterrupted):
+    cfg = LearnConfig.from_dict(json.loads((uninterrupted / "config.json").read_text()))
+    (tmp_path / "again").mkdir()
+    report = learn(cfg, tmp_path / "again", progress=False)
+    assert report["rows"] == json.loads((uninterrupted / "report.json").read_text())["rows"]
+
+
+def test_stuck_bits_survive_weight_updates_on_device(tiny_policy):
+    chip = Chip.load("chip2")
+    net = Network(TINY_ARCH, seed=2).astype(np.float32)
+    acc = Accelerator(chip, 0.62, die=4)
+    acc.load(net)
+    cfg = LearnConfig(learning_starts=32, batch_size=8, buffer_size=100, lr=1e-2)
+    agent = DQNAgent(acc, cfg, seed=0)
+    rng = np.random.default_rng(0)
+    for k in range(40):
+        obs = {"depth": rng.random((1, 48, 48)).astype(np.float32),
+               "goal": rng.standard_normal(4).astype(np.float32)}
+        agent.observe(0, obs, k % 25, float(rng.standard_normal()), obs, k % 7 == 0, False)
+    before = acc.weight_sram.read(0, acc.weight_sram.size)
+    for _ in range(3):
+        agent.update()
+    after = acc.weight_sram.read(0, acc.weight_sram.size)
+    mask = acc.weight_sram.faulty_mask(0, acc.weight_sram.size)
+    stuck = acc.weight_sram.stuck_values(0, acc.weight_sram.size)
+    assert np.unpackbits(mask).sum() > 100
+    assert not np.array_equal(before, after), "the updates changed the stored codes"
+    assert np.array_equal(after & mask, stuck & mask), "stuck bits stayed stuck"
+
+
+def _bad_chip(tmp_path):
+    profile = yaml.safe_load(open(Chip.load("chip1").source))
+    profile["vdd_range_rel"] = [0.45, 1.45]
+    path = tmp_path / "weak.yaml"
+    path.write_text(yaml.safe_dump(profile))
+    return path
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    (["--chip", "chip9"], "unknown chip"),
+    (["--die", "-1"], "--die must be >= 0"),
+    (["--vdd", "0"], "vdd must be a positive"),
+    (["--vdd", "-0.7"], "vdd must be a positive"),
+    (["--vdd", "WEAK"], "BER is"),
+    (["--from", "missing.npz"], "policy file not found"),
+    (["--from", "CORRUPT"], "not a readable"),
+    (["--from", "MISMATCH"], "expects observations"),
+    (["--world", "BADYAML"], "YAML"),
+    (["--out", "UNWRITABLE"], "output"),
+    (["--steps", "0"], "steps must be >= 1"),
+])
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(tiny_policy, tmp_path, edit, message):
+    corrupt = tmp_path / "corrupt.npz"
+    corrupt.write_bytes(b"\x00" * 100)
+    small = tmp_path / "small.npz"
+    save_checkpoint(small, Network({**TINY_ARCH, "obs": {"depth": [1, 32, 32], "goal": [4]}}))
+    bad_yaml = tmp_path / "bad.yaml"
+    bad_yaml.write_text("schema: 1\nname: [broken\n")
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    subs = {"CORRUPT": str(corrupt), "MISMATCH": str(small), "BADYAML": str(bad_yaml),
+            "UNWRITABLE": str(blocker / "run"), "WEAK": "0.5"}
+    args = [subs.get(a, a) for a in edit]
+    cmd = learn_cmd(tiny_policy, tmp_path / "run")
+    if "--vdd" in args and args[-1] == "0.5":
+        cmd[cmd.index("--chip") + 1] = str(_bad_chip(tmp_path))
+    for flag, value in zip(args[::2], args[1::2], strict=True):
+        if flag in cmd:
+            cmd[cmd.index(flag) + 1] = value
+        else:
+            cmd += [flag, value]
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], result.stderr
+    assert not (tmp_path / "run").exists()
+
+
+def test_existing_run_is_never_overwritten(tiny_policy, uninterrupted):
+    before = (uninterrupted / "metrics.csv").read_text()
+    result = subprocess.run(learn_cmd(tiny_policy, uninterrupted), capture_output=True,
+                            text=True, timeout=120)
+    assert result.returncode == 2 and "--force" in result.stderr
+    assert (uninterrupted / "metrics.csv").read_text() == before
+    again = subprocess.run([sys.executable, "-m", "berry_edge.cli", "learn", "--resume",
+                            str(uninterrupted)], capture_output=True, text=True, timeout=120)
+    assert again.returncode == 2 and "already finished" in again.stderr
+
+
+def test_divergence_stops_and_keeps_the_last_good_checkpoint(tiny_policy, tmp_path):
+    from berry_edge.rl.ondevice import Diverged
+
+    cfg = LearnConfig(chip="chip2", vdd_rel=0.66, init_from=tiny_policy, baseline=tiny_policy,
+                      world=EASY_WORLD, steps=1500, eval_episodes=2, lr=1e37,
+                      learning_starts=600, checkpoint_every_episodes=5)
+    with pytest.raises(Diverged, match="the last good checkpoint is"):
+        learn(cfg, tmp_path, progress=False)
+    with np.load(tmp_path / "state.npz", allow_pickle=False) as state:
+        weights = [state[k] for k in state.files if k.startswith("q/")]
+    assert weights and all(np.isfinite(w).all() for w in weights)
+    assert not (tmp_path / "report.json").exists()
