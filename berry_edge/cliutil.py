@@ -38,3 +38,26 @@ def print_table(rows: Mapping[str, Any], title: str | None = None) -> None:
     width = max((len(k) for k in rows), default=0)
     for key, value in rows.items():
         print(f"  {key:<{width}}  {format_value(value)}")
+
+
+def emit(report: Mapping[str, Any], as_json: bool, title: str) -> None:
+    """A subcommand's result: one JSON object, or an aligned table under a title."""
+    if as_json:
+        print_json(report)
+    else:
+        print_table(report, title=title)
+
+
+def add_vdd_argument(parser: Any, default: str | None = "0.70", extra: str = "") -> None:
+    """The shared --vdd option: multiples of Vmin, volts with a V suffix, or 'nominal'."""
+    shown = f" (default: {default})" if default else ""
+    parser.add_argument("--vdd", default=default,
+                        help=f"{extra}supply in multiples of Vmin (0.70), in volts with a V "
+                             f"suffix (0.49V), or 'nominal' = 1.00 V{shown}")
+
+
+def add_group(sub: Any, name: str, help: str) -> Any:
+    """A subcommand with its own subcommands (`chip list|show`, `policy show`, ...)."""
+    parser = sub.add_parser(name, help=help)
+    return parser.add_subparsers(dest=f"{name}_command", required=True,
+                                 parser_class=type(parser))

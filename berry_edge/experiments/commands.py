@@ -7,7 +7,7 @@ import csv
 import os
 from pathlib import Path
 
-from berry_edge.cliutil import print_json, print_table
+from berry_edge.cliutil import add_vdd_argument, emit
 from berry_edge.errors import BerryError
 from berry_edge.experiments.evaluate import Case, evaluate
 from berry_edge.hw.chip import Chip
@@ -28,7 +28,7 @@ def register_evaluate(sub: argparse._SubParsersAction) -> None:
                     "policies are compared on the same ones.")
     p.add_argument("--policy", required=True, help="bundled policy name or FILE.npz")
     p.add_argument("--chip", help="bundled chip name or profile YAML")
-    p.add_argument("--vdd", help="with --chip: x Vmin (0.70), volts (0.49V) or nominal")
+    add_vdd_argument(p, default=None, extra="with --chip: ")
     p.add_argument("--ber", type=float, help="random bit-error rate p in [0, 1] instead of a chip")
     p.add_argument("--maps", type=int, default=10, help="fault maps (dies) K (default 10)")
     p.add_argument("--episodes", type=int, default=10, help="missions per map E (default 10)")
@@ -64,10 +64,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.out is not None:
         write_rows(args.out, rows)
         summary["rows_csv"] = str(args.out)
-    if args.json:
-        print_json({"summary": summary})
-    else:
-        print_table(summary, title="evaluation")
+    emit({"summary": summary} if args.json else summary, args.json, "evaluation")
     return 0
 
 

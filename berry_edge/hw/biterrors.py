@@ -46,19 +46,27 @@ def _keys(seed: int, stream: int) -> tuple[np.uint64, np.uint64]:
 
 
 @njit(cache=True)
-def _binomial_quantile_nb(n, p, u):  # pragma: no cover - numba
-    """F^-1(u) of Binomial(n, p): the pmf summed upward from mean - 10 sd (the mass below is
-    < 1e-23). O(sqrt(n p)) steps; for a fixed u the result never decreases as p grows."""
-    if p <= 0.0 or n == 0:
-        return 0
-    if p >= 1.0:
-        return n
+def _binomial_window(n, p):  # pragma: no cover - numba
+    """The pmf's window [lo, hi] = mean -+ (10 sd + 10) (the mass outside is < 1e-23) and
+    the pmf at lo, from lgamma. Shared by the kernel and its twin (0 < p < 1, n > 0)."""
     mean = n * p
     sd = math.sqrt(mean * (1.0 - p))
     lo = max(0, int(mean - 10.0 * sd - 10.0))
     hi = min(n, int(mean + 10.0 * sd + 10.0))
     pmf = math.exp(math.lgamma(n + 1.0) - math.lgamma(lo + 1.0) - math.lgamma(n - lo + 1.0)
                    + lo * math.log(p) + (n - lo) * math.log1p(-p))
+    return lo, hi, pmf
+
+
+@njit(cache=True)
+def _binomial_quantile_nb(n, p, u):  # pragma: no cover - numba
+    """F^-1(u) of Binomial(n, p): the pmf summed upward over its window. O(sqrt(n p)) steps;
+    for a fixed u the result never decreases as p grows."""
+    if p <= 0.0 or n == 0:
+        return 0
+    if p >= 1.0:
+        return n
+    lo, hi, pmf = _binomial_window(n, p)
     odds = p / (1.0 - p)
     k = lo
     cdf = pmf
@@ -117,12 +125,7 @@ def _binomial_quantile_reference(n: int, p: float, u: float) -> int:
         return 0
     if p >= 1.0:
         return n
-    mean = n * p
-    sd = math.sqrt(mean * (1.0 - p))
-    lo = max(0, int(mean - 10.0 * sd - 10.0))
-    hi = min(n, int(mean + 10.0 * sd + 10.0))
-    pmf0 = math.exp(math.lgamma(n + 1.0) - math.lgamma(lo + 1.0) - math.lgamma(n - lo + 1.0)
-                    + lo * math.log(p) + (n - lo) * math.log1p(-p))
+    lo, hi, pmf0 = _binomial_window(n, p)
     k = np.arange(lo, hi, dtype=np.float64)
     ratios = (n - k) / (k + 1.0) * (p / (1.0 - p))
     pmf = np.cumprod(np.concatenate([[pmf0], ratios]))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from berry_edge.cliutil import print_json, print_table
+from berry_edge.cliutil import add_group, add_vdd_argument, emit
 from berry_edge.hw.chip import Chip
 from berry_edge.hw.report import chip_report, plot_chip
 from berry_edge.reference import sweep_points
@@ -13,9 +13,7 @@ from berry_edge.resources import bundled_names
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    chip = sub.add_parser("chip", help="profiled chips: list them, show one at a voltage")
-    chip_sub = chip.add_subparsers(dest="chip_command", required=True,
-                                   parser_class=type(chip))
+    chip_sub = add_group(sub, "chip", "profiled chips: list them, show one at a voltage")
     lst = chip_sub.add_parser("list", help="the bundled chip profiles")
     lst.set_defaults(func=_list)
     show = chip_sub.add_parser(
@@ -23,9 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Generate the die's persistent fault map at --vdd on an SRAM spanning the "
                     "chip's geometry and report what it holds.")
     show.add_argument("chip", help="bundled name (chip1, chip2) or path to a profile YAML")
-    show.add_argument("--vdd", default="0.70",
-                      help="supply in multiples of Vmin (0.70), in volts with a V suffix "
-                           "(0.49V), or 'nominal' (default: 0.70)")
+    add_vdd_argument(show)
     show.add_argument("--die", type=int, default=0, help="fault map (die) index (default 0)")
     show.add_argument("--json", action="store_true", help="print one JSON object")
     show.add_argument("--plot", type=Path, metavar="FILE.png",
@@ -48,8 +44,5 @@ def _show(args: argparse.Namespace) -> int:
     if args.plot:
         plot_chip(chip, vdd, args.plot, die=args.die, reference=sweep_points())
         report["plot"] = str(args.plot)
-    if args.json:
-        print_json(report)
-    else:
-        print_table(report, title=f"chip {chip.name}: {chip.description}")
+    emit(report, args.json, f"chip {chip.name}: {chip.description}")
     return 0

@@ -114,20 +114,8 @@ def _check(die: int, first_byte: int, nbytes: int) -> None:
         raise ValueError(f"die, first byte and size must be >= 0: {die}, {first_byte}, {nbytes}")
 
 
-def fault_map(chip: Chip, die: int, vdd_rel: float, first_byte: int,
-              nbytes: int) -> tuple[np.ndarray, np.ndarray]:
-    """(mask, stuck) for bytes first_byte .. first_byte+nbytes-1 of die `die` at `vdd_rel`.
-
-    mask has a 1 bit for every faulty cell; stuck holds the stuck value of each faulty cell
-    (0 elsewhere). Both are uint8 arrays of `nbytes`.
-    """
-    _check(die, first_byte, nbytes)
-    mask = np.zeros(nbytes, np.uint8)
-    stuck = np.zeros(nbytes, np.uint8)
-    if _apply_frozen(chip, die, vdd_rel, first_byte, nbytes, mask, stuck):
-        return mask, stuck
-    thr, col_base = _thresholds(chip, die, vdd_rel, first_byte, nbytes)
-    key_cell, key_stuck, _ = _keys(chip, die)
+def _kernel_bytes(chip: Chip, key_cell: int, key_stuck: int, thr: np.ndarray, col_base: int,
+                  first_byte: int, nbytes: int) -> tuple[np.ndarray, np.ndarray]:
     g = chip.geometry
     return _fault_bytes_nb(
         np.uint64(key_cell), np.uint64(key_stuck), np.uint64(first_byte), nbytes,
@@ -136,16 +124,10 @@ def fault_map(chip: Chip, die: int, vdd_rel: float, first_byte: int,
         probability_threshold(np.array([chip.p_stuck_at_1]))[0])
 
 
-def fault_map_reference(chip: Chip, die: int, vdd_rel: float, first_byte: int,
-                        nbytes: int) -> tuple[np.ndarray, np.ndarray]:
-    """Plain-numpy twin of `fault_map` (vectorised over all bits; for tests and small maps)."""
-    _check(die, first_byte, nbytes)
-    mask = np.zeros(nbytes, np.uint8)
-    stuck = np.zeros(nbytes, np.uint8)
-    if _apply_frozen(chip, die, vdd_rel, first_byte, nbytes, mask, stuck):
-        return mask, stuck
-    thr, col_base = _thresholds(chip, die, vdd_rel, first_byte, nbytes)
-    key_cell, key_stuck, _ = _keys(chip, die)
+def _reference_bytes(chip: Chip, key_cell: int, key_stuck: int, thr: np.ndarray,
+                     col_base: int, first_byte: int, nbytes: int
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """The plain-numpy twin of `_fault_bytes_nb`, vectorised over all bits."""
     k = np.arange(8)
     pos = (7 - k) if chip.geometry.bit_order == "msb_first" else k
     cells = (np.uint64(first_byte) + np.arange(nbytes, dtype=np.uint64))[:, None] * np.uint64(8)
@@ -155,6 +137,33 @@ def fault_map_reference(chip: Chip, die: int, vdd_rel: float, first_byte: int,
     faulty = hash_indices(key_cell, cells) < t
     ones = hash_indices(key_stuck, cells) < probability_threshold(np.array([chip.p_stuck_at_1]))[0]
     weights = (1 << k).astype(np.uint8)
-    mask[:] = (faulty * weights).sum(axis=1)
-    stuck[:] = ((faulty & ones) * weights).sum(axis=1)
-    return mask, stuck
+    return ((faulty * weights).sum(axis=1).astype(np.uint8),
+            ((faulty & ones) * weights).sum(axis=1).astype(np.uint8))
+
+
+def _generate(bytes_fn, chip: Chip, die: int, vdd_rel: float, first_byte: int,
+              nbytes: int) -> tuple[np.ndarray, np.ndarray]:
+    _check(die, first_byte, nbytes)
+    mask = np.zeros(nbytes, np.uint8)
+    stuck = np.zeros(nbytes, np.uint8)
+    if _apply_frozen(chip, die, vdd_rel, first_byte, nbytes, mask, stuck):
+        return mask, stuck
+    thr, col_base = _thresholds(chip, die, vdd_rel, first_byte, nbytes)
+    key_cell, key_stuck, _ = _keys(chip, die)
+    return bytes_fn(chip, key_cell, key_stuck, thr, col_base, first_byte, nbytes)
+
+
+def fault_map(chip: Chip, die: int, vdd_rel: float, first_byte: int,
+              nbytes: int) -> tuple[np.ndarray, np.ndarray]:
+    """(mask, stuck) for bytes first_byte .. first_byte+nbytes-1 of die `die` at `vdd_rel`.
+
+    mask has a 1 bit for every faulty cell; stuck holds the stuck value of each faulty cell
+    (0 elsewhere). Both are uint8 arrays of `nbytes`.
+    """
+    return _generate(_kernel_bytes, chip, die, vdd_rel, first_byte, nbytes)
+
+
+def fault_map_reference(chip: Chip, die: int, vdd_rel: float, first_byte: int,
+                        nbytes: int) -> tuple[np.ndarray, np.ndarray]:
+    """Plain-numpy twin of `fault_map` (for tests and small maps)."""
+    return _generate(_reference_bytes, chip, die, vdd_rel, first_byte, nbytes)

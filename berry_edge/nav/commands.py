@@ -6,15 +6,12 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from berry_edge.cliutil import print_json, print_table
+from berry_edge.cliutil import add_group, add_vdd_argument, emit
 from berry_edge.errors import BerryError
 from berry_edge.hw.chip import parse_vdd
 from berry_edge.nav.env import UavNavEnv
 from berry_edge.nav.flight import VELOCITY_MODES, Airframe, reference_mission
 from berry_edge.nav.planner import fly
-
-VDD_HELP = ("supply in multiples of Vmin (0.77), in volts with a V suffix (0.54V), or 'nominal' "
-            "(1.00 V, the default)")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -24,7 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "reference mission (straight, flown in 0.4 m legs) -> energy -> missions.")
     flight.add_argument("--uav", default="crazyflie",
                         help="bundled airframe (crazyflie, tello) or path to a UAV YAML")
-    flight.add_argument("--vdd", default="nominal", help=VDD_HELP)
+    add_vdd_argument(flight, default="nominal")
     flight.add_argument("--success-rate", type=float, default=0.884,
                         help="success rate, a fraction, for the missions per battery "
                              "(default 0.884, the paper's baseline)")
@@ -35,9 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     flight.add_argument("--json", action="store_true", help="print one JSON object")
     flight.set_defaults(func=_flight)
 
-    world = sub.add_parser("world", help="navigation worlds")
-    world_sub = world.add_subparsers(dest="world_command", required=True,
-                                     parser_class=type(world))
+    world_sub = add_group(sub, "world", "navigation worlds")
     show = world_sub.add_parser(
         "show", help="one seeded layout flown by the scripted pilot",
         description="Generate the layout of --seed, fly it with the scripted pilot and report "
@@ -45,7 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     show.add_argument("world", help="bundled world (sparse, medium, dense) or path to a YAML")
     show.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
     show.add_argument("--uav", default="crazyflie", help="airframe for time and energy")
-    show.add_argument("--vdd", default="nominal", help=VDD_HELP)
+    add_vdd_argument(show, default="nominal")
     show.add_argument("--png", type=Path, metavar="FILE.png", help="write the picture here")
     show.add_argument("--json", action="store_true", help="print one JSON object")
     show.set_defaults(func=_world_show)
@@ -71,11 +66,8 @@ def flight_report(uav: str | Path, vdd: str | float, success_rate: float,
 def _flight(args: argparse.Namespace) -> int:
     report = flight_report(args.uav, args.vdd, args.success_rate, args.distance,
                            args.velocity_mode)
-    if args.json:
-        print_json(report)
-    else:
-        print_table(report, title=f"flight chain of {report['uav']} at "
-                                  f"{report['vdd_rel']:.4g} Vmin ({report['vdd_volts']:.3g} V)")
+    emit(report, args.json, f"flight chain of {report['uav']} at {report['vdd_rel']:.4g} Vmin "
+                            f"({report['vdd_volts']:.3g} V)")
     return 0
 
 
@@ -94,8 +86,5 @@ def _world_show(args: argparse.Namespace) -> int:
              f"{'reached the goal' if episode.info['success'] else 'failed'} in "
              f"{episode.steps} steps, {episode.info['flight_distance_m']:.2f} m", args.png)
         report["png"] = str(args.png)
-    if args.json:
-        print_json(report)
-    else:
-        print_table(report, title=f"world {env.world.name}: {env.world.description}")
+    emit(report, args.json, f"world {env.world.name}: {env.world.description}")
     return 0

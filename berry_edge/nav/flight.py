@@ -31,8 +31,8 @@ from pathlib import Path
 from berry_edge.errors import BerryError
 from berry_edge.hw.energy import NOMINAL_VOLTS, VMIN_VOLTS, energy_scale, rel_to_volts
 from berry_edge.nav.actions import LEG_LENGTH_M
-from berry_edge.nav.schema import Section, read_yaml
 from berry_edge.resources import resolve
+from berry_edge.schema import Section, read_yaml
 
 GRAVITY = 9.81
 VELOCITY_MODES = ("paper_fit", "stopping_distance")

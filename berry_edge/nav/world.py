@@ -18,8 +18,8 @@ import numpy as np
 import pymunk
 
 from berry_edge.errors import BerryError
-from berry_edge.nav.schema import Section, read_yaml
 from berry_edge.resources import resolve
+from berry_edge.schema import Section, read_yaml
 
 SCHEMA_VERSION = 1
 CYLINDER, BOX = 0, 1

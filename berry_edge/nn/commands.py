@@ -4,25 +4,21 @@ from __future__ import annotations
 
 import argparse
 
-from berry_edge.cliutil import print_json, print_table
+from berry_edge.cliutil import add_group, add_vdd_argument, emit
 from berry_edge.errors import BerryError
 from berry_edge.hw.systolic import ArrayConfig
 from berry_edge.nn.summary import policy_summary
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    policy = sub.add_parser("policy", help="policy networks: size, cost and energy")
-    policy_sub = policy.add_subparsers(dest="policy_command", required=True,
-                                       parser_class=type(policy))
+    policy_sub = add_group(sub, "policy", "policy networks: size, cost and energy")
     show = policy_sub.add_parser(
         "show", help="parameters, int8 bytes, MACs, cycles, SRAM accesses, energy, latency",
         description="Closed-form systolic accounting of one inference (batch 1) of a policy: "
                     "an architecture name (c3f2, c5f4: untrained), a bundled policy or a "
                     ".npz checkpoint.")
     show.add_argument("policy", help="c3f2, c5f4, a bundled policy name or FILE.npz")
-    show.add_argument("--vdd", default="0.70",
-                      help="supply in multiples of Vmin (0.70), in volts with a V suffix "
-                           "(0.49V), or 'nominal' (default: 0.70)")
+    add_vdd_argument(show)
     show.add_argument("--chip", help="check --vdd against this chip profile and show its BER")
     show.add_argument("--array", default="32x32", help="systolic array RxC (default 32x32)")
     show.add_argument("--dataflow", default="ws", choices=("ws", "is", "os"),
@@ -41,8 +37,5 @@ def _array(text: str, dataflow: str) -> ArrayConfig:
 
 def _show(args: argparse.Namespace) -> int:
     row = policy_summary(args.policy, args.vdd, args.chip, _array(args.array, args.dataflow))
-    if args.json:
-        print_json(row)
-    else:
-        print_table(row, title=f"policy {row['policy']}")
+    emit(row, args.json, f"policy {row['policy']}")
     return 0

@@ -7,7 +7,7 @@ import dataclasses
 import json
 import sys
 
-from berry_edge.cliutil import print_json
+from berry_edge.cliutil import add_vdd_argument, print_json
 from berry_edge.errors import BerryError
 from berry_edge.rl.config import LearnConfig, TrainConfig
 from berry_edge.rl.train import train
@@ -106,8 +106,7 @@ def register_learn(sub: argparse._SubParsersAction) -> None:
                        description=LEARN_HELP,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--chip", default=d.chip, help=f"chip name or profile YAML (default {d.chip})")
-    p.add_argument("--vdd", default="0.70",
-                   help="supply: x Vmin (0.70), volts (0.49V) or nominal (default 0.70)")
+    add_vdd_argument(p)
     p.add_argument("--die", type=int, default=d.die, help="the die / fault map (default 0)")
     p.add_argument("--steps", type=int, default=d.steps,
                    help=f"on-device learning steps (default {d.steps})")

@@ -1,4 +1,4 @@
-"""Reading the mission-definition YAML files (`sim/worlds/*.yaml`, `sim/uavs/*.yaml`).
+"""Reading the project's YAML data files (`chips/*.yaml`, `sim/worlds/*.yaml`, `sim/uavs/*.yaml`).
 
 Every problem (unreadable file, malformed YAML, unknown key, wrong type, missing field, value
 out of range) is a `BerryError` that names the file and the dotted field.
@@ -70,11 +70,25 @@ class Section:
             self.fail(self._name(key), "must be true or false" if key in self.data else "missing")
         return value
 
+    def optional_text(self, key: str) -> str | None:
+        return None if self.data.get(key) is None else self.text(key)
+
     def number(self, key: str, lo: float = -math.inf, hi: float = math.inf,
-               positive: bool = False) -> float:
+               positive: bool = False, default: float | None = None) -> float:
         if key not in self.data:
+            if default is not None:
+                return default
             self.fail(self._name(key), "missing")
         return self._check(self._name(key), self.data[key], lo, hi, positive)
+
+    def numbers(self, key: str, lo: float = -math.inf, hi: float = math.inf,
+                min_length: int = 1) -> list[float]:
+        """A list of at least `min_length` numbers, each in [lo, hi]."""
+        value = self.data.get(key)
+        if not isinstance(value, list) or len(value) < min_length:
+            self.fail(self._name(key), f"must be a list of at least {min_length} numbers"
+                      if key in self.data else "missing")
+        return [self._check(self._name(key), v, lo, hi, False) for v in value]
 
     def integer(self, key: str, lo: int = 0) -> int:
         value = self.data.get(key)
@@ -84,9 +98,11 @@ class Section:
             self.fail(self._name(key), f"must be >= {lo}, got {value}")
         return value
 
-    def interval(self, key: str, lo: float = -math.inf,
-                 hi: float = math.inf) -> tuple[float, float]:
+    def interval(self, key: str, lo: float = -math.inf, hi: float = math.inf,
+                 default: tuple[float, float] | None = None) -> tuple[float, float]:
         """A `[low, high]` pair with lo <= low <= high <= hi."""
+        if key not in self.data and default is not None:
+            return default
         value = self.data.get(key)
         if not isinstance(value, list) or len(value) != 2:
             self.fail(self._name(key), "must be a [low, high] pair" if key in self.data
