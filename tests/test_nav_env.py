@@ -193,3 +193,16 @@ def test_impossible_start_goal_is_a_clear_error(tmp_path):
                     .replace("start_goal_m: [15.0, 15.0]", "start_goal_m: [11.0, 11.0]"))
     with pytest.raises(BerryError, match="no start/goal pair"):
         UavNavEnv(path).reset(seed=0)
+
+
+def test_an_obstacle_free_world_works(tmp_path):
+    import yaml
+
+    profile = yaml.safe_load((Path(__file__).parent / "data" / "world_easy.yaml").read_text())
+    profile["obstacles"]["count"] = 0
+    path = tmp_path / "empty.yaml"
+    path.write_text(yaml.safe_dump(profile))
+    env = UavNavEnv(str(path))
+    obs, _ = env.reset(seed=3)
+    assert env.layout.heights.size == 0
+    assert obs["depth"].shape == (1, 48, 48)

@@ -83,6 +83,8 @@ class World:
             keep = {k: v[clear >= self.keep_out_m] for k, v in batch.items()}
             parts.append(keep)
             found += len(keep["kind"])
+        if not parts:  # an obstacle-free world
+            parts.append(self._candidates(rng, 0))
         obstacles = {k: np.concatenate([p[k] for p in parts])[: self.count] for k in parts[0]}
         return Layout(self, np.array(start), float(heading), altitude, np.array(goal),
                       **obstacles)
