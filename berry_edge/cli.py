@@ -40,7 +40,9 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="berry-edge", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="berry-edge", description="Emulated on-device reinforcement learning "
+                     "on an undervolted accelerator (BERRY, DAC 2023). Voltages are in "
+                     "multiples of Vmin = 0.70 V unless suffixed with V.")
     parser.add_argument("--version", action="version", version=f"berry-edge {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name in COMMAND_MODULES:

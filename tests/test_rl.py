@@ -141,3 +141,26 @@ def test_train_refuses_an_existing_run_and_bad_config(tmp_path, capsys):
     assert not (tmp_path / "new").exists()
     err = capsys.readouterr().err
     assert "already exists" in err and "--ber must be in [0, 1]" in err and "unknown field" in err
+
+
+def test_berry_warmup_runs_classical_unclipped_updates_first(monkeypatch):
+    import berry_edge.rl.agent as agent_module
+    from berry_edge.rl.agent import DQNAgent
+
+    calls = []
+
+    def record(acc, opt, batch, **kw):
+        calls.append((kw["berry_p"], kw["weight_clip_std"]))
+        return None
+
+    monkeypatch.setattr(agent_module, "dqn_update", record)
+    net = Network(TINY_ARCH, seed=1).astype(np.float32)
+    acc = Accelerator()
+    acc.load(net)
+    cfg = TrainConfig(weight_clip_std=3.0, batch_size=4, learning_starts=4, buffer_size=16)
+    agent = DQNAgent(acc, cfg, seed=0, berry_p=0.01, berry_from_update=2)
+    for k in range(8):
+        agent.observe(0, _obs(k / 10), k, 1.0, _obs(k / 10), True, False)
+    for _ in range(4):
+        agent.update()
+    assert calls == [(None, None), (None, None), (0.01, 3.0), (0.01, 3.0)]

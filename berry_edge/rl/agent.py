@@ -27,9 +27,13 @@ class DQNAgent:
     """DQN on an `Accelerator` whose networks are already loaded."""
 
     def __init__(self, acc: Accelerator, cfg: DQNConfig, seed: int, num_envs: int = 1,
-                 berry_p: float | None = None, perturb_activations: bool = False):
+                 berry_p: float | None = None, perturb_activations: bool = False,
+                 berry_from_update: int = 0):
+        """`berry_p`: BERRY's perturbed pass at that rate from update `berry_from_update` on
+        (earlier updates are classical and unclipped); None: classical throughout."""
         self.acc, self.cfg, self.seed = acc, cfg, seed
         self.berry_p, self.perturb_activations = berry_p, perturb_activations
+        self.berry_from_update = berry_from_update
         self.rng = np.random.default_rng([seed, 0xD0])  # exploration and replay sampling
         self.opt = Adam(lr=cfg.lr, eps=cfg.adam_eps)
         q = acc.nets["q"]
@@ -60,11 +64,13 @@ class DQNAgent:
     def update(self) -> UpdateStats:
         """One update, then the hard target copy when it is due."""
         c = self.cfg
+        warm = self.berry_p is not None and self.updates < self.berry_from_update
         stats = dqn_update(self.acc, self.opt, self.replay.sample(c.batch_size, self.rng),
                            update=self.updates, delta=c.huber_delta,
-                           max_grad_norm=c.max_grad_norm, weight_clip_std=c.weight_clip_std,
-                           berry_p=self.berry_p, perturb_activations=self.perturb_activations,
-                           seed=self.seed)
+                           max_grad_norm=c.max_grad_norm,
+                           weight_clip_std=None if warm else c.weight_clip_std,
+                           berry_p=None if warm else self.berry_p,
+                           perturb_activations=self.perturb_activations, seed=self.seed)
         self.updates += 1
         if self.updates % c.target_update == 0:
             self.acc.sync_target()

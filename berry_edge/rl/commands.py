@@ -33,6 +33,9 @@ def register_train(sub: argparse._SubParsersAction) -> None:
                    help=f"BErr_p of the perturbed pass (default {defaults.ber})")
     p.add_argument("--perturb-activations", action="store_true",
                    help="berry mode: also flip activation bits in the perturbed pass")
+    p.add_argument("--warmup-updates", type=int, default=defaults.berry_warmup_updates,
+                   metavar="N", help="berry mode: N classical updates before BERRY starts, "
+                                     "in the same run (default 0)")
     p.add_argument("--policy", default=defaults.policy, help="c3f2 or c5f4 (fresh network)")
     p.add_argument("--from", dest="init_from", metavar="NAME|FILE.npz",
                    help="warm start from a policy (e.g. fine-tune the classical policy)")
@@ -54,9 +57,9 @@ def register_train(sub: argparse._SubParsersAction) -> None:
 def _train(args: argparse.Namespace) -> int:
     clip = args.clip_std if args.clip_std is not None else (3.0 if args.mode == "berry" else 0)
     cfg = TrainConfig(mode=args.mode, ber=args.ber, perturb_activations=args.perturb_activations,
-                      policy=args.policy, init_from=args.init_from, world=args.world,
-                      uav=args.uav, steps=args.steps, seed=args.seed,
-                      weight_clip_std=clip or None)
+                      berry_warmup_updates=args.warmup_updates, policy=args.policy,
+                      init_from=args.init_from, world=args.world, uav=args.uav,
+                      steps=args.steps, seed=args.seed, weight_clip_std=clip or None)
     cfg = apply_overrides(cfg, args.set).validate()
     out = prepare_run_dir(args.out, args.force)
     print_json(train(cfg, out, progress=not args.no_progress))
@@ -116,9 +119,10 @@ def register_learn(sub: argparse._SubParsersAction) -> None:
                    help=f"warm start policy name or FILE.npz (default {d.init_from})")
     p.add_argument("--baseline", default=d.baseline,
                    help=f"policy of the nominal-voltage baseline row (default {d.baseline})")
-    p.add_argument("--world", default=d.world)
-    p.add_argument("--uav", default=d.uav)
-    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--world", default=d.world, help=f"world name or YAML (default {d.world})")
+    p.add_argument("--uav", default=d.uav, help=f"airframe name or YAML (default {d.uav})")
+    p.add_argument("--seed", type=int, default=d.seed,
+                   help="seeds exploration, replay sampling and the learning missions")
     p.add_argument("--out", help="run directory (default runs/learn-CHIP-VDD-dieD)")
     p.add_argument("--force", action="store_true", help="replace an existing run directory")
     p.add_argument("--resume", metavar="RUN_DIR",

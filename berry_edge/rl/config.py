@@ -95,6 +95,11 @@ class TrainConfig(DQNConfig):
     """BErr_p of the perturbed pass in berry mode: each weight bit flips w.p. `ber`."""
     perturb_activations: bool = False
     """Berry mode: also flip activation bits at rate `ber` in the perturbed pass."""
+    berry_warmup_updates: int = 0
+    """Berry mode: classical updates (no perturbed pass, no weight clipping) before BERRY
+    starts, in the same run, keeping the replay buffer and Adam's state. From scratch BERRY
+    learned worse (feasibility study), and fine-tuning a saved policy in a fresh run lost
+    10-15 points of clean success here (a classical fine-tune alike: 92 -> 78-81 %)."""
     policy: str = "c3f2"
     """Architecture name (c3f2, c5f4) of a fresh network, ignored with `init_from`."""
     init_from: str | None = None
@@ -124,6 +129,8 @@ class TrainConfig(DQNConfig):
             raise BerryError(f"mode must be classical or berry, got '{self.mode}'")
         if not 0.0 <= self.ber <= 1.0:
             raise BerryError(f"--ber must be in [0, 1], got {self.ber}")
+        if self.berry_warmup_updates < 0:
+            raise BerryError(f"berry_warmup_updates must be >= 0, got {self.berry_warmup_updates}")
         return super().validate()
 
 

@@ -68,7 +68,8 @@ def train(cfg: TrainConfig, out_dir: Path, progress: bool = True) -> dict[str, A
     acc.load(net)
     agent = DQNAgent(acc, cfg, cfg.seed, cfg.num_envs,
                      berry_p=cfg.ber if cfg.mode == "berry" else None,
-                     perturb_activations=cfg.perturb_activations)
+                     perturb_activations=cfg.perturb_activations,
+                     berry_from_update=cfg.berry_warmup_updates)
     meta = policy_metadata(cfg, acc)
 
     envs = [UavNavEnv(cfg.world, cfg.uav) for _ in range(cfg.num_envs)]
