@@ -155,9 +155,11 @@ def run_all(tasks: Sequence[tuple[Case, int]], workers: int | None = None,
 def validate_case(case: Case) -> Case:
     """Loads everything once in the parent so bad input fails fast with one clear line."""
     net = load_policy(case.policy)
-    if net.arch["obs"] != {"depth": [1, 48, 48], "goal": [4]}:
+    space = UavNavEnv(case.world, case.uav).observation_space
+    given = {key: list(box.shape) for key, box in space.items()}
+    if net.arch["obs"] != given:
         raise BerryError(f"policy {case.policy} expects observations {net.arch['obs']}, "
-                         "the navigation world gives depth (1, 48, 48) and goal (4,)")
+                         f"world {case.world} gives {given}")
     if (case.chip is None) == (case.ber is None):
         raise BerryError("give either --chip with --vdd, or --ber")
     if case.ber is not None and not 0.0 <= case.ber <= 1.0:
@@ -167,7 +169,6 @@ def validate_case(case: Case) -> Case:
         chip.check_vdd(case.vdd_rel)
     if case.episodes < 1:
         raise BerryError(f"--episodes must be >= 1, got {case.episodes}")
-    UavNavEnv(case.world, case.uav)
     return case
 
 

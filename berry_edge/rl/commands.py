@@ -6,10 +6,20 @@ import argparse
 import dataclasses
 import json
 import sys
+from pathlib import Path
 
 from berry_edge.cliutil import add_vdd_argument, print_json
 from berry_edge.errors import BerryError
+from berry_edge.hw.chip import Chip
 from berry_edge.rl.config import LearnConfig, TrainConfig
+from berry_edge.rl.ondevice import (
+    STATE_FILE,
+    Diverged,
+    Interrupted,
+    check_inputs,
+    format_table,
+    learn,
+)
 from berry_edge.rl.train import train
 from berry_edge.runio import prepare_run_dir
 
@@ -133,11 +143,6 @@ def register_learn(sub: argparse._SubParsersAction) -> None:
 
 
 def _learn(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from berry_edge.hw.chip import Chip
-    from berry_edge.rl.ondevice import STATE_FILE, Diverged, Interrupted, format_table, learn
-
     if args.resume:
         out = Path(args.resume)
         try:
@@ -153,8 +158,6 @@ def _learn(args: argparse.Namespace) -> int:
         cfg = LearnConfig(chip=args.chip, vdd_rel=vdd, die=args.die, steps=args.steps,
                           eval_episodes=args.episodes, init_from=args.init_from,
                           baseline=args.baseline, world=args.world, uav=args.uav, seed=args.seed)
-        from berry_edge.rl.ondevice import check_inputs
-
         check_inputs(cfg)
         out = prepare_run_dir(args.out or f"runs/learn-{Path(args.chip).stem}-{vdd:.2f}-die"
                               f"{args.die}", args.force)
