@@ -122,11 +122,17 @@ def test_losses(shape, scale, seed):
 
 
 def _random_arch(rng: np.random.Generator) -> dict:
-    layers = []
+    """Random convolutions over the 11 x 10 input that leave the 2 x 2 max-pool at least
+    2 x 2 (a conv that would shrink it below falls back to stride 1, 'same' padding)."""
+    layers, size = [], 10
     for _ in range(int(rng.integers(1, 3))):
-        layers += [{"type": "conv2d", "out": int(rng.integers(1, 4)),
-                    "kernel": int(rng.integers(1, 4)), "stride": int(rng.integers(1, 3)),
-                    "padding": int(rng.integers(0, 2))}, {"type": "relu"}]
+        kernel, stride, padding = (int(rng.integers(1, 4)), int(rng.integers(1, 3)),
+                                   int(rng.integers(0, 2)))
+        if (size + 2 * padding - kernel) // stride + 1 < 2:
+            stride, padding = 1, kernel // 2
+        size = (size + 2 * padding - kernel) // stride + 1
+        layers += [{"type": "conv2d", "out": int(rng.integers(1, 4)), "kernel": kernel,
+                    "stride": stride, "padding": padding}, {"type": "relu"}]
     layers += [{"type": "maxpool2d", "kernel": 2}, {"type": "flatten"},
                {"type": "concat", "key": "goal"}, {"type": "linear", "out": 7},
                {"type": "relu"}, {"type": "linear", "out": 5}]
