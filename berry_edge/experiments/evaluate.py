@@ -20,6 +20,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from berry_edge.errors import BerryError
 from berry_edge.experiments.backends import run_tasks
@@ -113,9 +114,7 @@ def run_task(case: Case, map_index: int) -> list[dict[str, Any]]:
         acc = Accelerator(chip, vdd, die=map_index, activation_faults=case.activation_faults)
         acc.load(net)
         ber = chip.ber(vdd)
-
-        def q_function(obs):
-            return acc.q_values(obs)
+        q_function = acc.q_values
     else:
         acc = Accelerator(None)
         acc.load(net)
@@ -142,8 +141,6 @@ def run_task(case: Case, map_index: int) -> list[dict[str, Any]]:
 def run_all(tasks: Sequence[tuple[Case, int]], workers: int | None = None,
             scheduler: Any = None, progress: bool = False) -> list[list[dict[str, Any]]]:
     """Runs (case, map) tasks locally or on Dask; results in task order."""
-    from tqdm import tqdm
-
     results: list[Any] = [None] * len(tasks)
     with tqdm(total=len(tasks), disable=not progress, unit="map") as bar:
         for i, rows in run_tasks(run_task, tasks, workers, scheduler):
