@@ -8,10 +8,11 @@ import pytest
 
 from berry_edge.errors import BerryError
 from berry_edge.hw import quant
-from berry_edge.hw.accelerator import Accelerator, QuantConfig, quantize_per_sample
+from berry_edge.hw.accelerator import Accelerator, QuantConfig
 from berry_edge.hw.biterrors import RandomBitErrors
 from berry_edge.hw.chip import Chip
 from berry_edge.hw.kernels import gemm_int8_reference
+from berry_edge.hw.requant import quantize_per_sample
 from berry_edge.nn.losses import huber_loss
 from berry_edge.nn.network import Network
 from berry_edge.nn.optim import Adam

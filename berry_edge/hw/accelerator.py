@@ -51,6 +51,7 @@ from berry_edge.errors import BerryError
 from berry_edge.hw import quant
 from berry_edge.hw.chip import Chip
 from berry_edge.hw.kernels import gemm_int8
+from berry_edge.hw.requant import dequantize_accumulators, quantize_per_sample
 from berry_edge.hw.sram import SRAM, apply_stuck_reference
 from berry_edge.hw.systolic import DEFAULT_ARRAY, ArrayConfig, NetworkCost, network_cost
 from berry_edge.nn import functional as F
@@ -87,15 +88,6 @@ class Cache:
 
     which: str
     steps: list[tuple] = field(default_factory=list)
-
-
-def quantize_per_sample(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Symmetric int8 codes of each sample of `x` (B, ...) and the per-sample scales (B,)."""
-    flat = x.reshape(x.shape[0], -1)
-    peak = np.max(np.abs(flat), axis=1) if flat.shape[1] else np.zeros(x.shape[0])
-    scale = np.where(peak > 0, peak / quant.QMAX, 1.0).astype(np.float32)
-    codes = np.rint(flat / scale[:, None])
-    return np.clip(codes, -quant.QMAX, quant.QMAX).astype(np.int8).reshape(x.shape), scale
 
 
 class Accelerator:
@@ -229,15 +221,15 @@ class Accelerator:
                 b = layer.params["b"]
                 if kind == "conv2d":
                     cols = F.im2col(codes, layer.kernel, layer.stride, layer.padding)
-                    _, oh, ow = net.shapes[i + 1]
-                    row_scale = np.repeat(xs, oh * ow)
+                    out_shape = (batch, *net.shapes[i + 1])
+                    pixels = out_shape[2] * out_shape[3]
                     acc = gemm_int8(cols, w.reshape(w.shape[0], -1))
-                    y = acc.astype(np.float32) * (row_scale * np.float32(ws))[:, None] + b
-                    x_next = F.gemm_rows_to_nchw(y, batch, oh, ow)
-                    cache.steps.append((i, kind, cols, row_scale, w, ws, codes.shape))
+                    x_next = dequantize_accumulators(acc, xs, ws, b, pixels).reshape(out_shape)
+                    cache.steps.append((i, kind, cols, np.repeat(xs, pixels), w, ws,
+                                        codes.shape))
                 else:
                     acc = gemm_int8(codes, w)
-                    x_next = acc.astype(np.float32) * (xs * np.float32(ws))[:, None] + b
+                    x_next = dequantize_accumulators(acc, xs, ws, b)[:, :, 0]
                     cache.steps.append((i, kind, codes, xs, w, ws, codes.shape))
             elif kind == "relu":
                 cache.steps.append((i, kind, x > 0))

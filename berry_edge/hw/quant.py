@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 QMAX = 127
@@ -36,12 +37,35 @@ def scale_for(w: np.ndarray, clip: float | None = None) -> float:
     return peak / QMAX if peak > 0 else 1.0
 
 
+@numba.njit(cache=True)
+def _codes_nb(w, scale, codes):
+    for k in range(w.size):
+        q = np.rint(np.float64(w[k]) / scale)
+        codes[k] = -QMAX if q < -QMAX else (QMAX if q > QMAX else q)
+
+
+def quantize_codes(w: np.ndarray, scale: float) -> np.ndarray:
+    """int8 codes rint(w / scale) saturated to +-127 (division in float64): one numba pass.
+
+    Finite weights: a NaN gets an undefined code (the update stops on a NaN loss first).
+    """
+    flat = np.ascontiguousarray(w).reshape(-1)
+    codes = np.empty(flat.size, dtype=np.int8)
+    _codes_nb(flat, float(scale), codes)
+    return codes.reshape(np.shape(w))
+
+
+def quantize_codes_reference(w: np.ndarray, scale: float) -> np.ndarray:
+    """Plain-numpy twin of `quantize_codes`."""
+    w64 = np.asarray(w, dtype=np.float64)
+    return np.clip(np.rint(w64 / scale), -QMAX, QMAX).astype(np.int8)
+
+
 def quantize(w: np.ndarray, clip: float | None = None, scale: float | None = None) -> QTensor:
     """Symmetric int8 codes of `w` (values beyond +-clip saturate); `scale` overrides the
     computed one (e.g. to reuse a scale from the protected domain)."""
     s = scale_for(w, clip) if scale is None else float(scale)
-    codes = np.clip(np.rint(np.asarray(w, dtype=np.float64) / s), -QMAX, QMAX).astype(np.int8)
-    return QTensor(codes, s)
+    return QTensor(quantize_codes(w, s), s)
 
 
 def dequantize(codes: np.ndarray, scale: float) -> np.ndarray:

@@ -4,10 +4,17 @@ Both the float layers (`berry_edge.nn.layers`) and the accelerator's int8 forwar
 (`berry_edge.hw.accelerator`) use these, so the backward pass that trains on the device is
 the very code the gradient checks cover. Tensors are NCHW; a convolution is an im2col GEMM
 with M = batch x output pixels, K = C x R x S and N = output channels (ARCHITECTURE §2).
+
+The data movers col2im and max-pool forward and backward are numba loops, each next to
+its plain-numpy twin (`*_reference`) that a test holds bit-equal: numpy's strided reshapes of
+transposed views copied the data several times and were a third of an on-device update.
+col2im adds the window contributions of a pixel in the same (r, s) order as its twin, so
+even the float sums are identical.
 """
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 
@@ -16,11 +23,19 @@ def conv_output_size(size: int, kernel: int, stride: int, padding: int) -> int:
     return (size + 2 * padding - kernel) // stride + 1
 
 
+def _output_hw(x_shape: tuple[int, ...], kernel: int, stride: int,
+               padding: int) -> tuple[int, int]:
+    return (conv_output_size(x_shape[2], kernel, stride, padding),
+            conv_output_size(x_shape[3], kernel, stride, padding))
+
+
 def im2col(x: np.ndarray, kernel: int, stride: int, padding: int) -> np.ndarray:
-    """(B, C, H, W) -> (B*OH*OW, C*R*S) windows, rows in (b, oh, ow) order, any dtype."""
-    b, c, h, w = x.shape
-    oh = conv_output_size(h, kernel, stride, padding)
-    ow = conv_output_size(w, kernel, stride, padding)
+    """(B, C, H, W) -> (B*OH*OW, C*R*S) windows, rows in (b, oh, ow) order, any dtype.
+
+    numpy's copy of the strided window view; a numba loop was slower (runs of 3-5 elements).
+    """
+    b, c, _, _ = x.shape
+    oh, ow = _output_hw(x.shape, kernel, stride, padding)
     if padding:
         x = np.pad(x, ((0, 0), (0, 0), (padding, padding), (padding, padding)))
     sb, sc, sh, sw = x.strides
@@ -30,12 +45,40 @@ def im2col(x: np.ndarray, kernel: int, stride: int, padding: int) -> np.ndarray:
     return np.ascontiguousarray(windows).reshape(b * oh * ow, c * kernel * kernel)
 
 
+@numba.njit(cache=True)
+def _col2im_nb(cols, kernel, stride, padding, oh, ow, dx):
+    b, c, h, w = dx.shape
+    # every pixel sums its windows in (r, s) order, as the twin does
+    for r in range(kernel):
+        for s in range(kernel):
+            for n in range(b):
+                for i in range(oh):
+                    y = i * stride + r - padding
+                    if y < 0 or y >= h:
+                        continue
+                    for j in range(ow):
+                        z = j * stride + s - padding
+                        if z < 0 or z >= w:
+                            continue
+                        row = (n * oh + i) * ow + j
+                        for ch in range(c):
+                            dx[n, ch, y, z] += cols[row, (ch * kernel + r) * kernel + s]
+
+
 def col2im(cols: np.ndarray, x_shape: tuple[int, ...], kernel: int, stride: int,
            padding: int) -> np.ndarray:
     """Adjoint of `im2col`: sums each window's gradient back onto the input pixels."""
+    oh, ow = _output_hw(x_shape, kernel, stride, padding)
+    dx = np.zeros(x_shape, dtype=cols.dtype)
+    _col2im_nb(np.ascontiguousarray(cols), kernel, stride, padding, oh, ow, dx)
+    return dx
+
+
+def col2im_reference(cols: np.ndarray, x_shape: tuple[int, ...], kernel: int, stride: int,
+                     padding: int) -> np.ndarray:
+    """Plain-numpy twin of `col2im`."""
     b, c, h, w = x_shape
-    oh = conv_output_size(h, kernel, stride, padding)
-    ow = conv_output_size(w, kernel, stride, padding)
+    oh, ow = _output_hw(x_shape, kernel, stride, padding)
     windows = cols.reshape(b, oh, ow, c, kernel, kernel)
     dx = np.zeros((b, c, h + 2 * padding, w + 2 * padding), dtype=cols.dtype)
     for r in range(kernel):
@@ -82,6 +125,25 @@ def linear_backward(dy: np.ndarray, x: np.ndarray, w: np.ndarray, need_dx: bool 
     return dx, dy.T @ x, dy.sum(axis=0)
 
 
+@numba.njit(cache=True)
+def _maxpool_nb(x, kernel, out, idx):
+    b, c, oh, ow = out.shape
+    for n in range(b):
+        for ch in range(c):
+            for i in range(oh):
+                for j in range(ow):
+                    best = x[n, ch, i * kernel, j * kernel]
+                    arg = 0
+                    for r in range(kernel):
+                        for s in range(kernel):
+                            v = x[n, ch, i * kernel + r, j * kernel + s]
+                            # numpy's argmax: the first maximum, and the first NaN wins
+                            if v > best or (v != v and best == best):
+                                best, arg = v, r * kernel + s
+                    out[n, ch, i, j] = best
+                    idx[n, ch, i, j] = arg
+
+
 def maxpool_forward(x: np.ndarray, kernel: int) -> tuple[np.ndarray, np.ndarray]:
     """Non-overlapping max-pool (stride = kernel, remainder rows/columns dropped).
 
@@ -90,6 +152,16 @@ def maxpool_forward(x: np.ndarray, kernel: int) -> tuple[np.ndarray, np.ndarray]
     with a monotone quantizer).
     """
     b, c, h, w = x.shape
+    out = np.empty((b, c, h // kernel, w // kernel), dtype=x.dtype)
+    idx = np.empty(out.shape, dtype=np.intp)
+    if out.size:
+        _maxpool_nb(x, kernel, out, idx)
+    return out, idx
+
+
+def maxpool_forward_reference(x: np.ndarray, kernel: int) -> tuple[np.ndarray, np.ndarray]:
+    """Plain-numpy twin of `maxpool_forward`."""
+    b, c, h, w = x.shape
     oh, ow = h // kernel, w // kernel
     win = x[:, :, :oh * kernel, :ow * kernel].reshape(b, c, oh, kernel, ow, kernel)
     win = win.transpose(0, 1, 2, 4, 3, 5).reshape(b, c, oh, ow, kernel * kernel)
@@ -97,9 +169,28 @@ def maxpool_forward(x: np.ndarray, kernel: int) -> tuple[np.ndarray, np.ndarray]
     return np.take_along_axis(win, idx[..., None], axis=-1)[..., 0], idx
 
 
+@numba.njit(cache=True)
+def _maxpool_backward_nb(dy, idx, kernel, dx):
+    b, c, oh, ow = dy.shape
+    for n in range(b):
+        for ch in range(c):
+            for i in range(oh):
+                for j in range(ow):
+                    k = idx[n, ch, i, j]
+                    dx[n, ch, i * kernel + k // kernel, j * kernel + k % kernel] = dy[n, ch, i, j]
+
+
 def maxpool_backward(dy: np.ndarray, idx: np.ndarray, x_shape: tuple[int, ...],
                      kernel: int) -> np.ndarray:
     """Routes each window's gradient to its winner; other inputs get zero."""
+    dx = np.zeros(x_shape, dtype=dy.dtype)
+    _maxpool_backward_nb(dy, idx, kernel, dx)
+    return dx
+
+
+def maxpool_backward_reference(dy: np.ndarray, idx: np.ndarray, x_shape: tuple[int, ...],
+                               kernel: int) -> np.ndarray:
+    """Plain-numpy twin of `maxpool_backward`."""
     b, c = x_shape[:2]
     oh, ow = dy.shape[2], dy.shape[3]
     win = np.zeros((b, c, oh, ow, kernel * kernel), dtype=dy.dtype)

@@ -1,0 +1,86 @@
+"""The output stage between two GEMMs: int32 accumulators -> float32 -> int8 codes.
+
+`dequantize_accumulators` turns a layer's int32 GEMM rows into float32 activations
+(accumulator x input scale x weight scale + bias) laid out NCHW for a convolution;
+`quantize_per_sample` turns a layer's float input into the int8 codes the activation SRAM
+holds (symmetric, per sample: scale = max|x| / 127, rounding). Both are numba loops next to
+their plain-numpy twins (`*_reference`), held bit-equal by a test: the same float32
+operations in the same order, so the device computes the same numbers as numpy would, one
+pass over the data instead of five.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from berry_edge.hw.quant import QMAX
+
+
+@numba.njit(cache=True)
+def _dequantize_nb(acc, row_scale, w_scale, bias, pixels, out):
+    rows, n = acc.shape
+    for row in range(rows):
+        b, p = row // pixels, row % pixels
+        scale = row_scale[b] * w_scale
+        for j in range(n):
+            out[b, j, p] = np.float32(acc[row, j]) * scale + bias[j]
+
+
+def dequantize_accumulators(acc: np.ndarray, x_scale: np.ndarray, w_scale: float,
+                            bias: np.ndarray, pixels: int = 1) -> np.ndarray:
+    """float32 (B, N, pixels) from int32 GEMM rows (B * pixels, N) in (b, pixel) order.
+
+    Row r of sample b = r // pixels is scaled by x_scale[b] * w_scale (float32), then the
+    bias of its output channel is added. A convolution's result reshapes to (B, N, OH, OW)
+    for free; a linear layer has pixels = 1.
+    """
+    batch = acc.shape[0] // pixels
+    out = np.empty((batch, acc.shape[1], pixels), dtype=np.float32)
+    _dequantize_nb(acc, x_scale.astype(np.float32), np.float32(w_scale),
+                   bias.astype(np.float32), pixels, out)
+    return out
+
+
+def dequantize_accumulators_reference(acc: np.ndarray, x_scale: np.ndarray, w_scale: float,
+                                      bias: np.ndarray, pixels: int = 1) -> np.ndarray:
+    """Plain-numpy twin of `dequantize_accumulators`."""
+    row_scale = np.repeat(x_scale.astype(np.float32), pixels) * np.float32(w_scale)
+    y = acc.astype(np.float32) * row_scale[:, None] + bias.astype(np.float32)
+    return np.ascontiguousarray(y.reshape(-1, pixels, acc.shape[1]).transpose(0, 2, 1))
+
+
+@numba.njit(cache=True)
+def _quantize_nb(flat, codes, scales):
+    for b in range(flat.shape[0]):
+        peak = np.float32(0.0)
+        for v in flat[b]:
+            a = abs(v)
+            if a > peak or a != a:  # a NaN peak falls back to scale 1, as in numpy
+                peak = a
+        scale = peak / np.float32(QMAX) if peak > 0 else np.float32(1.0)
+        scales[b] = scale
+        for k in range(flat.shape[1]):
+            q = np.rint(flat[b, k] / scale)
+            codes[b, k] = -QMAX if q < -QMAX else (QMAX if q > QMAX else q)
+
+
+def quantize_per_sample(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Symmetric int8 codes of each sample of `x` (B, ...) and the per-sample scales (B,).
+
+    Finite inputs: a NaN gets an undefined code (the update checks its loss for NaN).
+    """
+    flat = np.ascontiguousarray(x, dtype=np.float32).reshape(x.shape[0], -1)
+    codes = np.empty(flat.shape, dtype=np.int8)
+    scales = np.empty(x.shape[0], dtype=np.float32)
+    _quantize_nb(flat, codes, scales)
+    return codes.reshape(x.shape), scales
+
+
+def quantize_per_sample_reference(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Plain-numpy twin of `quantize_per_sample`."""
+    flat = np.asarray(x, dtype=np.float32).reshape(x.shape[0], -1)
+    peak = np.max(np.abs(flat), axis=1) if flat.shape[1] else np.zeros(x.shape[0], np.float32)
+    scale = np.where(peak > 0, peak / np.float32(QMAX), np.float32(1.0)).astype(np.float32)
+    codes = np.rint(flat / scale[:, None])
+    return np.clip(codes, -QMAX, QMAX).astype(np.int8).reshape(x.shape), scale
