@@ -1,0 +1,103 @@
+"""The numba data movers and output-stage kernels of an update equal their numpy twins, bit
+for bit, on random shapes, strides, paddings and dtypes (also non-contiguous inputs)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from berry_edge.hw import quant, requant
+from berry_edge.nn import functional as F
+
+
+def _shapes(seed: int):
+    rng = np.random.default_rng(seed)
+    b, c = rng.integers(1, 5), rng.integers(1, 6)
+    kernel, stride, padding = rng.integers(1, 6), rng.integers(1, 4), rng.integers(0, 3)
+    h = rng.integers(max(1, kernel - 2 * padding), 14)
+    w = rng.integers(max(1, kernel - 2 * padding), 14)
+    return rng, (int(b), int(c), int(h), int(w)), int(kernel), int(stride), int(padding)
+
+
+def _transposed(x: np.ndarray) -> np.ndarray:
+    """The same values NCHW, stored NHWC (what a GEMM's rows look like)."""
+    return np.ascontiguousarray(x.transpose(0, 2, 3, 1)).transpose(0, 3, 1, 2)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_col2im_equals_twin(seed):
+    rng, shape, kernel, stride, padding = _shapes(seed)
+    dtype = (np.float32, np.float64)[seed % 2]
+    rows = len(F.im2col(np.zeros(shape, dtype), kernel, stride, padding))
+    cols = rng.standard_normal((rows, shape[1] * kernel * kernel)).astype(dtype)
+    got = F.col2im(cols, shape, kernel, stride, padding)
+    assert got.dtype == dtype
+    np.testing.assert_array_equal(got, F.col2im_reference(cols, shape, kernel, stride, padding))
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_maxpool_forward_and_backward_equal_twins(seed):
+    rng, shape, _, _, _ = _shapes(seed)
+    kernel = int(rng.integers(1, 4))
+    if min(shape[2:]) < kernel:
+        shape = (*shape[:2], kernel + 1, kernel + 2)
+    if seed % 3 == 0:  # int8 codes with many ties
+        x = rng.integers(-3, 3, shape).astype(np.int8)
+    else:
+        x = rng.standard_normal(shape).astype(np.float32)
+        x[rng.random(shape) < 0.05] = np.nan
+        x[rng.random(shape) < 0.1] = 0.0
+    for xx in (x, _transposed(x)):
+        y, idx = F.maxpool_forward(xx, kernel)
+        y_ref, idx_ref = F.maxpool_forward_reference(xx, kernel)
+        np.testing.assert_array_equal(y, y_ref)
+        np.testing.assert_array_equal(idx, idx_ref)
+    dy = rng.standard_normal(y.shape).astype(np.float32)
+    np.testing.assert_array_equal(F.maxpool_backward(dy, idx, shape, kernel),
+                                  F.maxpool_backward_reference(dy, idx, shape, kernel))
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_dequantize_accumulators_equals_twin(seed):
+    rng = np.random.default_rng(seed)
+    batch, n, pixels = (int(v) for v in rng.integers(1, 9, 3))
+    acc = rng.integers(-2**31, 2**31, (batch * pixels, n), dtype=np.int64).astype(np.int32)
+    if seed % 2:
+        acc = acc // 1000
+    x_scale = rng.random(batch).astype(np.float32) * 0.1
+    w_scale = float(rng.random() * 0.01)
+    bias = rng.standard_normal(n).astype(np.float32)
+    got = requant.dequantize_accumulators(acc, x_scale, w_scale, bias, pixels)
+    assert got.dtype == np.float32 and got.flags.c_contiguous
+    np.testing.assert_array_equal(
+        got, requant.dequantize_accumulators_reference(acc, x_scale, w_scale, bias, pixels))
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_quantize_per_sample_equals_twin(seed):
+    rng = np.random.default_rng(seed)
+    shape = tuple(int(v) for v in rng.integers(1, 7, int(rng.integers(2, 5))))
+    x = (rng.standard_normal(shape) * 10.0 ** rng.integers(-3, 3)).astype(np.float32)
+    x[0] = 0.0  # an all-zero sample gets scale 1
+    if seed % 3 == 0:  # exact halves of the step: round half to even in both
+        x = np.round(x * 2) / 2
+        x.reshape(shape[0], -1)[:, 0] = 127.0
+    if seed % 4 == 1:
+        x = _transposed(x) if x.ndim == 4 else x.T.copy().T
+    codes, scales = requant.quantize_per_sample(x)
+    codes_ref, scales_ref = requant.quantize_per_sample_reference(x)
+    np.testing.assert_array_equal(scales, scales_ref)
+    np.testing.assert_array_equal(codes, codes_ref)
+    assert codes.dtype == np.int8 and scales[0] == 1.0
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_quantize_codes_equals_twin(seed):
+    rng = np.random.default_rng(seed)
+    shape = tuple(int(v) for v in rng.integers(1, 20, int(rng.integers(1, 4))))
+    w = rng.standard_normal(shape).astype((np.float32, np.float64)[seed % 2])
+    scale = float(np.abs(w).max() / 127 * rng.uniform(0.5, 1.5))  # < 1 saturates
+    half = np.round(w / scale) * scale + scale / 2  # ties of the rounding
+    for x in (w, half.astype(w.dtype), w.T):
+        np.testing.assert_array_equal(quant.quantize_codes(x, scale),
+                                      quant.quantize_codes_reference(x, scale))
