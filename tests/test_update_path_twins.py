@@ -101,3 +101,13 @@ def test_quantize_codes_equals_twin(seed):
     for x in (w, half.astype(w.dtype), w.T):
         np.testing.assert_array_equal(quant.quantize_codes(x, scale),
                                       quant.quantize_codes_reference(x, scale))
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_im2col_equals_twin(seed):
+    rng, shape, kernel, stride, padding = _shapes(seed)
+    x = rng.integers(-128, 128, shape).astype((np.int8, np.float32, np.float64)[seed % 3])
+    for xx in (x, _transposed(x)):
+        got = F.im2col(xx, kernel, stride, padding)
+        assert got.dtype == x.dtype and got.flags.c_contiguous
+        np.testing.assert_array_equal(got, F.im2col_reference(xx, kernel, stride, padding))

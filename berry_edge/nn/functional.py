@@ -5,7 +5,7 @@ Both the float layers (`berry_edge.nn.layers`) and the accelerator's int8 forwar
 the very code the gradient checks cover. Tensors are NCHW; a convolution is an im2col GEMM
 with M = batch x output pixels, K = C x R x S and N = output channels (ARCHITECTURE §2).
 
-The data movers col2im and max-pool forward and backward are numba loops, each next to
+The data movers (im2col, col2im, max-pool forward and backward) are numba loops, each next to
 its plain-numpy twin (`*_reference`) that a test holds bit-equal: numpy's strided reshapes of
 transposed views copied the data several times and were a third of an on-device update.
 col2im adds the window contributions of a pixel in the same (r, s) order as its twin, so
@@ -29,15 +29,63 @@ def _output_hw(x_shape: tuple[int, ...], kernel: int, stride: int,
             conv_output_size(x_shape[3], kernel, stride, padding))
 
 
+@numba.njit(cache=True, inline="always")
+def _windows(xf, cf, b, c, h, w, oh, ow, kernel, stride):
+    o = 0
+    for n in range(b):
+        for i in range(oh):
+            for j in range(ow):
+                for ch in range(c):
+                    base = ((n * c + ch) * h + i * stride) * w + j * stride
+                    for r in range(kernel):
+                        for s in range(kernel):
+                            cf[o + r * kernel + s] = xf[base + r * w + s]
+                    o += kernel * kernel
+
+
+_UNROLLED_KERNELS = (2, 3, 5)
+
+
+@numba.njit(cache=True)
+def _im2col_nb(x, kernel, stride, oh, ow, cols):
+    # x padded and C-contiguous. The window loops only run fast with the kernel size a
+    # compile-time constant (LLVM unrolls them): one inlined copy per size, no dispatch cost
+    b, c, h, w = x.shape
+    xf, cf = x.reshape(-1), cols.reshape(-1)
+    if kernel == 2:
+        _windows(xf, cf, b, c, h, w, oh, ow, 2, stride)
+    elif kernel == 3:
+        _windows(xf, cf, b, c, h, w, oh, ow, 3, stride)
+    else:
+        _windows(xf, cf, b, c, h, w, oh, ow, 5, stride)
+
+
 def im2col(x: np.ndarray, kernel: int, stride: int, padding: int) -> np.ndarray:
     """(B, C, H, W) -> (B*OH*OW, C*R*S) windows, rows in (b, oh, ow) order, any dtype.
 
-    numpy's copy of the strided window view; a numba loop was slower (runs of 3-5 elements).
+    A numba copy for kernel sizes 2, 3 and 5 (2-3x numpy's on the policies' shapes); other
+    sizes take the numpy twin, which beat a numba loop over a variable kernel size.
     """
+    if kernel not in _UNROLLED_KERNELS:
+        return im2col_reference(x, kernel, stride, padding)
+    oh, ow = _output_hw(x.shape, kernel, stride, padding)
+    cols = np.empty((x.shape[0] * oh * ow, x.shape[1] * kernel * kernel), dtype=x.dtype)
+    if cols.size:
+        _im2col_nb(np.ascontiguousarray(_pad(x, padding)), kernel, stride, oh, ow, cols)
+    return cols
+
+
+def _pad(x: np.ndarray, padding: int) -> np.ndarray:
+    if not padding:
+        return x
+    return np.pad(x, ((0, 0), (0, 0), (padding, padding), (padding, padding)))
+
+
+def im2col_reference(x: np.ndarray, kernel: int, stride: int, padding: int) -> np.ndarray:
+    """Plain-numpy twin of `im2col` (pad, strided window view, copy)."""
     b, c, _, _ = x.shape
     oh, ow = _output_hw(x.shape, kernel, stride, padding)
-    if padding:
-        x = np.pad(x, ((0, 0), (0, 0), (padding, padding), (padding, padding)))
+    x = _pad(x, padding)
     sb, sc, sh, sw = x.strides
     windows = np.lib.stride_tricks.as_strided(
         x, shape=(b, oh, ow, c, kernel, kernel),
@@ -137,9 +185,11 @@ def _maxpool_nb(x, kernel, out, idx):
                     for r in range(kernel):
                         for s in range(kernel):
                             v = x[n, ch, i * kernel + r, j * kernel + s]
-                            # numpy's argmax: the first maximum, and the first NaN wins
-                            if v > best or (v != v and best == best):
-                                best, arg = v, r * kernel + s
+                            # numpy's argmax: the first maximum, and the first NaN wins;
+                            # selects, not branches (2.2x faster: no mispredictions)
+                            win = (v > best) | ((v != v) & (best == best))
+                            best = v if win else best
+                            arg = r * kernel + s if win else arg
                     out[n, ch, i, j] = best
                     idx[n, ch, i, j] = arg
 
