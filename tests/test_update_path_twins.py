@@ -84,11 +84,15 @@ def test_quantize_per_sample_equals_twin(seed):
         x.reshape(shape[0], -1)[:, 0] = 127.0
     if seed % 4 == 1:
         x = _transposed(x) if x.ndim == 4 else x.T.copy().T
+    nan_sample = seed % 5 == 2 and shape[0] > 1
+    if nan_sample:  # a NaN sample gets scale 1 (its codes are undefined)
+        x.reshape(shape[0], -1)[1, -1] = np.nan
     codes, scales = requant.quantize_per_sample(x)
     codes_ref, scales_ref = requant.quantize_per_sample_reference(x)
     np.testing.assert_array_equal(scales, scales_ref)
-    np.testing.assert_array_equal(codes, codes_ref)
-    assert codes.dtype == np.int8 and scales[0] == 1.0
+    keep = [b for b in range(shape[0]) if not (nan_sample and b == 1)]
+    np.testing.assert_array_equal(codes[keep], codes_ref[keep])
+    assert codes.dtype == np.int8 and scales[0] == 1.0 and (not nan_sample or scales[1] == 1.0)
 
 
 @pytest.mark.parametrize("seed", range(20))

@@ -53,16 +53,19 @@ def dequantize_accumulators_reference(acc: np.ndarray, x_scale: np.ndarray, w_sc
 @numba.njit(cache=True)
 def _quantize_nb(flat, codes, scales):
     for b in range(flat.shape[0]):
-        peak = np.float32(0.0)
-        for v in flat[b]:
-            a = abs(v)
-            if a > peak or a != a:  # a NaN peak falls back to scale 1, as in numpy
-                peak = a
+        row, out = flat[b], codes[b]
+        peak, nan = np.float32(0.0), False
+        for k in range(row.size):  # selects, no branches
+            a = abs(row[k])
+            peak = a if a > peak else peak
+            nan |= a != a
+        if nan:  # numpy's max is NaN, and a NaN peak gives scale 1
+            peak = np.float32(np.nan)
         scale = peak / np.float32(QMAX) if peak > 0 else np.float32(1.0)
         scales[b] = scale
-        for k in range(flat.shape[1]):
-            q = np.rint(flat[b, k] / scale)
-            codes[b, k] = -QMAX if q < -QMAX else (QMAX if q > QMAX else q)
+        for k in range(row.size):
+            q = np.rint(row[k] / scale)
+            out[k] = min(max(q, np.float32(-QMAX)), np.float32(QMAX))
 
 
 def quantize_per_sample(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
