@@ -88,7 +88,8 @@ def test_quantize_per_sample_equals_twin(seed):
     if nan_sample:  # a NaN sample gets scale 1 (its codes are undefined)
         x.reshape(shape[0], -1)[1, -1] = np.nan
     codes, scales = requant.quantize_per_sample(x)
-    codes_ref, scales_ref = requant.quantize_per_sample_reference(x)
+    with np.errstate(invalid="ignore"):  # the NaN sample's cast
+        codes_ref, scales_ref = requant.quantize_per_sample_reference(x)
     np.testing.assert_array_equal(scales, scales_ref)
     keep = [b for b in range(shape[0]) if not (nan_sample and b == 1)]
     np.testing.assert_array_equal(codes[keep], codes_ref[keep])
