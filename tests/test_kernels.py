@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import ctypes
+import mmap
+import sys
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from berry_edge.hw import kernels
 from berry_edge.hw.kernels import gemm_int8, gemm_int8_reference
 
 
@@ -57,3 +62,106 @@ def test_non_contiguous_inputs_and_bad_dtypes():
         gemm_int8(a.astype(np.int16), bt)
     with pytest.raises(ValueError):
         gemm_int8(a, bt[:, :5])
+
+
+# --- the vpdpbusd kernel (output channels in vector lanes), forced and through dispatch ---
+
+vnni = pytest.mark.skipif(not kernels._HAS_VNNI, reason="host CPU has no AVX-512 VNNI")
+
+
+def _both_paths(a, bt):
+    """Each kernel (where the CPU has it) and the dispatching entry point agree with the oracle."""
+    ref = gemm_int8_reference(a, bt)
+    np.testing.assert_array_equal(gemm_int8(a, bt), ref)
+    np.testing.assert_array_equal(kernels._gemm(a, bt, False), ref)
+    if kernels._HAS_VNNI:
+        got = kernels._gemm(a, bt, True)
+        assert got.dtype == np.int32 and got.shape == ref.shape
+        np.testing.assert_array_equal(got, ref)
+
+
+@vnni
+def test_conv_layer_shapes_dispatch_to_the_vnni_kernel():
+    for m, k, n in [(15488, 25, 16), (484, 25, 16), (2592, 144, 32), (81, 144, 32),
+                    (512, 288, 64), (512, 576, 64), (32, 64, 25)]:
+        assert kernels._use_vnni(m, k, n)
+    for m, k, n in [(1, 1028, 1024), (32, 1028, 1024), (32, 1024, 64), (16, 576, 64)]:
+        assert not kernels._use_vnni(m, k, n)
+
+
+@pytest.mark.parametrize("k", range(1, 41))
+def test_small_k_all_channel_tails(k):
+    # K not a multiple of 4 (zero-padded packing), N below / not a multiple of 16 (masked
+    # stores), N over 64 (several groups of 4 x 16 channels), M tails of every register block
+    rng = np.random.default_rng(k)
+    for m, n in [(1, 1), (3, 5), (7, 16), (9, 17), (13, 31), (6, 33), (17, 48), (25, 64),
+                 (11, 65), (8, 100), (5, 129)]:
+        a = rng.integers(-128, 128, (m, k), dtype=np.int8)
+        bt = rng.integers(-128, 128, (n, k), dtype=np.int8)
+        _both_paths(a, bt)
+
+
+@pytest.fixture(scope="module")
+def guarded_page():
+    """A writable page followed by an inaccessible one (Linux): reads past its end fault."""
+    if not sys.platform.startswith("linux"):
+        pytest.skip("needs mprotect")
+    page = mmap.PAGESIZE
+    buf = mmap.mmap(-1, 2 * page)
+    arr = np.frombuffer(buf, dtype=np.int8)
+    libc = ctypes.CDLL(None, use_errno=True)
+    libc.mprotect.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
+    assert libc.mprotect(arr.ctypes.data + page, page, 0) == 0  # PROT_NONE
+    yield arr[:page]
+    assert libc.mprotect(arr.ctypes.data + page, page, 3) == 0  # PROT_READ | PROT_WRITE
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 5, 7, 25, 33, 144])
+def test_last_rows_do_not_read_past_a(k, guarded_page):
+    # the vnni kernel reads rows in 4-byte words, up to 3 bytes past a row's end; rows whose
+    # last word would leave A go through a zero-padded copy. A ends at a guard page here.
+    rng = np.random.default_rng(k)
+    for m in (1, 2, 3, 4, 9, 20):
+        a = guarded_page[guarded_page.size - m * k:].reshape(m, k)
+        a[...] = rng.integers(-128, 128, (m, k), dtype=np.int8)
+        bt = rng.integers(-128, 128, (19, k), dtype=np.int8)
+        _both_paths(a, bt)
+
+
+@pytest.mark.parametrize("va,vb", [(-128, -128), (127, 127), (-128, 127), (127, -128)])
+@pytest.mark.parametrize("k", [3, 25, 30])
+def test_extreme_values_small_k(va, vb, k):
+    a = np.full((37, k), va, dtype=np.int8)
+    bt = np.full((20, k), vb, dtype=np.int8)
+    _both_paths(a, bt)
+    assert (gemm_int8(a, bt) == k * va * vb).all()
+
+
+@vnni
+def test_vnni_wraps_like_int32():
+    # all -128: the products sum past 2^31 and the column correction 128 * sum(b) wraps too
+    k = 2**17 + 6
+    a = np.full((9, k), -128, dtype=np.int8)
+    bt = np.full((17, k), -128, dtype=np.int8)
+    bt[3] = 127
+    out = kernels._gemm(a, bt, True)
+    np.testing.assert_array_equal(out, gemm_int8_reference(a, bt))
+    assert out[0, 0] == np.int64(k * 2**14 - 2**32)
+
+
+def test_non_contiguous_inputs_large_m():
+    rng = np.random.default_rng(1)
+    a = rng.integers(-128, 128, (400, 60), dtype=np.int8)[::2, 3:30]
+    bt = rng.integers(-128, 128, (40, 54), dtype=np.int8)[::2, ::2]
+    _both_paths(a, bt)
+    _both_paths(np.asfortranarray(a), bt.T.copy().T)
+
+
+@settings(max_examples=60, deadline=None)
+@given(m=st.integers(1, 200), k=st.integers(1, 200), n=st.integers(1, 90),
+       seed=st.integers(0, 2**31))
+def test_random_shapes_both_kernels(m, k, n, seed):
+    rng = np.random.default_rng(seed)
+    a = rng.integers(-128, 128, (m, k), dtype=np.int8)
+    bt = rng.integers(-128, 128, (n, k), dtype=np.int8)
+    _both_paths(a, bt)

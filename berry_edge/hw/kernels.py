@@ -10,17 +10,38 @@ Integer addition is associative, so the order in which the systolic array folds 
 not change a single bit: the kernel is free to use the loop order that runs fastest here.
 Cycle and access counts of the array are computed in closed form (`berry_edge.hw.systolic`).
 
-Kernel: register-blocked 4 x 4 output tiles. K is consumed 32 int8 at a time: each chunk of
-a row is sign-extended to 32 int16 and multiplied pairwise into 16 int32 lanes
-(`pmaddwd`, fused with the accumulate into `vpdpwssd` on AVX-512 VNNI); the 16 vector
-accumulators of a tile are folded by one transposing shuffle/add tree into the 16 sums.
-int8 * int8 fits int16 and a pair of such products fits int32, so every partial sum is the
-exact int32 (wrapping) sum. Numba cannot express vector types, so the tile body is written in
-LLVM IR (`numba.extending.intrinsic`); without AVX-512BW the same tile uses plain vector IR
-(still exact, slower). A K that is not a multiple of 32 ends with one chunk overlapping the
-previous one, its already-summed lanes zeroed; K < 32 zero-pads B^T to 32 columns and reads
-A rows 32 bytes at a time (the extra bytes meet the zero columns), rows too close to the end
-of A going through the scalar loop.
+Two kernels, both exact; numba cannot express vector types, so their tile bodies are LLVM IR
+(`numba.extending.intrinsic`).
+
+Dot-product kernel (any x86-64; the only one without AVX-512 VNNI): register-blocked 4 x 4
+output tiles. K is consumed 32 int8 at a time: each chunk of a row is sign-extended to 32
+int16 and multiplied pairwise into 16 int32 lanes (`pmaddwd`, fused with the accumulate into
+`vpdpwssd` on VNNI); the 16 vector accumulators of a tile are folded by one transposing
+shuffle/add tree into the 16 sums. int8 * int8 fits int16 and a pair of such products fits
+int32, so every partial sum is the exact int32 (wrapping) sum. Without AVX-512BW the same tile
+uses plain vector IR (slower). A K that is not a multiple of 32 ends with one chunk
+overlapping the previous one, its already-summed lanes zeroed; K < 32 zero-pads B^T to 32
+columns and reads A rows 32 bytes at a time (the extra bytes meet the zero columns), rows too
+close to the end of A going through the scalar loop. For small K the reduction tree costs as
+much as the products, which is why convolutions get the second kernel.
+
+Channel kernel (AVX-512 VNNI): 16 output channels per vector, no reduction at all. B^T is
+repacked on every call (cheap: conv weights are small) into pb (ceil(K/4), N padded to 16)
+int32, pb[q, n] = the 4 bytes b[n, 4q:4q+4], zero-padded. An A row is read 4 bytes at a time,
+made unsigned by xor 0x80 (a + 128), broadcast to 16 lanes, and `vpdpbusd` (u8 x s8, 4
+products into each int32 lane, wrapping, NOT the saturating vpdpbusds) adds it times one
+64-byte row of pb per 16-channel group. The accumulators start at -128 * sum_k b[n, k], which
+removes the +128 exactly (mod 2^32). Register blocks of 6-8 rows x up to 4 groups; masked
+stores for an N that is not a multiple of 16. A word may run up to 3 bytes past a row end
+(into the next row, times zero weights); the last rows, whose words would leave A, are run
+from a zero-padded copy. The xor is done on the scalar word: the same xor on the broadcast
+vector is rewritten by LLVM 22 into a form whose x86 code generation never ends.
+
+Dispatch (`_use_vnni`, measured on the C3F2/C5F4 layer shapes, benchmarks/bench_gemm.py):
+the channel kernel when VNNI is present and (K < 32 or 16 * M > K). Repacking costs about
+N * K moves, which enough rows M amortize; below that (batch-1 linear layers, M = 1..32 with
+K ~ 1000) the dot-product kernel is faster. K < 32 always favours the channel kernel, since
+the dot-product tile pads K to 32.
 """
 
 from __future__ import annotations
@@ -35,7 +56,10 @@ from numba.extending import intrinsic
 
 _VL = 32  # int8 lanes per K chunk: one 512-bit vector of int16 after widening
 _W = _VL // 2  # int32 lanes of an accumulator
-_HAS_AVX512BW = "avx512bw" in llvm.get_host_cpu_features().flatten()
+_FEATURES = llvm.get_host_cpu_features()  # name -> enabled (`flatten()` also lists "-x")
+_HAS_AVX512BW = bool(_FEATURES.get("avx512bw", False))
+_HAS_VNNI = _HAS_AVX512BW and bool(_FEATURES.get("avx512vnni", False))
+_NL = 16  # int32 lanes (output channels) of one vpdpbusd accumulator
 
 
 def _make_tile(mr: int, nr: int):
@@ -162,6 +186,176 @@ _tile41 = _make_tile(4, 1)
 _tile11 = _make_tile(1, 1)
 
 
+def _make_ntile(mr: int, ng: int):
+    """Intrinsic ntile(a, pb, corr, out, ia, io, g0, n): vpdpbusd tile over output channels.
+
+    out[io+r, c] = corr[c] + sum_q dot4(a[ia+r, 4q:4q+4] ^ 0x80, pb[q, c]) for r < mr and the
+    columns c of the ng 16-wide groups from g0, stored only where c < n (masked store).
+    pb (Q, Np) int32 holds B^T packed 4 K-values x 1 channel per int32 (zero-padded past K and
+    N); corr (Np,) = -128 * column sums of B^T. Each a row is read as Q unaligned int32.
+    """
+
+    @intrinsic
+    def ntile(typingctx, a, pb, corr, out, ia, io, g0, n):
+        sig = types.void(a, pb, corr, out, ia, io, g0, n)
+
+        def codegen(context, builder, signature, args):
+            arrs = [context.make_array(t)(context, builder, v)
+                    for t, v in zip(signature.args[:4], args[:4], strict=True)]
+            av, pv, cv, ov = arrs
+            ia, io, g0, nn = args[4:]
+            i1, i8, i32, i64 = (ir.IntType(b) for b in (1, 8, 32, 64))
+            v32 = ir.VectorType(i32, _NL)
+
+            def const(x):
+                return ir.Constant(i64, x)
+
+            def splat(x, ty):
+                v = builder.insert_element(ir.Constant(ir.VectorType(ty, _NL), None), x,
+                                           ir.Constant(i32, 0))
+                return builder.shuffle_vector(v, v, ir.Constant(ir.VectorType(i32, _NL), None))
+
+            def vptr(base, off):
+                return builder.bitcast(builder.gep(base, [off]), v32.as_pointer())
+
+            qq = cgutils.unpack_tuple(builder, pv.shape)[0]
+            sa = cgutils.unpack_tuple(builder, av.strides)[0]
+            sp = cgutils.unpack_tuple(builder, pv.strides)[0]
+            so = cgutils.unpack_tuple(builder, ov.strides)[0]
+            abase, pbase, obase = (builder.bitcast(x.data, i8.as_pointer()) for x in (av, pv, ov))
+            col0 = builder.mul(g0, const(_NL))  # first output channel of the tile
+            cbase = builder.gep(builder.bitcast(cv.data, i32.as_pointer()), [col0])
+            pcol = builder.gep(pbase, [builder.mul(col0, const(4))])
+            arow = [builder.gep(abase, [builder.mul(builder.add(ia, const(r)), sa)])
+                    for r in range(mr)]
+            accs = [[cgutils.alloca_once_value(
+                builder, builder.load(vptr(cbase, const(_NL * g)), align=4))
+                for g in range(ng)] for r in range(mr)]
+            dp = cgutils.get_or_insert_function(
+                builder.module, ir.FunctionType(v32, [v32, v32, v32]),
+                "llvm.x86.avx512.vpdpbusd.512")
+            with cgutils.for_range(builder, qq) as loop:
+                prow = builder.gep(pcol, [builder.mul(loop.index, sp)])
+                bs = [builder.load(vptr(prow, const(4 * _NL * g)), align=4) for g in range(ng)]
+                off = builder.mul(loop.index, const(4))
+                for r in range(mr):
+                    x = builder.load(builder.bitcast(builder.gep(arow[r], [off]), i32.as_pointer()),
+                                     align=1)
+                    # a + 128 per byte, on the scalar: the same xor on the broadcast vector is
+                    # rewritten by instcombine into a <64 x i8> form that hangs LLVM 22's backend
+                    xv = splat(builder.xor(x, ir.Constant(i32, -0x7F7F7F80)), i32)
+                    for g in range(ng):
+                        acc = builder.call(dp, [builder.load(accs[r][g]), xv, bs[g]])
+                        builder.store(acc, accs[r][g])
+            mask_ty = ir.VectorType(i1, _NL)
+            mstore = cgutils.get_or_insert_function(
+                builder.module,
+                ir.FunctionType(ir.VoidType(), [v32, v32.as_pointer(), i32, mask_ty]),
+                "llvm.masked.store.v16i32.p0")
+            iota = ir.Constant(ir.VectorType(i64, _NL), list(range(_NL)))
+            masks = [builder.icmp_signed("<", iota, splat(builder.sub(nn, builder.add(
+                col0, const(_NL * g))), i64)) for g in range(ng)]
+            orows = [builder.gep(builder.bitcast(builder.gep(obase, [builder.mul(
+                builder.add(io, const(r)), so)]), i32.as_pointer()), [col0]) for r in range(mr)]
+            # plain stores when every lane is a real channel: a masked store the next tile's
+            # loads happen to 4K-alias was measured to cost ~2x on a small layer
+            full = builder.icmp_signed(">=", nn, builder.add(col0, const(_NL * ng)))
+            with builder.if_else(full) as (then, otherwise):
+                with then:
+                    for r in range(mr):
+                        for g in range(ng):
+                            builder.store(builder.load(accs[r][g]),
+                                          vptr(orows[r], const(_NL * g)), align=4)
+                with otherwise:
+                    for r in range(mr):
+                        for g in range(ng):
+                            builder.call(mstore, [builder.load(accs[r][g]),
+                                                  vptr(orows[r], const(_NL * g)),
+                                                  ir.Constant(i32, 4), masks[g]])
+            return context.get_dummy_value()
+
+        return sig, codegen
+
+    return ntile
+
+
+_NTILE_MR = (8, 8, 6, 6)  # rows per register block for 1..4 channel groups (<= 24 accumulators)
+_nt1, _nt2, _nt3, _nt4 = (_make_ntile(mr, g + 1) for g, mr in enumerate(_NTILE_MR))
+_nt1r, _nt2r, _nt3r, _nt4r = (_make_ntile(1, g + 1) for g in range(4))
+
+
+@numba.njit(cache=True)
+def _ntile_rows(a, pb, corr, out, i0, i1, di, g0, ng, n):
+    # rows i0 <= i < i1 of a -> rows i + di of out, channel groups g0 .. g0 + ng - 1 (ng <= 4)
+    i = i0
+    if ng == 1:
+        while i + _NTILE_MR[0] <= i1:
+            _nt1(a, pb, corr, out, i, i + di, g0, n)
+            i += _NTILE_MR[0]
+        while i < i1:
+            _nt1r(a, pb, corr, out, i, i + di, g0, n)
+            i += 1
+    elif ng == 2:
+        while i + _NTILE_MR[1] <= i1:
+            _nt2(a, pb, corr, out, i, i + di, g0, n)
+            i += _NTILE_MR[1]
+        while i < i1:
+            _nt2r(a, pb, corr, out, i, i + di, g0, n)
+            i += 1
+    elif ng == 3:
+        while i + _NTILE_MR[2] <= i1:
+            _nt3(a, pb, corr, out, i, i + di, g0, n)
+            i += _NTILE_MR[2]
+        while i < i1:
+            _nt3r(a, pb, corr, out, i, i + di, g0, n)
+            i += 1
+    else:
+        while i + _NTILE_MR[3] <= i1:
+            _nt4(a, pb, corr, out, i, i + di, g0, n)
+            i += _NTILE_MR[3]
+        while i < i1:
+            _nt4r(a, pb, corr, out, i, i + di, g0, n)
+            i += 1
+
+
+@numba.njit(cache=True)
+def _gemm_int8_vnni(a: np.ndarray, bt: np.ndarray, out: np.ndarray) -> None:
+    # a (M, K), bt (N, K) C-contiguous, K >= 1. Packs B^T, then vpdpbusd tiles over channels.
+    m, k = a.shape
+    n = bt.shape[0]
+    q = (k + 3) // 4
+    npad = (n + _NL - 1) // _NL * _NL
+    if k % 4:
+        btp = np.zeros((n, 4 * q), dtype=np.int8)
+        btp[:, :k] = bt
+    else:
+        btp = bt
+    bt32 = btp.reshape(n * 4 * q).view(np.int32)  # bt32[j * q + t] = b[j, 4t:4t+4]
+    pb = np.empty((q, npad), dtype=np.int32)
+    pb[:, n:] = 0
+    for t in range(q):
+        for j in range(n):
+            pb[t, j] = bt32[j * q + t]
+    corr = np.zeros(npad, dtype=np.int32)
+    for j in range(n):
+        s = 0
+        for kk in range(k):
+            s += bt[j, kk]
+        corr[j] = -128 * s  # stored modulo 2^32, like every other int32 here
+    # a row reads 4q bytes: up to 3 past its end, into the next row (they meet zero weights);
+    # the last rows, whose reads would leave A, go through a zero-padded copy
+    over = 4 * q - k
+    mt = max(0, m - (over + k - 1) // k)
+    ng_all = npad // _NL
+    for g0 in range(0, ng_all, 4):
+        _ntile_rows(a, pb, corr, out, 0, mt, 0, g0, min(4, ng_all - g0), n)
+    if mt < m:
+        tail = np.zeros((m - mt, 4 * q), dtype=np.int8)
+        tail[:, :k] = a[mt:]
+        for g0 in range(0, ng_all, 4):
+            _ntile_rows(tail, pb, corr, out, 0, m - mt, mt, g0, min(4, ng_all - g0), n)
+
+
 @numba.njit(cache=True, inline="always")
 def _dot_int8(x: np.ndarray, y: np.ndarray) -> np.int32:
     acc = np.int32(0)
@@ -217,9 +411,19 @@ def _check(a: np.ndarray, bt: np.ndarray) -> None:
         raise ValueError(f"GEMM shapes do not match: A {a.shape}, B^T {bt.shape}")
 
 
+def _use_vnni(m: int, k: int, n: int) -> bool:
+    """The dispatch rule of `gemm_int8` (measured; see the module docstring)."""
+    return _HAS_VNNI and (k < _VL or 16 * m > k)
+
+
 def gemm_int8(a: np.ndarray, bt: np.ndarray) -> np.ndarray:
     """C = A @ B (int32, wrapping) for A (M, K) int8 and B^T (N, K) int8; numba kernel."""
     _check(a, bt)
+    return _gemm(a, bt, _use_vnni(a.shape[0], a.shape[1], bt.shape[0]))
+
+
+def _gemm(a: np.ndarray, bt: np.ndarray, vnni: bool) -> np.ndarray:
+    # gemm_int8 on checked operands with the kernel chosen (tests force each one)
     m, k = a.shape
     n = bt.shape[0]
     out = np.empty((m, n), dtype=np.int32)
@@ -227,6 +431,9 @@ def gemm_int8(a: np.ndarray, bt: np.ndarray) -> np.ndarray:
         return out
     if k == 0:
         out[...] = 0
+        return out
+    if vnni:
+        _gemm_int8_vnni(np.ascontiguousarray(a), np.ascontiguousarray(bt), out)
         return out
     if k < _VL:
         btp = np.zeros((n, _VL), dtype=np.int8)
