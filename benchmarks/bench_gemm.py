@@ -1,8 +1,10 @@
 """int8 GEMM kernel vs numpy float32 BLAS on the C3F2 / C5F4 layer shapes (batch 1 and 32).
 
-    python benchmarks/bench_gemm.py [--repeats 30]
+    python benchmarks/bench_gemm.py [--repeats 30] [--rounds 3]
 
-Same run, same shapes; each figure is the best of `repeats` calls. The int8 result is checked
+Same run, same shapes; each figure is the best of `repeats` calls, taken again in each of
+`rounds` sweeps over all shapes (this VM has windows of ~0.5 ms in which everything runs ~2x
+slower; one burst of calls per shape can fall entirely into one). The int8 result is checked
 bit-exact against the numpy integer reference. Prints which BLAS numpy runs (threadpoolctl,
 if installed). Ratio = float32 BLAS time / int8 kernel time (> 1: the int8 kernel is faster).
 
@@ -42,15 +44,24 @@ def blas_info() -> str:
                      f"threads={i.get('num_threads')}" for i in threadpool_info())
 
 
-def time_blas(shapes: list[tuple[int, int, int]], repeats: int) -> tuple[str, list[float]]:
+def best_of_rounds(fns: list, repeats: int, rounds: int) -> list[float]:
+    """best_of for every fn, taken in `rounds` sweeps over all of them; the best per fn."""
+    times = [float("inf")] * len(fns)
+    for _ in range(rounds):
+        times = [min(t, best_of(fn, repeats)) for t, fn in zip(times, fns, strict=True)]
+    return times
+
+
+def time_blas(shapes: list[tuple[int, int, int]], repeats: int,
+              rounds: int) -> tuple[str, list[float]]:
     """float32 (M,K) @ (K,N) timings, run in a fresh process without numba."""
     rng = np.random.default_rng(0)
-    times = []
+    fns = []
     for m, k, n in shapes:
         a = rng.integers(-128, 128, (m, k)).astype(np.float32)
         b = rng.integers(-128, 128, (k, n)).astype(np.float32)
-        times.append(best_of(lambda a=a, b=b: a @ b, repeats))
-    return blas_info(), times
+        fns.append(lambda a=a, b=b: a @ b)
+    return blas_info(), best_of_rounds(fns, repeats, rounds)
 
 
 def main() -> None:
@@ -61,6 +72,7 @@ def main() -> None:
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=30)
+    parser.add_argument("--rounds", type=int, default=3)
     args = parser.parse_args()
     rng = np.random.default_rng(0)
     cases = []
@@ -74,9 +86,10 @@ def main() -> None:
                 cases.append((name, f"{i}:{kind}", batch, a, bt))
     shapes = [(a.shape[0], a.shape[1], bt.shape[0]) for *_, a, bt in cases]
     with multiprocessing.get_context("spawn").Pool(1) as pool:
-        info, t_f = pool.apply(time_blas, (shapes, args.repeats))
+        info, t_f = pool.apply(time_blas, (shapes, args.repeats, args.rounds))
     print(f"BLAS: {info}; OPENBLAS_CORETYPE={os.environ.get('OPENBLAS_CORETYPE')}")
-    t_i = [best_of(lambda a=a, bt=bt: gemm_int8(a, bt), args.repeats) for *_, a, bt in cases]
+    t_i = best_of_rounds([lambda a=a, bt=bt: gemm_int8(a, bt) for *_, a, bt in cases],
+                         args.repeats, args.rounds)
     print(f"{'policy':6s} {'layer':10s} {'batch':>5s} {'M':>6s} {'K':>5s} {'N':>5s} "
           f"{'f32 us':>8s} {'int8 us':>8s} {'ratio':>6s}")
     totals: dict[tuple[str, int], list[float]] = {}

@@ -83,9 +83,10 @@ def _both_paths(a, bt):
 @vnni
 def test_conv_layer_shapes_dispatch_to_the_vnni_kernel():
     for m, k, n in [(15488, 25, 16), (484, 25, 16), (2592, 144, 32), (81, 144, 32),
-                    (512, 288, 64), (512, 576, 64), (32, 64, 25)]:
+                    (512, 288, 64), (512, 576, 64), (16, 576, 64), (32, 1028, 1024),
+                    (32, 64, 25), (1, 25, 16)]:
         assert kernels._use_vnni(m, k, n)
-    for m, k, n in [(1, 1028, 1024), (32, 1028, 1024), (32, 1024, 64), (16, 576, 64)]:
+    for m, k, n in [(1, 1028, 1024), (1, 64, 25), (15, 288, 64)]:
         assert not kernels._use_vnni(m, k, n)
 
 
@@ -99,6 +100,16 @@ def test_small_k_all_channel_tails(k):
         a = rng.integers(-128, 128, (m, k), dtype=np.int8)
         bt = rng.integers(-128, 128, (n, k), dtype=np.int8)
         _both_paths(a, bt)
+
+
+@pytest.mark.parametrize("n", [16, 32, 40, 64, 80, 130])
+def test_row_blocks_and_overlapping_last_block(n):
+    # register blocks of 6-8 rows: every M from 1 (single-row tiles) past two blocks (the
+    # last partial block overlaps the previous one), 1..4 channel groups and group chunks
+    rng = np.random.default_rng(n)
+    bt = rng.integers(-128, 128, (n, 37), dtype=np.int8)
+    for m in range(1, 20):
+        _both_paths(rng.integers(-128, 128, (m, 37), dtype=np.int8), bt)
 
 
 @pytest.fixture(scope="module")

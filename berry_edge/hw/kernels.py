@@ -26,22 +26,27 @@ close to the end of A going through the scalar loop. For small K the reduction t
 much as the products, which is why convolutions get the second kernel.
 
 Channel kernel (AVX-512 VNNI): 16 output channels per vector, no reduction at all. B^T is
-repacked on every call (cheap: conv weights are small) into pb (ceil(K/4), N padded to 16)
-int32, pb[q, n] = the 4 bytes b[n, 4q:4q+4], zero-padded. An A row is read 4 bytes at a time,
-made unsigned by xor 0x80 (a + 128), broadcast to 16 lanes, and `vpdpbusd` (u8 x s8, 4
-products into each int32 lane, wrapping, NOT the saturating vpdpbusds) adds it times one
-64-byte row of pb per 16-channel group. The accumulators start at -128 * sum_k b[n, k], which
-removes the +128 exactly (mod 2^32). Register blocks of 6-8 rows x up to 4 groups; masked
-stores for an N that is not a multiple of 16. A word may run up to 3 bytes past a row end
-(into the next row, times zero weights); the last rows, whose words would leave A, are run
-from a zero-padded copy. The xor is done on the scalar word: the same xor on the broadcast
-vector is rewritten by LLVM 22 into a form whose x86 code generation never ends.
+repacked on every call into pb (ceil(N/16), ceil(K/4), 16) int32, pb[g, q, l] = the 4 bytes
+b[16g + l, 4q:4q+4] (zero past K and N): one AVX-512 gather per 16 words, each channel group
+contiguous (one pb row per q puts the rows 4 KiB apart when N = 1024, measured 2x slower).
+An A row is read 4 bytes at a time, made unsigned by xor 0x80 (a + 128), broadcast to 16
+lanes, and `vpdpbusd` (u8 x s8, 4 products into each int32 lane, wrapping, NOT the saturating
+vpdpbusds) adds it times pb[g, q] for each group. The accumulators start at
+-128 * sum_k b[n, k] (summed by vpdpbusd while packing), which removes the +128 exactly
+(mod 2^32). Register blocks of 6-8 rows x up to 4 groups, a last partial block overlapping
+the previous one; masked stores where N is not a multiple of 16. A word may run up to 3
+bytes past a row end (into the next row, times zero weights); the last rows, whose words
+would leave A, run from a zero-padded copy. The xor is done on the scalar word: the same xor
+on the broadcast vector is rewritten by LLVM 22 into a form whose x86 code generation never
+ends (the compile "hang" of an earlier attempt).
 
-Dispatch (`_use_vnni`, measured on the C3F2/C5F4 layer shapes, benchmarks/bench_gemm.py):
-the channel kernel when VNNI is present and (K < 32 or 16 * M > K). Repacking costs about
-N * K moves, which enough rows M amortize; below that (batch-1 linear layers, M = 1..32 with
-K ~ 1000) the dot-product kernel is faster. K < 32 always favours the channel kernel, since
-the dot-product tile pads K to 32.
+Dispatch (`_use_vnni`): the channel kernel when VNNI is present and (K < 32 or M >= 16),
+else the dot-product kernel. Measured on a grid M 1..24 x K 25..1028 x N 16..1024 (and the
+layer shapes of benchmarks/bench_gemm.py): from M = 16 rows on the channel kernel won on
+every shape (1.0-2.5x), linear layers at batch 32 included; with fewer rows and K >= 32 the
+repacking of B^T (~50 us for 1 MiB) is not amortized, so batch-1 linear layers keep the
+dot-product kernel. For K < 32 the channel kernel always won (the dot-product tile pads K to
+32).
 """
 
 from __future__ import annotations
@@ -189,10 +194,9 @@ _tile11 = _make_tile(1, 1)
 def _make_ntile(mr: int, ng: int):
     """Intrinsic ntile(a, pb, corr, out, ia, io, g0, n): vpdpbusd tile over output channels.
 
-    out[io+r, c] = corr[c] + sum_q dot4(a[ia+r, 4q:4q+4] ^ 0x80, pb[q, c]) for r < mr and the
-    columns c of the ng 16-wide groups from g0, stored only where c < n (masked store).
-    pb (Q, Np) int32 holds B^T packed 4 K-values x 1 channel per int32 (zero-padded past K and
-    N); corr (Np,) = -128 * column sums of B^T. Each a row is read as Q unaligned int32.
+    out[io+r, 16g+l] = corr[16g+l] + sum_q dot4(a[ia+r, 4q:4q+4] ^ 0x80, pb[g, q, l]) for
+    r < mr and the ng groups g from g0, stored only where 16g+l < n (masked store). pb and
+    corr as made by `_pack_group`. Each a row is read as Q unaligned int32 words.
     """
 
     @intrinsic
@@ -218,14 +222,15 @@ def _make_ntile(mr: int, ng: int):
             def vptr(base, off):
                 return builder.bitcast(builder.gep(base, [off]), v32.as_pointer())
 
-            qq = cgutils.unpack_tuple(builder, pv.shape)[0]
+            qq = cgutils.unpack_tuple(builder, pv.shape)[1]
             sa = cgutils.unpack_tuple(builder, av.strides)[0]
-            sp = cgutils.unpack_tuple(builder, pv.strides)[0]
+            sg, sp = cgutils.unpack_tuple(builder, pv.strides)[:2]
             so = cgutils.unpack_tuple(builder, ov.strides)[0]
             abase, pbase, obase = (builder.bitcast(x.data, i8.as_pointer()) for x in (av, pv, ov))
             col0 = builder.mul(g0, const(_NL))  # first output channel of the tile
             cbase = builder.gep(builder.bitcast(cv.data, i32.as_pointer()), [col0])
-            pcol = builder.gep(pbase, [builder.mul(col0, const(4))])
+            pcols = [builder.gep(pbase, [builder.mul(builder.add(g0, const(g)), sg)])
+                     for g in range(ng)]
             arow = [builder.gep(abase, [builder.mul(builder.add(ia, const(r)), sa)])
                     for r in range(mr)]
             accs = [[cgutils.alloca_once_value(
@@ -235,8 +240,8 @@ def _make_ntile(mr: int, ng: int):
                 builder.module, ir.FunctionType(v32, [v32, v32, v32]),
                 "llvm.x86.avx512.vpdpbusd.512")
             with cgutils.for_range(builder, qq) as loop:
-                prow = builder.gep(pcol, [builder.mul(loop.index, sp)])
-                bs = [builder.load(vptr(prow, const(4 * _NL * g)), align=4) for g in range(ng)]
+                poff = builder.mul(loop.index, sp)
+                bs = [builder.load(vptr(pcols[g], poff), align=4) for g in range(ng)]
                 off = builder.mul(loop.index, const(4))
                 for r in range(mr):
                     x = builder.load(builder.bitcast(builder.gep(arow[r], [off]), i32.as_pointer()),
@@ -257,8 +262,7 @@ def _make_ntile(mr: int, ng: int):
                 col0, const(_NL * g))), i64)) for g in range(ng)]
             orows = [builder.gep(builder.bitcast(builder.gep(obase, [builder.mul(
                 builder.add(io, const(r)), so)]), i32.as_pointer()), [col0]) for r in range(mr)]
-            # plain stores when every lane is a real channel: a masked store the next tile's
-            # loads happen to 4K-alias was measured to cost ~2x on a small layer
+            # plain stores when every lane is a real channel, masked ones for a last group
             full = builder.icmp_signed(">=", nn, builder.add(col0, const(_NL * ng)))
             with builder.if_else(full) as (then, otherwise):
                 with then:
@@ -279,6 +283,57 @@ def _make_ntile(mr: int, ng: int):
     return ntile
 
 
+@intrinsic
+def _pack_group(typingctx, bt32, pb, corr, g, n):
+    """Pack output channels 16g .. 16g+15 of B^T and their corrections, by gather.
+
+    bt32 (N * Q,) int32 is B^T (N, 4Q) as words: pb[g, t, l] = bt32[(16g + l) * Q + t],
+    0 for channels >= n; corr[16g + l] = -128 * (sum of the channel's bytes), by vpdpbusd.
+    """
+    sig = types.void(bt32, pb, corr, g, n)
+
+    def codegen(context, builder, signature, args):
+        bv, pv, cv = (context.make_array(t)(context, builder, v)
+                      for t, v in zip(signature.args[:3], args[:3], strict=True))
+        gg, nn = args[3:]
+        i1, i8, i32, i64 = (ir.IntType(b) for b in (1, 8, 32, 64))
+        v32 = ir.VectorType(i32, _NL)
+        qq = cgutils.unpack_tuple(builder, pv.shape)[1]
+        sg, sp = cgutils.unpack_tuple(builder, pv.strides)[:2]
+        col0 = builder.mul(gg, ir.Constant(i64, _NL))
+
+        def splat(x):
+            v = builder.insert_element(ir.Constant(v32, None), x, ir.Constant(i32, 0))
+            return builder.shuffle_vector(v, v, ir.Constant(v32, None))
+
+        chan = builder.add(splat(builder.trunc(col0, i32)), ir.Constant(v32, list(range(_NL))))
+        mask = builder.icmp_signed("<", chan, splat(builder.trunc(nn, i32)))
+        base = builder.mul(chan, splat(builder.trunc(qq, i32)))  # word index of (chan, t=0)
+        gather = cgutils.get_or_insert_function(
+            builder.module, ir.FunctionType(v32, [v32, i8.as_pointer(), v32,
+                                                  ir.VectorType(i1, _NL), i32]),
+            "llvm.x86.avx512.mask.gather.dpi.512")
+        dp = cgutils.get_or_insert_function(
+            builder.module, ir.FunctionType(v32, [v32, v32, v32]), "llvm.x86.avx512.vpdpbusd.512")
+        bbase = builder.bitcast(bv.data, i8.as_pointer())
+        pcol = builder.gep(builder.bitcast(pv.data, i8.as_pointer()), [builder.mul(gg, sg)])
+        acc = cgutils.alloca_once_value(builder, ir.Constant(v32, None))
+        with cgutils.for_range(builder, qq) as loop:
+            idx = builder.add(base, splat(builder.trunc(loop.index, i32)))
+            w = builder.call(gather, [ir.Constant(v32, None), bbase, idx, mask,
+                                      ir.Constant(i32, 4)])
+            dst = builder.gep(pcol, [builder.mul(loop.index, sp)])
+            builder.store(w, builder.bitcast(dst, v32.as_pointer()), align=4)
+            flip = ir.Constant(v32, [-0x7F7F7F80] * _NL)  # 128 in every byte
+            builder.store(builder.call(dp, [builder.load(acc), flip, w]), acc)
+        dst = builder.gep(builder.bitcast(cv.data, i32.as_pointer()), [col0])
+        builder.store(builder.neg(builder.load(acc)), builder.bitcast(dst, v32.as_pointer()),
+                      align=4)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
 _NTILE_MR = (8, 8, 6, 6)  # rows per register block for 1..4 channel groups (<= 24 accumulators)
 _nt1, _nt2, _nt3, _nt4 = (_make_ntile(mr, g + 1) for g, mr in enumerate(_NTILE_MR))
 _nt1r, _nt2r, _nt3r, _nt4r = (_make_ntile(1, g + 1) for g in range(4))
@@ -286,36 +341,45 @@ _nt1r, _nt2r, _nt3r, _nt4r = (_make_ntile(1, g + 1) for g in range(4))
 
 @numba.njit(cache=True)
 def _ntile_rows(a, pb, corr, out, i0, i1, di, g0, ng, n):
-    # rows i0 <= i < i1 of a -> rows i + di of out, channel groups g0 .. g0 + ng - 1 (ng <= 4)
-    i = i0
+    # rows i0 <= i < i1 of a -> rows i + di of out, channel groups g0 .. g0 + ng - 1 (ng <= 4).
+    # A last partial block overlaps the previous one (its rows are rewritten with the same
+    # values): single-row tiles are latency-bound, measured ~4x slower per row.
     if ng == 1:
-        while i + _NTILE_MR[0] <= i1:
+        mr = _NTILE_MR[0]
+        for i in range(i0, i1 - mr + 1, mr):
             _nt1(a, pb, corr, out, i, i + di, g0, n)
-            i += _NTILE_MR[0]
-        while i < i1:
-            _nt1r(a, pb, corr, out, i, i + di, g0, n)
-            i += 1
+        if (i1 - i0) % mr and i1 - i0 >= mr:
+            _nt1(a, pb, corr, out, i1 - mr, i1 - mr + di, g0, n)
+        elif i1 - i0 < mr:
+            for i in range(i0, i1):
+                _nt1r(a, pb, corr, out, i, i + di, g0, n)
     elif ng == 2:
-        while i + _NTILE_MR[1] <= i1:
+        mr = _NTILE_MR[1]
+        for i in range(i0, i1 - mr + 1, mr):
             _nt2(a, pb, corr, out, i, i + di, g0, n)
-            i += _NTILE_MR[1]
-        while i < i1:
-            _nt2r(a, pb, corr, out, i, i + di, g0, n)
-            i += 1
+        if (i1 - i0) % mr and i1 - i0 >= mr:
+            _nt2(a, pb, corr, out, i1 - mr, i1 - mr + di, g0, n)
+        elif i1 - i0 < mr:
+            for i in range(i0, i1):
+                _nt2r(a, pb, corr, out, i, i + di, g0, n)
     elif ng == 3:
-        while i + _NTILE_MR[2] <= i1:
+        mr = _NTILE_MR[2]
+        for i in range(i0, i1 - mr + 1, mr):
             _nt3(a, pb, corr, out, i, i + di, g0, n)
-            i += _NTILE_MR[2]
-        while i < i1:
-            _nt3r(a, pb, corr, out, i, i + di, g0, n)
-            i += 1
+        if (i1 - i0) % mr and i1 - i0 >= mr:
+            _nt3(a, pb, corr, out, i1 - mr, i1 - mr + di, g0, n)
+        elif i1 - i0 < mr:
+            for i in range(i0, i1):
+                _nt3r(a, pb, corr, out, i, i + di, g0, n)
     else:
-        while i + _NTILE_MR[3] <= i1:
+        mr = _NTILE_MR[3]
+        for i in range(i0, i1 - mr + 1, mr):
             _nt4(a, pb, corr, out, i, i + di, g0, n)
-            i += _NTILE_MR[3]
-        while i < i1:
-            _nt4r(a, pb, corr, out, i, i + di, g0, n)
-            i += 1
+        if (i1 - i0) % mr and i1 - i0 >= mr:
+            _nt4(a, pb, corr, out, i1 - mr, i1 - mr + di, g0, n)
+        elif i1 - i0 < mr:
+            for i in range(i0, i1):
+                _nt4r(a, pb, corr, out, i, i + di, g0, n)
 
 
 @numba.njit(cache=True)
@@ -331,17 +395,10 @@ def _gemm_int8_vnni(a: np.ndarray, bt: np.ndarray, out: np.ndarray) -> None:
     else:
         btp = bt
     bt32 = btp.reshape(n * 4 * q).view(np.int32)  # bt32[j * q + t] = b[j, 4t:4t+4]
-    pb = np.empty((q, npad), dtype=np.int32)
-    pb[:, n:] = 0
-    for t in range(q):
-        for j in range(n):
-            pb[t, j] = bt32[j * q + t]
-    corr = np.zeros(npad, dtype=np.int32)
-    for j in range(n):
-        s = 0
-        for kk in range(k):
-            s += bt[j, kk]
-        corr[j] = -128 * s  # stored modulo 2^32, like every other int32 here
+    pb = np.empty((npad // _NL, q, _NL), dtype=np.int32)  # contiguous per channel group
+    corr = np.empty(npad, dtype=np.int32)
+    for g in range(npad // _NL):
+        _pack_group(bt32, pb, corr, g, n)
     # a row reads 4q bytes: up to 3 past its end, into the next row (they meet zero weights);
     # the last rows, whose reads would leave A, go through a zero-padded copy
     over = 4 * q - k
@@ -404,6 +461,9 @@ def _gemm_int8_numba(a: np.ndarray, bt: np.ndarray, out: np.ndarray) -> None:
             out[i, j] = _dot_int8(a[i], bt[j])
 
 
+_I8 = np.dtype(np.int8)
+
+
 def _check(a: np.ndarray, bt: np.ndarray) -> None:
     if a.dtype != np.int8 or bt.dtype != np.int8:
         raise TypeError(f"int8 operands expected, got {a.dtype} and {bt.dtype}")
@@ -413,13 +473,23 @@ def _check(a: np.ndarray, bt: np.ndarray) -> None:
 
 def _use_vnni(m: int, k: int, n: int) -> bool:
     """The dispatch rule of `gemm_int8` (measured; see the module docstring)."""
-    return _HAS_VNNI and (k < _VL or 16 * m > k)
+    # (the packing gathers B^T words with int32 indices: n * ceil(k / 4) must fit)
+    return _HAS_VNNI and (k < _VL or m >= 16) and n * ((k + 3) // 4) < 2**31
 
 
 def gemm_int8(a: np.ndarray, bt: np.ndarray) -> np.ndarray:
     """C = A @ B (int32, wrapping) for A (M, K) int8 and B^T (N, K) int8; numba kernel."""
-    _check(a, bt)
-    return _gemm(a, bt, _use_vnni(a.shape[0], a.shape[1], bt.shape[0]))
+    # batch-1 layers take a few microseconds: the checks here are the cheap ones, in order
+    if (a.dtype is not _I8 or bt.dtype is not _I8 or a.ndim != 2 or bt.ndim != 2
+            or a.shape[1] != bt.shape[1]):
+        _check(a, bt)
+    m, k = a.shape
+    n = bt.shape[0]
+    if m and n and k and _use_vnni(m, k, n):
+        out = np.empty((m, n), dtype=np.int32)
+        _gemm_int8_vnni(np.ascontiguousarray(a), np.ascontiguousarray(bt), out)
+        return out
+    return _gemm(a, bt, False)
 
 
 def _gemm(a: np.ndarray, bt: np.ndarray, vnni: bool) -> np.ndarray:
