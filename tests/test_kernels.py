@@ -139,6 +139,24 @@ def test_last_rows_do_not_read_past_a(k, guarded_page):
         _both_paths(a, bt)
 
 
+@vnni
+@pytest.mark.parametrize("k", [1, 3, 4, 8, 25, 61, 64, 65, 144, 150])
+def test_tile_scratch_stays_inside_its_allocation(k, guarded_page):
+    # the vnni tiles copy each row block (xor 0x80) into a scratch ending at a guard page
+    rng = np.random.default_rng(k)
+    size = kernels._scratch_bytes(k)
+    assert size <= guarded_page.size
+    scratch = guarded_page[guarded_page.size - size:]
+    for m, n in [(1, 16), (5, 20), (8, 40), (13, 64), (31, 70)]:
+        a = rng.integers(-128, 128, (m, k), dtype=np.int8)
+        bt = rng.integers(-128, 128, (n, k), dtype=np.int8)
+        pb, corr = kernels._pack_bt(bt)
+        out = np.empty((m, n), dtype=np.int32)
+        for g0 in range(0, pb.shape[0], 4):
+            kernels._ntile_rows(a, scratch, pb, corr, out, m, g0, min(4, pb.shape[0] - g0), n)
+        np.testing.assert_array_equal(out, gemm_int8_reference(a, bt))
+
+
 @pytest.mark.parametrize("va,vb", [(-128, -128), (127, 127), (-128, 127), (127, -128)])
 @pytest.mark.parametrize("k", [3, 25, 30])
 def test_extreme_values_small_k(va, vb, k):

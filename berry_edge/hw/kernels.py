@@ -29,16 +29,18 @@ Channel kernel (AVX-512 VNNI): 16 output channels per vector, no reduction at al
 repacked on every call into pb (ceil(N/16), ceil(K/4), 16) int32, pb[g, q, l] = the 4 bytes
 b[16g + l, 4q:4q+4] (zero past K and N): one AVX-512 gather per 16 words, each channel group
 contiguous (one pb row per q puts the rows 4 KiB apart when N = 1024, measured 2x slower).
-An A row is read 4 bytes at a time, made unsigned by xor 0x80 (a + 128), broadcast to 16
-lanes, and `vpdpbusd` (u8 x s8, 4 products into each int32 lane, wrapping, NOT the saturating
-vpdpbusds) adds it times pb[g, q] for each group. The accumulators start at
--128 * sum_k b[n, k] (summed by vpdpbusd while packing), which removes the +128 exactly
-(mod 2^32). Register blocks of 6-8 rows x up to 4 groups, a last partial block overlapping
-the previous one; masked stores where N is not a multiple of 16. A word may run up to 3
-bytes past a row end (into the next row, times zero weights); the last rows, whose words
-would leave A, run from a zero-padded copy. The xor is done on the scalar word: the same xor
-on the broadcast vector is rewritten by LLVM 22 into a form whose x86 code generation never
-ends (the compile "hang" of an earlier attempt).
+Each register block of A rows (6-8 rows x up to 4 groups) is first copied, xor 0x80
+(a + 128 as u8), into a small scratch by 64-byte (masked) loads, one block ahead of its use;
+4-byte words of it are broadcast to 16 lanes and `vpdpbusd` (u8 x s8, 4 products into each
+int32 lane, wrapping, NOT the saturating vpdpbusds) adds them times pb[g, q]. The
+accumulators start at -128 * sum_k b[n, k] (summed by vpdpbusd while packing), which removes
+the +128 exactly (mod 2^32). A word may run up to 3 bytes past a row end, into the next row
+or the scratch's zero padding, where the weights are zero; nothing past A is read. A last
+partial row block overlaps the previous one; masked stores where N is not a multiple of 16.
+Why the scratch: xor on each broadcast word costs a port-5 op per word (10-20% slower), the
+same xor on the broadcast vector is rewritten by LLVM 22 into a form its x86 code generation
+never finishes (the compile "hang" of an earlier attempt). Why one block ahead: words right
+behind the copy's stores stalled on store forwarding when K = 25.
 
 Dispatch (`_use_vnni`): the channel kernel when VNNI is present and (K < 32 or M >= 16),
 else the dot-product kernel. Measured on a grid M 1..24 x K 25..1028 x N 16..1024 (and the
@@ -191,48 +193,128 @@ _tile41 = _make_tile(4, 1)
 _tile11 = _make_tile(1, 1)
 
 
-def _make_ntile(mr: int, ng: int):
-    """Intrinsic ntile(a, pb, corr, out, ia, io, g0, n): vpdpbusd tile over output channels.
+def _emit_xor_copy(builder, abase, sa, row, rows, dst) -> None:
+    """IR: rows x row stride sa bytes of A from row `row` on, xor 0x80, to dst (zero-padded).
 
-    out[io+r, 16g+l] = corr[16g+l] + sum_q dot4(a[ia+r, 4q:4q+4] ^ 0x80, pb[g, q, l]) for
+    By 64-byte loads, the last one masked, so nothing past those rows is read; then one more
+    64 bytes of zeros, which the word loads that run past a row's end may read. Writes
+    dst[0 : L + 128) at most, L = rows * sa.
+    """
+    i1, i8, i32, i64 = (ir.IntType(b) for b in (1, 8, 32, 64))
+    v8 = ir.VectorType(i8, 4 * _NL)
+
+    def const(x):
+        return ir.Constant(i64, x)
+
+    length = builder.mul(sa, rows)  # >= 1
+    src = builder.gep(abase, [builder.mul(row, sa)])
+    mload = cgutils.get_or_insert_function(
+        builder.module, ir.FunctionType(v8, [v8.as_pointer(), i32, ir.VectorType(i1, 4 * _NL),
+                                             v8]), "llvm.masked.load.v64i8.p0")
+    flip8 = ir.Constant(v8, [-128] * (4 * _NL))
+
+    def vp(base, off):
+        return builder.bitcast(builder.gep(base, [off]), v8.as_pointer())
+
+    nfull = builder.udiv(builder.sub(length, const(1)), const(64))
+    with cgutils.for_range(builder, nfull) as loop:
+        off = builder.mul(loop.index, const(64))
+        builder.store(builder.xor(builder.load(vp(src, off), align=1), flip8), vp(dst, off),
+                      align=1)
+    off = builder.mul(nfull, const(64))
+    lv = builder.insert_element(ir.Constant(v8, None), builder.trunc(builder.sub(length, off), i8),
+                                ir.Constant(i32, 0))  # 1 .. 64 bytes left
+    lv = builder.shuffle_vector(lv, lv, ir.Constant(ir.VectorType(i32, 4 * _NL), None))
+    mask = builder.icmp_unsigned("<", ir.Constant(v8, list(range(4 * _NL))), lv)
+    x = builder.call(mload, [vp(src, off), ir.Constant(i32, 1), mask, ir.Constant(v8, None)])
+    builder.store(builder.select(mask, builder.xor(x, flip8), ir.Constant(v8, None)),
+                  vp(dst, off), align=1)
+    builder.store(ir.Constant(v8, None), vp(dst, builder.add(off, const(64))), align=1)
+
+
+def _scratch_half(context, builder, sty, s, t):
+    """IR: pointer to half t (0 or 1) of the scratch array s, both halves 64-byte aligned."""
+    i8, i64 = ir.IntType(8), ir.IntType(64)
+    sv = context.make_array(sty)(context, builder, s)
+    base = builder.ptrtoint(sv.data, i64)
+    base = builder.and_(builder.add(base, ir.Constant(i64, 63)), ir.Constant(i64, -64))
+    half = builder.and_(builder.udiv(builder.sub(cgutils.unpack_tuple(builder, sv.shape)[0],
+                                                 ir.Constant(i64, 64)), ir.Constant(i64, 2)),
+                        ir.Constant(i64, -64))
+    return builder.inttoptr(builder.add(base, builder.mul(t, half)), i8.as_pointer())
+
+
+@intrinsic
+def _xor_block(typingctx, a, s, i, rows):
+    """Half 0 of the scratch s = a[i:i+rows] xor 0x80 (the first block of `_ntile_rows`)."""
+    sig = types.void(a, s, i, rows)
+
+    def codegen(context, builder, signature, args):
+        av = context.make_array(signature.args[0])(context, builder, args[0])
+        sa = cgutils.unpack_tuple(builder, av.strides)[0]
+        dst = _scratch_half(context, builder, signature.args[1], args[1], ir.Constant(sa.type, 0))
+        _emit_xor_copy(builder, builder.bitcast(av.data, ir.IntType(8).as_pointer()), sa, args[2],
+                       args[3], dst)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+def _make_ntile(mr: int, ng: int):
+    """Intrinsic ntile(a, s, t, pb, corr, out, i, inext, g0, n): vpdpbusd tile over channels.
+
+    out[i+r, 16g+l] = corr[16g+l] + sum_q dot4(a[i+r, 4q:4q+4] ^ 0x80, pb[g, q, l]) for
     r < mr and the ng groups g from g0, stored only where 16g+l < n (masked store). pb and
-    corr as made by `_pack_group`. Each a row is read as Q unaligned int32 words.
+    corr as made by `_pack_group`. The words come from half t of the scratch s, which holds
+    rows i .. i+mr-1 xor 0x80 (`_emit_xor_copy`); first rows inext .. are copied into the
+    other half for the next tile (none if inext < 0).
     """
 
     @intrinsic
-    def ntile(typingctx, a, pb, corr, out, ia, io, g0, n):
-        sig = types.void(a, pb, corr, out, ia, io, g0, n)
+    def ntile(typingctx, a, s, t, pb, corr, out, i, inext, g0, n):
+        sig = types.void(a, s, t, pb, corr, out, i, inext, g0, n)
 
         def codegen(context, builder, signature, args):
-            arrs = [context.make_array(t)(context, builder, v)
-                    for t, v in zip(signature.args[:4], args[:4], strict=True)]
-            av, pv, cv, ov = arrs
-            ia, io, g0, nn = args[4:]
+            av, _, _, pv, cv, ov = (context.make_array(ty)(context, builder, v)
+                                     if isinstance(ty, types.Array) else None
+                                     for ty, v in zip(signature.args[:6], args[:6], strict=True))
+            tt = args[2]
+            ii, inext, g0, nn = args[6:]
             i1, i8, i32, i64 = (ir.IntType(b) for b in (1, 8, 32, 64))
             v32 = ir.VectorType(i32, _NL)
 
             def const(x):
                 return ir.Constant(i64, x)
 
-            def splat(x, ty):
-                v = builder.insert_element(ir.Constant(ir.VectorType(ty, _NL), None), x,
+            def splat(x, ty, lanes=_NL):
+                v = builder.insert_element(ir.Constant(ir.VectorType(ty, lanes), None), x,
                                            ir.Constant(i32, 0))
-                return builder.shuffle_vector(v, v, ir.Constant(ir.VectorType(i32, _NL), None))
+                return builder.shuffle_vector(v, v, ir.Constant(ir.VectorType(i32, lanes), None))
 
-            def vptr(base, off):
-                return builder.bitcast(builder.gep(base, [off]), v32.as_pointer())
+            def vptr(base, off, ty=v32):
+                return builder.bitcast(builder.gep(base, [off]), ty.as_pointer())
 
             qq = cgutils.unpack_tuple(builder, pv.shape)[1]
             sa = cgutils.unpack_tuple(builder, av.strides)[0]
             sg, sp = cgutils.unpack_tuple(builder, pv.strides)[:2]
             so = cgutils.unpack_tuple(builder, ov.strides)[0]
-            abase, pbase, obase = (builder.bitcast(x.data, i8.as_pointer()) for x in (av, pv, ov))
+            abase, pbase, obase = (builder.bitcast(x.data, i8.as_pointer())
+                                   for x in (av, pv, ov))
+            cur = _scratch_half(context, builder, signature.args[1], args[1], tt)
+            nxt = _scratch_half(context, builder, signature.args[1], args[1],
+                                builder.sub(const(1), tt))
+            # A words are xor 0x80 (a + 128 as u8) in the scratch, not one by one: that costs
+            # a port-5 op per word (~25% measured), and the same xor on the broadcast vector
+            # is rewritten by LLVM 22 into a form its x86 backend never finishes compiling.
+            # The next block is copied one tile ahead: loads right behind the copy's stores
+            # stalled on store forwarding (words straddling two stores, K = 25).
+            with builder.if_then(builder.icmp_signed(">=", inext, const(0))):
+                _emit_xor_copy(builder, abase, sa, inext, const(mr), nxt)
             col0 = builder.mul(g0, const(_NL))  # first output channel of the tile
             cbase = builder.gep(builder.bitcast(cv.data, i32.as_pointer()), [col0])
             pcols = [builder.gep(pbase, [builder.mul(builder.add(g0, const(g)), sg)])
                      for g in range(ng)]
-            arow = [builder.gep(abase, [builder.mul(builder.add(ia, const(r)), sa)])
-                    for r in range(mr)]
+            arow = [builder.gep(cur, [builder.mul(const(r), sa)]) for r in range(mr)]
             accs = [[cgutils.alloca_once_value(
                 builder, builder.load(vptr(cbase, const(_NL * g)), align=4))
                 for g in range(ng)] for r in range(mr)]
@@ -246,9 +328,7 @@ def _make_ntile(mr: int, ng: int):
                 for r in range(mr):
                     x = builder.load(builder.bitcast(builder.gep(arow[r], [off]), i32.as_pointer()),
                                      align=1)
-                    # a + 128 per byte, on the scalar: the same xor on the broadcast vector is
-                    # rewritten by instcombine into a <64 x i8> form that hangs LLVM 22's backend
-                    xv = splat(builder.xor(x, ir.Constant(i32, -0x7F7F7F80)), i32)
+                    xv = splat(x, i32)  # a memory operand {1to16} of vpdpbusd: no port-5 op
                     for g in range(ng):
                         acc = builder.call(dp, [builder.load(accs[r][g]), xv, bs[g]])
                         builder.store(acc, accs[r][g])
@@ -261,7 +341,7 @@ def _make_ntile(mr: int, ng: int):
             masks = [builder.icmp_signed("<", iota, splat(builder.sub(nn, builder.add(
                 col0, const(_NL * g))), i64)) for g in range(ng)]
             orows = [builder.gep(builder.bitcast(builder.gep(obase, [builder.mul(
-                builder.add(io, const(r)), so)]), i32.as_pointer()), [col0]) for r in range(mr)]
+                builder.add(ii, const(r)), so)]), i32.as_pointer()), [col0]) for r in range(mr)]
             # plain stores when every lane is a real channel, masked ones for a last group
             full = builder.icmp_signed(">=", nn, builder.add(col0, const(_NL * ng)))
             with builder.if_else(full) as (then, otherwise):
@@ -339,47 +419,93 @@ _nt1, _nt2, _nt3, _nt4 = (_make_ntile(mr, g + 1) for g, mr in enumerate(_NTILE_M
 _nt1r, _nt2r, _nt3r, _nt4r = (_make_ntile(1, g + 1) for g in range(4))
 
 
+@numba.njit(cache=True, inline="always")
+def _block_start(b, nb, m, mr):
+    # row of block b of nb: full blocks of mr rows, a last partial one overlapping the
+    # previous (its rows are rewritten with the same values); -1 past the last
+    if b >= nb:
+        return -1
+    return b * mr if (b + 1) * mr <= m else m - mr
+
+
 @numba.njit(cache=True)
-def _ntile_rows(a, pb, corr, out, i0, i1, di, g0, ng, n):
-    # rows i0 <= i < i1 of a -> rows i + di of out, channel groups g0 .. g0 + ng - 1 (ng <= 4).
-    # A last partial block overlaps the previous one (its rows are rewritten with the same
-    # values): single-row tiles are latency-bound, measured ~4x slower per row.
+def _ntile_rows(a, s, pb, corr, out, m, g0, ng, n):
+    # all m rows, channel groups g0 .. g0 + ng - 1 (ng <= 4), in blocks of _NTILE_MR rows
+    # (single-row tiles, latency-bound and ~4x slower per row, only when m is smaller)
     if ng == 1:
-        mr = _NTILE_MR[0]
-        for i in range(i0, i1 - mr + 1, mr):
-            _nt1(a, pb, corr, out, i, i + di, g0, n)
-        if (i1 - i0) % mr and i1 - i0 >= mr:
-            _nt1(a, pb, corr, out, i1 - mr, i1 - mr + di, g0, n)
-        elif i1 - i0 < mr:
-            for i in range(i0, i1):
-                _nt1r(a, pb, corr, out, i, i + di, g0, n)
+        if m >= _NTILE_MR[0]:
+            mr = _NTILE_MR[0]
+            nb = (m + mr - 1) // mr
+            _xor_block(a, s, 0, mr)
+            for b in range(nb):
+                _nt1(a, s, b % 2, pb, corr, out, _block_start(b, nb, m, mr),
+                     _block_start(b + 1, nb, m, mr), g0, n)
+        else:
+            _xor_block(a, s, 0, 1)
+            for b in range(m):
+                _nt1r(a, s, b % 2, pb, corr, out, b, b + 1 if b + 1 < m else -1, g0, n)
     elif ng == 2:
-        mr = _NTILE_MR[1]
-        for i in range(i0, i1 - mr + 1, mr):
-            _nt2(a, pb, corr, out, i, i + di, g0, n)
-        if (i1 - i0) % mr and i1 - i0 >= mr:
-            _nt2(a, pb, corr, out, i1 - mr, i1 - mr + di, g0, n)
-        elif i1 - i0 < mr:
-            for i in range(i0, i1):
-                _nt2r(a, pb, corr, out, i, i + di, g0, n)
+        if m >= _NTILE_MR[1]:
+            mr = _NTILE_MR[1]
+            nb = (m + mr - 1) // mr
+            _xor_block(a, s, 0, mr)
+            for b in range(nb):
+                _nt2(a, s, b % 2, pb, corr, out, _block_start(b, nb, m, mr),
+                     _block_start(b + 1, nb, m, mr), g0, n)
+        else:
+            _xor_block(a, s, 0, 1)
+            for b in range(m):
+                _nt2r(a, s, b % 2, pb, corr, out, b, b + 1 if b + 1 < m else -1, g0, n)
     elif ng == 3:
-        mr = _NTILE_MR[2]
-        for i in range(i0, i1 - mr + 1, mr):
-            _nt3(a, pb, corr, out, i, i + di, g0, n)
-        if (i1 - i0) % mr and i1 - i0 >= mr:
-            _nt3(a, pb, corr, out, i1 - mr, i1 - mr + di, g0, n)
-        elif i1 - i0 < mr:
-            for i in range(i0, i1):
-                _nt3r(a, pb, corr, out, i, i + di, g0, n)
+        if m >= _NTILE_MR[2]:
+            mr = _NTILE_MR[2]
+            nb = (m + mr - 1) // mr
+            _xor_block(a, s, 0, mr)
+            for b in range(nb):
+                _nt3(a, s, b % 2, pb, corr, out, _block_start(b, nb, m, mr),
+                     _block_start(b + 1, nb, m, mr), g0, n)
+        else:
+            _xor_block(a, s, 0, 1)
+            for b in range(m):
+                _nt3r(a, s, b % 2, pb, corr, out, b, b + 1 if b + 1 < m else -1, g0, n)
     else:
-        mr = _NTILE_MR[3]
-        for i in range(i0, i1 - mr + 1, mr):
-            _nt4(a, pb, corr, out, i, i + di, g0, n)
-        if (i1 - i0) % mr and i1 - i0 >= mr:
-            _nt4(a, pb, corr, out, i1 - mr, i1 - mr + di, g0, n)
-        elif i1 - i0 < mr:
-            for i in range(i0, i1):
-                _nt4r(a, pb, corr, out, i, i + di, g0, n)
+        if m >= _NTILE_MR[3]:
+            mr = _NTILE_MR[3]
+            nb = (m + mr - 1) // mr
+            _xor_block(a, s, 0, mr)
+            for b in range(nb):
+                _nt4(a, s, b % 2, pb, corr, out, _block_start(b, nb, m, mr),
+                     _block_start(b + 1, nb, m, mr), g0, n)
+        else:
+            _xor_block(a, s, 0, 1)
+            for b in range(m):
+                _nt4r(a, s, b % 2, pb, corr, out, b, b + 1 if b + 1 < m else -1, g0, n)
+
+
+@numba.njit(cache=True)
+def _pack_bt(bt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    # bt (N, K) C-contiguous, K >= 1 -> pb (ceil(N/16), ceil(K/4), 16) int32, corr (16 * that)
+    n, k = bt.shape
+    q = (k + 3) // 4
+    ng = (n + _NL - 1) // _NL
+    if k % 4:
+        btp = np.zeros((n, 4 * q), dtype=np.int8)
+        btp[:, :k] = bt
+    else:
+        btp = bt
+    bt32 = btp.reshape(n * 4 * q).view(np.int32)  # bt32[j * q + t] = b[j, 4t:4t+4]
+    pb = np.empty((ng, q, _NL), dtype=np.int32)  # contiguous per channel group
+    corr = np.empty(ng * _NL, dtype=np.int32)
+    for g in range(ng):
+        _pack_group(bt32, pb, corr, g, n)
+    return pb, corr
+
+
+@numba.njit(cache=True)
+def _scratch_bytes(k: int) -> int:
+    # two tile scratches: copying mr * k bytes writes < mr * k + 128 (`_emit_xor_copy`), and
+    # each half is 64-byte aligned and rounded down to 64 bytes (`_scratch_half`)
+    return 2 * (max(_NTILE_MR) * k + 256) + 64
 
 
 @numba.njit(cache=True)
@@ -387,30 +513,10 @@ def _gemm_int8_vnni(a: np.ndarray, bt: np.ndarray, out: np.ndarray) -> None:
     # a (M, K), bt (N, K) C-contiguous, K >= 1. Packs B^T, then vpdpbusd tiles over channels.
     m, k = a.shape
     n = bt.shape[0]
-    q = (k + 3) // 4
-    npad = (n + _NL - 1) // _NL * _NL
-    if k % 4:
-        btp = np.zeros((n, 4 * q), dtype=np.int8)
-        btp[:, :k] = bt
-    else:
-        btp = bt
-    bt32 = btp.reshape(n * 4 * q).view(np.int32)  # bt32[j * q + t] = b[j, 4t:4t+4]
-    pb = np.empty((npad // _NL, q, _NL), dtype=np.int32)  # contiguous per channel group
-    corr = np.empty(npad, dtype=np.int32)
-    for g in range(npad // _NL):
-        _pack_group(bt32, pb, corr, g, n)
-    # a row reads 4q bytes: up to 3 past its end, into the next row (they meet zero weights);
-    # the last rows, whose reads would leave A, go through a zero-padded copy
-    over = 4 * q - k
-    mt = max(0, m - (over + k - 1) // k)
-    ng_all = npad // _NL
-    for g0 in range(0, ng_all, 4):
-        _ntile_rows(a, pb, corr, out, 0, mt, 0, g0, min(4, ng_all - g0), n)
-    if mt < m:
-        tail = np.zeros((m - mt, 4 * q), dtype=np.int8)
-        tail[:, :k] = a[mt:]
-        for g0 in range(0, ng_all, 4):
-            _ntile_rows(tail, pb, corr, out, 0, m - mt, mt, g0, min(4, ng_all - g0), n)
+    pb, corr = _pack_bt(bt)
+    s = np.empty(_scratch_bytes(k), dtype=np.int8)
+    for g0 in range(0, pb.shape[0], 4):
+        _ntile_rows(a, s, pb, corr, out, m, g0, min(4, pb.shape[0] - g0), n)
 
 
 @numba.njit(cache=True, inline="always")
