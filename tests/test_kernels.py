@@ -90,6 +90,17 @@ def test_conv_layer_shapes_dispatch_to_the_vnni_kernel():
         assert not kernels._use_vnni(m, k, n)
 
 
+def test_dispatch_without_vnni_falls_back_exactly(monkeypatch):
+    # a host without AVX-512 VNNI runs every shape through the dot-product kernel
+    monkeypatch.setattr(kernels, "_HAS_VNNI", False)
+    assert not kernels._use_vnni(15488, 25, 16)
+    rng = np.random.default_rng(3)
+    for m, k, n in [(484, 25, 16), (81, 144, 32), (40, 7, 20)]:
+        a = rng.integers(-128, 128, (m, k), dtype=np.int8)
+        bt = rng.integers(-128, 128, (n, k), dtype=np.int8)
+        np.testing.assert_array_equal(gemm_int8(a, bt), gemm_int8_reference(a, bt))
+
+
 @pytest.mark.parametrize("k", range(1, 41))
 def test_small_k_all_channel_tails(k):
     # K not a multiple of 4 (zero-padded packing), N below / not a multiple of 16 (masked

@@ -303,11 +303,9 @@ def _make_ntile(mr: int, ng: int):
             cur = _scratch_half(context, builder, signature.args[1], args[1], tt)
             nxt = _scratch_half(context, builder, signature.args[1], args[1],
                                 builder.sub(const(1), tt))
-            # A words are xor 0x80 (a + 128 as u8) in the scratch, not one by one: that costs
-            # a port-5 op per word (~25% measured), and the same xor on the broadcast vector
-            # is rewritten by LLVM 22 into a form its x86 backend never finishes compiling.
-            # The next block is copied one tile ahead: loads right behind the copy's stores
-            # stalled on store forwarding (words straddling two stores, K = 25).
+            # A words are xor 0x80 (a + 128 as u8) in the scratch, not one by one (see the
+            # module docstring); the next block is copied one tile ahead, as loads right
+            # behind the copy's stores stalled on store forwarding (K = 25).
             with builder.if_then(builder.icmp_signed(">=", inext, const(0))):
                 _emit_xor_copy(builder, abase, sa, inext, const(mr), nxt)
             col0 = builder.mul(g0, const(_NL))  # first output channel of the tile
@@ -328,7 +326,7 @@ def _make_ntile(mr: int, ng: int):
                 for r in range(mr):
                     x = builder.load(builder.bitcast(builder.gep(arow[r], [off]), i32.as_pointer()),
                                      align=1)
-                    xv = splat(x, i32)  # a memory operand {1to16} of vpdpbusd: no port-5 op
+                    xv = splat(x, i32)  # vpbroadcastd from memory: a load, no port-5 op
                     for g in range(ng):
                         acc = builder.call(dp, [builder.load(accs[r][g]), xv, bs[g]])
                         builder.store(acc, accs[r][g])
