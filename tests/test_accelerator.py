@@ -200,3 +200,51 @@ def test_unloaded_and_mismatched():
     acc.load(Network(TINY))
     with pytest.raises(BerryError):
         acc.forward({"depth": np.zeros((1, 1, 10, 10), np.float32), "goal": np.zeros((1, 4))})
+
+
+def test_unsigned_decode_masks_follow_the_architecture():
+    from berry_edge.hw.accelerator import unsigned_decode_masks
+    from berry_edge.nn.policies import c3f2
+
+    net = Network(c3f2(), seed=0)
+    masks = unsigned_decode_masks(net, ("depth",))
+    assert sorted(masks) == [0, 3, 6, 10, 12]
+    for i in (0, 3, 6, 12):  # the depth image, post-ReLU(+pool) features
+        assert masks[i].shape == net.shapes[i] and np.all(masks[i] == 0x7F)
+    fc1 = masks[10]  # 1024 post-ReLU features, then the signed goal vector
+    assert np.all(fc1[:1024] == 0x7F) and np.all(fc1[1024:] == 0xFF)
+    assert np.all(unsigned_decode_masks(net)[0] == 0xFF)  # the input not declared >= 0
+
+
+def _sign_bit_flips(codes: np.ndarray) -> np.ndarray:
+    """Activation corruptor: bit 7 of the first five codes of every sample flipped."""
+    out = codes.copy().reshape(codes.shape[0], -1).view(np.uint8)
+    out[:, :5] ^= 0x80
+    return out.view(np.int8).reshape(codes.shape)
+
+
+def test_unsigned_decoding_changes_nothing_fault_free_and_ignores_sign_flips(chip):
+    net = Network(TINY, seed=4)
+    obs = _obs(6, seed=2)
+    signed, unsigned = Accelerator(), Accelerator(unsigned_activations=True,
+                                                  nonnegative_inputs=("depth",))
+    signed.load(net)
+    unsigned.load(net)
+    clean = signed.q_values(obs)
+    np.testing.assert_array_equal(unsigned.q_values(obs), clean)
+    hit = signed.forward(obs, "q", activation_errors=_sign_bit_flips)[0]
+    assert not np.array_equal(hit, clean)  # the flips matter on the signed path ...
+    np.testing.assert_array_equal(
+        unsigned.forward(obs, "q", activation_errors=_sign_bit_flips)[0], clean)  # ... not here
+    # a persistent fault map too: no non-negative input code read on the device has bit 7
+    signed_faulty = Accelerator(chip, 0.66)
+    signed_faulty.load(net)
+    assert min(s[2].min() for s in signed_faulty.forward(obs)[1].steps[:1]) < 0
+    faulty = Accelerator(chip, 0.66, unsigned_activations=True, nonnegative_inputs=("depth",))
+    faulty.load(net)
+    _, cache = faulty.forward(obs)
+    for step in cache.steps:
+        if step[1] == "conv2d" or (step[1] == "linear" and step[0] != 7):
+            assert step[2].min() >= 0
+    goal_codes = next(s[2] for s in cache.steps if s[0] == 7)[:, -4:]
+    assert goal_codes.min() < 0  # the signed goal keeps its sign bit

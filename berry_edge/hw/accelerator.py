@@ -34,6 +34,15 @@ The three uses and their calls::
     for die in range(k):                            # (c) many fault maps: one die each
         acc = Accelerator(chip, vdd, die=die); acc.load(qnet); acc.q_values(obs)
 
+Unsigned activation decoding (`unsigned_activations=True`, off by default as in the paper):
+activations that are non-negative by design (ReLU outputs, what max-pool and flatten make of
+them, and the observation inputs named in `nonnegative_inputs`, e.g. a depth image) have
+codes 0..127, so their bit 7 is always 0. The decoder then reads them as 7-bit magnitudes
+and ignores bit 7, so neither a stuck cell nor a random flip of that bit can turn a feature
+into a large negative value. Which elements are decoded this way is fixed by the
+architecture (`unsigned_decode_masks`), not by the data; the 7-bit codes keep the signed
+path's resolution.
+
 `weight_errors` / `activation_errors` take any callable that corrupts an int8 array
 (e.g. `berry_edge.hw.biterrors.RandomBitErrors(p, seed)`, a fresh pattern per call): it
 acts on the codes as read, on top of the persistent faults.
@@ -41,7 +50,7 @@ acts on the codes as read, on top of the persistent faults.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -90,22 +99,56 @@ class Cache:
     steps: list[tuple] = field(default_factory=list)
 
 
+def unsigned_decode_masks(net: Network, nonnegative_inputs: Collection[str] = ()
+                          ) -> dict[int, np.ndarray]:
+    """Per conv/linear layer, a uint8 AND-mask over one sample's input codes: 0x7f where the
+    input is non-negative by design (bit 7 ignored), 0xff elsewhere.
+
+    Non-negative: the observation inputs named in `nonnegative_inputs`, ReLU outputs, a
+    max-pool window with a non-negative input (its max is >= that input), and what flatten
+    and concatenation carry along. A conv/linear output is signed.
+    """
+    nonneg = np.full(net.shapes[0], net.arch["input"] in nonnegative_inputs)
+    masks = {}
+    for i, layer in enumerate(net.layers):
+        if layer.kind in ("conv2d", "linear"):
+            masks[i] = np.where(nonneg, 0x7F, 0xFF).astype(np.uint8)
+            nonneg = np.zeros(net.shapes[i + 1], dtype=bool)
+        elif layer.kind == "relu":
+            nonneg = np.ones(net.shapes[i + 1], dtype=bool)
+        elif layer.kind == "maxpool2d":
+            nonneg = F.maxpool_forward(nonneg[None].astype(np.int8), layer.kernel)[0][0] > 0
+        elif layer.kind == "flatten":
+            nonneg = nonneg.reshape(-1)
+        else:  # concat
+            extra = np.full(net.arch["obs"][layer.key], layer.key in nonnegative_inputs)
+            nonneg = np.concatenate([nonneg, extra])
+    return masks
+
+
 class Accelerator:
     """A systolic int8 accelerator on die `die` of `chip` (None: fault-free) at `vdd`.
 
     vdd is in multiples of V_min (the chip's nominal supply if None). `activation_faults`
     False keeps the activation SRAM fault-free (the paper faults activations too).
+    `unsigned_activations` turns on the unsigned decoding of non-negative activations (see
+    the module docstring), with `nonnegative_inputs` the observation keys that are >= 0.
     """
 
     def __init__(self, chip: Chip | None = None, vdd: float | None = None, die: int = 0, *,
                  array: ArrayConfig = DEFAULT_ARRAY, quant_config: QuantConfig | None = None,
-                 weight_offset: int = 0, activation_faults: bool = True) -> None:
+                 weight_offset: int = 0, activation_faults: bool = True,
+                 unsigned_activations: bool = False,
+                 nonnegative_inputs: Collection[str] = ()) -> None:
         if weight_offset < 0:
             raise BerryError(f"weight offset must be >= 0, got {weight_offset}")
         self.chip, self.die, self.array = chip, int(die), array
         self.quant_config = quant_config if quant_config is not None else QuantConfig()
         self.weight_offset = int(weight_offset)
         self.activation_faults = activation_faults
+        self.unsigned_activations = unsigned_activations
+        self.nonnegative_inputs = tuple(nonnegative_inputs)
+        self.decode_masks: dict[int, np.ndarray] = {}
         self._vdd = vdd if vdd is not None else (chip.nominal_rel if chip else None)
         self.nets: dict[str, Network] = {}
         self.layout: dict[str, dict[int, tuple[int, tuple[int, ...]]]] = {}
@@ -149,6 +192,8 @@ class Accelerator:
         act_chip = die_args if self.activation_faults else {"chip": None}
         self.act_sram = SRAM(act_bytes, **act_chip, **({"origin": addr}
                                                        if self.activation_faults else {}))
+        self.decode_masks = (unsigned_decode_masks(qnet, self.nonnegative_inputs)
+                             if self.unsigned_activations else {})
         self.scales = {}
         for which in NETWORKS:
             self.write_back(which)
@@ -214,6 +259,8 @@ class Accelerator:
                 codes = self._through_act_sram(codes)
                 if activation_errors is not None:
                     codes = activation_errors(codes)
+                if i in self.decode_masks:
+                    codes = (codes.view(np.uint8) & self.decode_masks[i]).view(np.int8)
                 w = self.read_weights(which, i)
                 if weight_errors is not None:
                     w = weight_errors(w)
