@@ -3,6 +3,7 @@
 import csv
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -107,3 +108,16 @@ def test_corrupt_policy_file(tmp_path):
     bad.write_bytes(b"not a zip file at all")
     with pytest.raises(BerryError, match="not a readable"):
         evaluate(Case(policy=str(bad), ber=0.0), maps=1)
+
+
+def test_unsigned_activation_decoding_is_a_no_op_without_activation_faults(tiny_policy):
+    base = Case(policy=tiny_policy, ber=0.05, world=EASY_WORLD, episodes=3)
+    for case in (base, replace(base, ber=0.0)):
+        weights_only = replace(case, activation_faults=False)
+        same, _ = evaluate(weights_only, maps=2, workers=1)
+        assert same == evaluate(replace(weights_only, unsigned_activations=True), maps=2,
+                                workers=1)[0]
+    signed_rows, _ = evaluate(base, maps=2, workers=1)
+    unsigned_rows, _ = evaluate(replace(base, unsigned_activations=True), maps=2, workers=1)
+    assert [r["seed"] for r in signed_rows] == [r["seed"] for r in unsigned_rows]
+    assert signed_rows != unsigned_rows  # at 5 % the activation sign bits matter

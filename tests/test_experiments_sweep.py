@@ -72,3 +72,16 @@ def test_unreachable_scheduler_is_one_line(tiny_policy, capsys):
                  "--json"])
     assert code == 2
     assert "cannot reach the Dask scheduler" in capsys.readouterr().err
+
+
+def test_task_ids_of_earlier_sweeps_are_kept():
+    import hashlib
+    from dataclasses import asdict, replace
+
+    case = Case(policy="a", ber=0.01)
+    old = {k: v for k, v in asdict(case).items() if k != "unsigned_activations"}
+    blob = json.dumps({"case": old, "map": 3}, sort_keys=True)
+    assert task_id(case, 3) == hashlib.sha256(blob.encode()).hexdigest()[:20]
+    assert task_id(replace(case, unsigned_activations=True), 3) != task_id(case, 3)
+    unsigned = robustness_cases(["a"], replace(case, unsigned_activations=True))
+    assert {c.activation_faults for c in unsigned} == {True}

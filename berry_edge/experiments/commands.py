@@ -36,6 +36,7 @@ def register_evaluate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--uav", default="crazyflie")
     p.add_argument("--weights-only", action="store_true",
                    help="fault the weights only (default: weights and activations)")
+    _add_unsigned_argument(p)
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                    help="processes (default: all cores)")
     p.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786) instead of "
@@ -58,7 +59,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.out is not None and args.out.exists():
         raise BerryError(f"{args.out} already exists: not overwriting it")
     case = Case(policy=args.policy, chip=args.chip, vdd_rel=vdd, ber=args.ber, world=args.world,
-                uav=args.uav, episodes=args.episodes, activation_faults=not args.weights_only)
+                uav=args.uav, episodes=args.episodes, activation_faults=not args.weights_only,
+                unsigned_activations=args.unsigned_activations)
     rows, summary = evaluate(case, args.maps, workers=args.workers, scheduler=args.scheduler,
                              progress=not args.json)
     if args.out is not None:
@@ -100,14 +102,22 @@ def register_sweep(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786) instead of "
                                        "local processes")
     p.add_argument("--out", type=Path, required=True, help="sweep directory (resumed if it exists)")
+    _add_unsigned_argument(p)
     p.set_defaults(func=_sweep)
+
+
+def _add_unsigned_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--unsigned-activations", action="store_true",
+                   help="decode activations that are >= 0 by design (ReLU outputs, the depth "
+                        "image) as 7-bit magnitudes, ignoring bit 7 (default: signed int8, "
+                        "as in the paper)")
 
 
 def _sweep(args: argparse.Namespace) -> int:
     from berry_edge.experiments.sweep import GRIDS, markdown, run_sweep
 
     base = Case(policy=args.policies[0], world=args.world, uav=args.uav,
-                episodes=args.episodes)
+                episodes=args.episodes, unsigned_activations=args.unsigned_activations)
     cases = GRIDS[args.grid](args.policies, base)
     summaries = run_sweep(cases, args.maps, args.out, args.workers, args.scheduler)
     table = markdown(args.grid, summaries)

@@ -51,6 +51,8 @@ class Case:
     uav: str = "crazyflie"
     episodes: int = 10
     activation_faults: bool = True
+    unsigned_activations: bool = False
+    """Decode activations that are >= 0 by design as 7-bit magnitudes (`Accelerator`)."""
     seed_offset: int = 0
     """Shifts the mission seeds (0: the report maps)."""
 
@@ -109,14 +111,21 @@ def run_task(case: Case, map_index: int) -> list[dict[str, Any]]:
     """Flies the case's missions on fault map `map_index`: one row per episode."""
     net = load_policy(case.policy).astype(np.float32)
     vdd = case_vdd(case)
+
+    def make_env():
+        return UavNavEnv(case.world, case.uav, vdd=vdd)
+
+    decoding = {"unsigned_activations": case.unsigned_activations,
+                "nonnegative_inputs": make_env().nonnegative_observations}
     if case.chip is not None:
         chip = Chip.load(case.chip)
-        acc = Accelerator(chip, vdd, die=map_index, activation_faults=case.activation_faults)
+        acc = Accelerator(chip, vdd, die=map_index, activation_faults=case.activation_faults,
+                          **decoding)
         acc.load(net)
         ber = chip.ber(vdd)
         q_function = acc.q_values
     else:
-        acc = Accelerator(None)
+        acc = Accelerator(None, **decoding)
         acc.load(net)
         ber = float(case.ber or 0.0)
         weights = PersistentFlips(ber, map_index, "w")
@@ -128,8 +137,7 @@ def run_task(case: Case, map_index: int) -> list[dict[str, Any]]:
             act = acts.forward_pass() if acts else None
             return acc.forward(obs, "q", weights.forward_pass(), act)[0]
 
-    infos = fly_missions(q_function, lambda: UavNavEnv(case.world, case.uav, vdd=vdd),
-                         mission_seeds(case, map_index))
+    infos = fly_missions(q_function, make_env, mission_seeds(case, map_index))
     return [{"policy": case.policy, "chip": case.chip or "random", "die": map_index,
              "vdd_rel": round(vdd, 6), "ber": ber, "world": case.world, "uav": case.uav,
              "seed": i["seed"], "success": int(i["success"]), "collided": int(i["collided"]),

@@ -34,13 +34,19 @@ ROBUST_FRACTION = 0.85
 
 
 def task_id(case: Case, map_index: int) -> str:
-    blob = json.dumps({"case": asdict(case), "map": map_index}, sort_keys=True)
+    fields = asdict(case)
+    if not case.unsigned_activations:  # added later: sweeps made before keep their task ids
+        del fields["unsigned_activations"]
+    blob = json.dumps({"case": fields, "map": map_index}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 
 def robustness_cases(policies: Sequence[str], base: Case) -> list[Case]:
+    """Weights + activations, then weights only (left out with unsigned activation decoding,
+    which changes nothing while the activations are fault-free)."""
+    faulted = (True,) if base.unsigned_activations else (True, False)
     return [replace(base, policy=pol, chip=None, vdd_rel=None, ber=p, activation_faults=act)
-            for act in (True, False) for pol in policies for p in ROBUSTNESS_BERS]
+            for act in faulted for pol in policies for p in ROBUSTNESS_BERS]
 
 
 def chip_cases(policies: Sequence[str], base: Case) -> list[Case]:
@@ -122,6 +128,8 @@ def robustness_markdown(summaries: Sequence[dict[str, Any]]) -> str:
         if not rows:
             continue
         bers = sorted({s["ber"] for s in rows})
+        if rows[0].get("unsigned_activations"):
+            label += ", non-negative activations decoded unsigned (bit 7 ignored)"
         lines += [f"Faults in {label} (success rate %, mean over maps; robust BER = highest p "
                   f"keeping >= {ROBUST_FRACTION:.0%} of the error-free rate):", "",
                   "| policy | " + " | ".join(f"p={b:g}" for b in bers) + " | robust BER |",

@@ -62,6 +62,11 @@ class UavNavEnv(gym.Env):
         self.action_space = spaces.Discrete(actions.N_ACTIONS)
         self.layout: Layout | None = None
 
+    @property
+    def nonnegative_observations(self) -> tuple[str, ...]:
+        """Observation keys that are >= 0 by definition (their Box's lower bound)."""
+        return tuple(key for key, box in self.observation_space.items() if np.all(box.low >= 0))
+
     # -- Gymnasium API ------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
