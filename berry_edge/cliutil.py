@@ -56,6 +56,14 @@ def add_vdd_argument(parser: Any, default: str | None = "0.70", extra: str = "")
                              f"suffix (0.49V), or 'nominal' = 1.00 V{shown}")
 
 
+def add_unsigned_argument(parser: Any) -> None:
+    """--unsigned-activations, shared by the commands that deploy a policy."""
+    parser.add_argument("--unsigned-activations", action="store_true",
+                        help="decode activations that are >= 0 by design (ReLU outputs, the "
+                             "depth image) as 7-bit magnitudes, ignoring bit 7 (default: "
+                             "signed int8, as in the paper)")
+
+
 def add_group(sub: Any, name: str, help: str) -> Any:
     """A subcommand with its own subcommands (`chip list|show`, `policy show`, ...)."""
     parser = sub.add_parser(name, help=help)

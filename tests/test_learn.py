@@ -188,3 +188,17 @@ def test_divergence_stops_and_keeps_the_last_good_checkpoint(tiny_policy, tmp_pa
         weights = [state[k] for k in state.files if k.startswith("q/")]
     assert weights and all(np.isfinite(w).all() for w in weights)
     assert not (tmp_path / "report.json").exists()
+
+
+def test_unsigned_activation_decoding_reaches_learning_and_the_table(uninterrupted, tmp_path):
+    import dataclasses
+
+    cfg = LearnConfig.from_dict(json.loads((uninterrupted / "config.json").read_text()))
+    cfg = dataclasses.replace(cfg, unsigned_activations=True)
+    (tmp_path / "unsigned").mkdir()
+    report = learn(cfg, tmp_path / "unsigned", progress=False)
+    saved = json.loads((tmp_path / "unsigned" / "config.json").read_text())
+    assert saved["unsigned_activations"] is True
+    signed = json.loads((uninterrupted / "report.json").read_text())["rows"]
+    assert [r["mode"] for r in report["rows"]] == [r["mode"] for r in signed]
+    assert report["rows"] != signed  # chip 2 at 0.66 Vmin: the decoding changes what is flown

@@ -7,7 +7,7 @@ import csv
 import os
 from pathlib import Path
 
-from berry_edge.cliutil import add_vdd_argument, emit
+from berry_edge.cliutil import add_unsigned_argument, add_vdd_argument, emit
 from berry_edge.errors import BerryError
 from berry_edge.experiments.evaluate import Case, evaluate
 from berry_edge.hw.chip import Chip
@@ -36,7 +36,7 @@ def register_evaluate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--uav", default="crazyflie")
     p.add_argument("--weights-only", action="store_true",
                    help="fault the weights only (default: weights and activations)")
-    _add_unsigned_argument(p)
+    add_unsigned_argument(p)
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                    help="processes (default: all cores)")
     p.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786) instead of "
@@ -102,15 +102,9 @@ def register_sweep(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786) instead of "
                                        "local processes")
     p.add_argument("--out", type=Path, required=True, help="sweep directory (resumed if it exists)")
-    _add_unsigned_argument(p)
+    add_unsigned_argument(p)
     p.set_defaults(func=_sweep)
 
-
-def _add_unsigned_argument(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--unsigned-activations", action="store_true",
-                   help="decode activations that are >= 0 by design (ReLU outputs, the depth "
-                        "image) as 7-bit magnitudes, ignoring bit 7 (default: signed int8, "
-                        "as in the paper)")
 
 
 def _sweep(args: argparse.Namespace) -> int:

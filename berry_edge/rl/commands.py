@@ -8,7 +8,7 @@ import json
 import sys
 from pathlib import Path
 
-from berry_edge.cliutil import add_vdd_argument, print_json
+from berry_edge.cliutil import add_unsigned_argument, add_vdd_argument, print_json
 from berry_edge.errors import BerryError
 from berry_edge.hw.chip import Chip
 from berry_edge.rl.config import LearnConfig, TrainConfig
@@ -138,6 +138,7 @@ def register_learn(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", metavar="RUN_DIR",
                    help="continue an interrupted run with its saved config (other options "
                         "are ignored)")
+    add_unsigned_argument(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_learn)
 
@@ -157,7 +158,8 @@ def _learn(args: argparse.Namespace) -> int:
         vdd = Chip.load(args.chip).parse_vdd(args.vdd)
         cfg = LearnConfig(chip=args.chip, vdd_rel=vdd, die=args.die, steps=args.steps,
                           eval_episodes=args.episodes, init_from=args.init_from,
-                          baseline=args.baseline, world=args.world, uav=args.uav, seed=args.seed)
+                          baseline=args.baseline, world=args.world, uav=args.uav, seed=args.seed,
+                          unsigned_activations=args.unsigned_activations)
         check_inputs(cfg)
         out = prepare_run_dir(args.out or f"runs/learn-{Path(args.chip).stem}-{vdd:.2f}-die"
                               f"{args.die}", args.force)
@@ -170,8 +172,10 @@ def _learn(args: argparse.Namespace) -> int:
     except Diverged as exc:
         print(f"berry-edge: training diverged: {exc}", file=sys.stderr)
         return 3
+    decoding = ", unsigned activation decoding" if cfg.unsigned_activations else ""
     print(f"on-device learning: {report['chip']} die {report['die']} at {cfg.vdd_rel:g} Vmin, "
-          f"{report['uav']}, {report['eval_missions']} missions per row (same die and missions)")
+          f"{report['uav']}{decoding}, {report['eval_missions']} missions per row (same die and "
+          "missions)")
     print(format_table(report["rows"]))
     print(f"\nrun directory: {out} (report.json, table.txt, metrics.csv, learning.png)")
     return 0

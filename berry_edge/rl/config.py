@@ -166,6 +166,9 @@ class LearnConfig(DQNConfig):
     """Episodes between checkpoints (a checkpoint is always taken between episodes)."""
     activation_faults: bool = True
     """Fault the activation SRAM too (the paper does)."""
+    unsigned_activations: bool = False
+    """Decode activations that are >= 0 by design as 7-bit magnitudes, ignoring bit 7 (the
+    paper: signed int8). Applies to learning and to every row of the final table."""
     lr: float = 1e-4
     buffer_size: int = 20_000
     learning_starts: int = 1_000

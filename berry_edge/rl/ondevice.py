@@ -126,10 +126,12 @@ def learn(cfg: LearnConfig, out_dir: Path, resume: bool = False,
     chip = check_inputs(cfg)
     vdd_volts = chip.to_volts(cfg.vdd_rel)
     net = load_policy(cfg.init_from).astype(np.float32)
-    acc = Accelerator(chip, cfg.vdd_rel, die=cfg.die, activation_faults=cfg.activation_faults)
+    env = UavNavEnv(cfg.world, cfg.uav, vdd=cfg.vdd_rel)
+    acc = Accelerator(chip, cfg.vdd_rel, die=cfg.die, activation_faults=cfg.activation_faults,
+                      unsigned_activations=cfg.unsigned_activations,
+                      nonnegative_inputs=env.nonnegative_observations)
     acc.load(net)
     agent = DQNAgent(acc, cfg, cfg.seed)
-    env = UavNavEnv(cfg.world, cfg.uav, vdd=cfg.vdd_rel)
     e_inference, e_update = update_energy_j(acc, cfg.batch_size, vdd_volts)
 
     counters = {"env_step": 0, "episode": 0, "flight_J": 0.0, "processing_J": 0.0}
@@ -213,7 +215,8 @@ def final_report(cfg: LearnConfig, chip: Chip, policy_path: Path,
     classical policy at nominal, all on the same die and the same missions."""
     base = Case(policy=str(policy_path), chip=cfg.chip, vdd_rel=cfg.vdd_rel, world=cfg.world,
                 uav=cfg.uav, episodes=cfg.eval_episodes,
-                activation_faults=cfg.activation_faults)
+                activation_faults=cfg.activation_faults,
+                unsigned_activations=cfg.unsigned_activations)
     cases = {"on_device_berry": base,
              "offline_berry": replace(base, policy=cfg.init_from),
              "baseline": replace(base, policy=cfg.baseline, vdd_rel=chip.nominal_rel)}
