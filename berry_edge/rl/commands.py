@@ -43,6 +43,7 @@ def register_train(sub: argparse._SubParsersAction) -> None:
                    help=f"BErr_p of the perturbed pass (default {defaults.ber})")
     p.add_argument("--perturb-activations", action="store_true",
                    help="berry mode: also flip activation bits in the perturbed pass")
+    add_unsigned_argument(p)
     p.add_argument("--warmup-updates", type=int, default=defaults.berry_warmup_updates,
                    metavar="N", help="berry mode: N classical updates before BERRY starts, "
                                      "in the same run (default 0)")
@@ -67,6 +68,7 @@ def register_train(sub: argparse._SubParsersAction) -> None:
 def _train(args: argparse.Namespace) -> int:
     clip = args.clip_std if args.clip_std is not None else (3.0 if args.mode == "berry" else 0)
     cfg = TrainConfig(mode=args.mode, ber=args.ber, perturb_activations=args.perturb_activations,
+                      unsigned_activations=args.unsigned_activations,
                       berry_warmup_updates=args.warmup_updates, policy=args.policy,
                       init_from=args.init_from, world=args.world, uav=args.uav,
                       steps=args.steps, seed=args.seed, weight_clip_std=clip or None)

@@ -95,6 +95,9 @@ class TrainConfig(DQNConfig):
     """BErr_p of the perturbed pass in berry mode: each weight bit flips w.p. `ber`."""
     perturb_activations: bool = False
     """Berry mode: also flip activation bits at rate `ber` in the perturbed pass."""
+    unsigned_activations: bool = False
+    """Train with the unsigned decoding of activations that are >= 0 by design (bit 7
+    ignored; a no-op without activation errors)."""
     berry_warmup_updates: int = 0
     """Berry mode: classical updates (no perturbed pass, no weight clipping) before BERRY
     starts, in the same run, keeping the replay buffer and Adam's state. From scratch BERRY
