@@ -164,3 +164,25 @@ def test_berry_warmup_runs_classical_unclipped_updates_first(monkeypatch):
     for _ in range(4):
         agent.update()
     assert calls == [(None, None), (None, None), (0.01, 3.0), (0.01, 3.0)]
+
+
+def test_train_with_unsigned_decoding_builds_that_accelerator(monkeypatch, tmp_path, tiny_policy):
+    import berry_edge.rl.train as train_module
+
+    made = []
+
+    class Spy(Accelerator):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            made.append(self)
+
+    monkeypatch.setattr(train_module, "Accelerator", Spy)
+    cfg = TrainConfig(mode="berry", perturb_activations=True, unsigned_activations=True,
+                      init_from=tiny_policy, world=EASY_WORLD, steps=160, learning_starts=96,
+                      batch_size=8, eval_every=10**6, eval_episodes=2, seed=3)
+    summary = train(cfg, tmp_path / "run", progress=False)
+    assert summary["updates"] > 0
+    assert made and made[0].unsigned_activations and made[0].nonnegative_inputs == ("depth",)
+    assert made[0].decode_masks  # the masks are built at load
+    saved = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert saved["unsigned_activations"] is True
