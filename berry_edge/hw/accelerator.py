@@ -345,7 +345,7 @@ class Accelerator:
     def summary(self) -> Mapping[str, Any]:
         """Where things are: SRAM sizes, faulty cells and the vdd."""
         return {"chip": self.chip.name if self.chip else None, "die": self.die,
-                "vdd": self._vdd,
+                "vdd": self._vdd, "unsigned_activations": self.unsigned_activations,
                 "weight_sram_bytes": self.weight_sram.size if self.weight_sram else 0,
                 "activation_sram_bytes": self.act_sram.size if self.act_sram else 0,
                 "weight_faulty_cells": self.weight_sram.faulty_cells if self.weight_sram else 0}
