@@ -246,5 +246,6 @@ def test_unsigned_decoding_changes_nothing_fault_free_and_ignores_sign_flips(chi
     for step in cache.steps:
         if step[1] == "conv2d" or (step[1] == "linear" and step[0] != 7):
             assert step[2].min() >= 0
-    goal_codes = next(s[2] for s in cache.steps if s[0] == 7)[:, -4:]
-    assert goal_codes.min() < 0  # the signed goal keeps its sign bit
+    fc1_codes = next(s[2] for s in cache.steps if s[0] == 7)
+    assert fc1_codes[:, :-4].min() >= 0  # post-ReLU features: bit 7 ignored
+    assert fc1_codes[:, -4:].min() < 0  # the signed goal keeps its sign bit

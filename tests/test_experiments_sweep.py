@@ -75,13 +75,13 @@ def test_unreachable_scheduler_is_one_line(tiny_policy, capsys):
 
 
 def test_task_ids_of_earlier_sweeps_are_kept():
-    import hashlib
-    from dataclasses import asdict, replace
+    from dataclasses import replace
 
+    # ids computed by the code before `unsigned_activations` existed (commit 30efce3)
     case = Case(policy="a", ber=0.01)
-    old = {k: v for k, v in asdict(case).items() if k != "unsigned_activations"}
-    blob = json.dumps({"case": old, "map": 3}, sort_keys=True)
-    assert task_id(case, 3) == hashlib.sha256(blob.encode()).hexdigest()[:20]
+    assert task_id(case, 3) == "6b5ec83f5a2165870cfb"
+    chip_case = Case(policy="c3f2-berry", chip="chip2", vdd_rel=0.7, episodes=2)
+    assert task_id(chip_case, 0) == "4bed4bdef9f267e205fa"
     assert task_id(replace(case, unsigned_activations=True), 3) != task_id(case, 3)
     unsigned = robustness_cases(["a"], replace(case, unsigned_activations=True))
     assert {c.activation_faults for c in unsigned} == {True}

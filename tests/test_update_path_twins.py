@@ -96,6 +96,31 @@ def test_quantize_per_sample_equals_twin(seed):
     assert codes.dtype == np.int8 and scales[0] == 1.0 and (not nan_sample or scales[1] == 1.0)
 
 
+def test_shapes_the_loops_rely_on_are_checked():
+    with pytest.raises(ValueError, match="cols"):
+        F.col2im(np.zeros((3, 9), np.float32), (1, 1, 4, 4), 3, 1, 0)
+    dy = np.zeros((1, 1, 2, 2), np.float32)
+    with pytest.raises(IndexError, match="winner"):
+        F.maxpool_backward(dy, np.full(dy.shape, 7), (1, 1, 4, 4), 2)
+    with pytest.raises(ValueError, match="dy"):
+        F.maxpool_backward(dy, np.zeros(dy.shape, np.intp), (1, 1, 6, 6), 2)
+    with pytest.raises(ValueError, match="do not match"):
+        requant.dequantize_accumulators(np.zeros((5, 3), np.int32), np.ones(2, np.float32),
+                                        0.1, np.zeros(3, np.float32), pixels=2)
+
+
+def test_float16_takes_the_twins():
+    x = np.random.default_rng(0).standard_normal((2, 2, 6, 6)).astype(np.float16)
+    np.testing.assert_array_equal(F.im2col(x, 3, 1, 1), F.im2col_reference(x, 3, 1, 1))
+    y, idx = F.maxpool_forward(x, 2)
+    np.testing.assert_array_equal(y, F.maxpool_forward_reference(x, 2)[0])
+    assert F.maxpool_backward(y, idx, x.shape, 2).dtype == np.float16
+    cols = F.im2col(x, 3, 1, 0)
+    assert F.col2im(cols, x.shape, 3, 1, 0).dtype == np.float16
+    np.testing.assert_array_equal(quant.quantize_codes(x, 0.01),
+                                  quant.quantize_codes_reference(x, 0.01))
+
+
 @pytest.mark.parametrize("seed", range(20))
 def test_quantize_codes_equals_twin(seed):
     rng = np.random.default_rng(seed)
@@ -110,7 +135,9 @@ def test_quantize_codes_equals_twin(seed):
 
 @pytest.mark.parametrize("seed", range(40))
 def test_im2col_equals_twin(seed):
-    rng, shape, kernel, stride, padding = _shapes(seed)
+    rng, shape, _, stride, padding = _shapes(seed)
+    kernel = (2, 3, 5)[seed % 3]  # the numba sizes (others take the twin itself)
+    shape = (*shape[:2], max(shape[2], kernel), max(shape[3], kernel))
     x = rng.integers(-128, 128, shape).astype((np.int8, np.float32, np.float64)[seed % 3])
     for xx in (x, _transposed(x)):
         got = F.im2col(xx, kernel, stride, padding)

@@ -50,6 +50,8 @@ def quantize_codes(w: np.ndarray, scale: float) -> np.ndarray:
     Finite weights: a NaN gets an undefined code (the update stops on a NaN loss first).
     """
     flat = np.ascontiguousarray(w).reshape(-1)
+    if flat.dtype == np.float16:  # numba has no float16; float32 holds it exactly
+        flat = flat.astype(np.float32)
     codes = np.empty(flat.size, dtype=np.int8)
     _codes_nb(flat, float(scale), codes)
     return codes.reshape(np.shape(w))

@@ -35,7 +35,10 @@ def dequantize_accumulators(acc: np.ndarray, x_scale: np.ndarray, w_scale: float
     bias of its output channel is added. A convolution's result reshapes to (B, N, OH, OW)
     for free; a linear layer has pixels = 1.
     """
-    batch = acc.shape[0] // pixels
+    batch = len(x_scale)
+    if acc.ndim != 2 or acc.shape[0] != batch * pixels or bias.shape != (acc.shape[1],):
+        raise ValueError(f"accumulators {acc.shape}, {batch} x-scales x {pixels} pixels and "
+                         f"bias {bias.shape} do not match")
     out = np.empty((batch, acc.shape[1], pixels), dtype=np.float32)
     _dequantize_nb(acc, x_scale.astype(np.float32), np.float32(w_scale),
                    bias.astype(np.float32), pixels, out)
@@ -47,7 +50,7 @@ def dequantize_accumulators_reference(acc: np.ndarray, x_scale: np.ndarray, w_sc
     """Plain-numpy twin of `dequantize_accumulators`."""
     row_scale = np.repeat(x_scale.astype(np.float32), pixels) * np.float32(w_scale)
     y = acc.astype(np.float32) * row_scale[:, None] + bias.astype(np.float32)
-    return np.ascontiguousarray(y.reshape(-1, pixels, acc.shape[1]).transpose(0, 2, 1))
+    return np.ascontiguousarray(y.reshape(len(x_scale), pixels, acc.shape[1]).transpose(0, 2, 1))
 
 
 @numba.njit(cache=True)

@@ -9,7 +9,8 @@ The data movers (im2col, col2im, max-pool forward and backward) are numba loops,
 its plain-numpy twin (`*_reference`) that a test holds bit-equal: numpy's strided reshapes of
 transposed views copied the data several times and were a third of an on-device update.
 col2im adds the window contributions of a pixel in the same (r, s) order as its twin, so
-even the float sums are identical.
+even the float sums are identical. The wrappers check the shapes the loops rely on (a loop
+does not), and float16, which numba lacks, takes the twin.
 """
 
 from __future__ import annotations
@@ -21,6 +22,15 @@ import numpy as np
 def conv_output_size(size: int, kernel: int, stride: int, padding: int) -> int:
     """Output length of one spatial axis: floor((size + 2*padding - kernel) / stride) + 1."""
     return (size + 2 * padding - kernel) // stride + 1
+
+
+def _numba_can(*arrays: np.ndarray) -> bool:
+    return all(a.dtype != np.float16 for a in arrays)
+
+
+def _check_shape(name: str, got: tuple[int, ...], want: tuple[int, ...]) -> None:
+    if tuple(got) != tuple(want):
+        raise ValueError(f"{name} has shape {tuple(got)}, expected {tuple(want)}")
 
 
 def _output_hw(x_shape: tuple[int, ...], kernel: int, stride: int,
@@ -66,7 +76,7 @@ def im2col(x: np.ndarray, kernel: int, stride: int, padding: int) -> np.ndarray:
     A numba copy for kernel sizes 2, 3 and 5 (2-3x numpy's on the policies' shapes); other
     sizes take the numpy twin, which beat a numba loop over a variable kernel size.
     """
-    if kernel not in _UNROLLED_KERNELS:
+    if kernel not in _UNROLLED_KERNELS or not _numba_can(x):
         return im2col_reference(x, kernel, stride, padding)
     oh, ow = _output_hw(x.shape, kernel, stride, padding)
     cols = np.empty((x.shape[0] * oh * ow, x.shape[1] * kernel * kernel), dtype=x.dtype)
@@ -116,7 +126,10 @@ def _col2im_nb(cols, kernel, stride, padding, oh, ow, dx):
 def col2im(cols: np.ndarray, x_shape: tuple[int, ...], kernel: int, stride: int,
            padding: int) -> np.ndarray:
     """Adjoint of `im2col`: sums each window's gradient back onto the input pixels."""
+    if not _numba_can(cols):
+        return col2im_reference(cols, x_shape, kernel, stride, padding)
     oh, ow = _output_hw(x_shape, kernel, stride, padding)
+    _check_shape("cols", cols.shape, (x_shape[0] * oh * ow, x_shape[1] * kernel * kernel))
     dx = np.zeros(x_shape, dtype=cols.dtype)
     _col2im_nb(np.ascontiguousarray(cols), kernel, stride, padding, oh, ow, dx)
     return dx
@@ -201,6 +214,8 @@ def maxpool_forward(x: np.ndarray, kernel: int) -> tuple[np.ndarray, np.ndarray]
     window, for the backward pass. Works on any dtype (also on int8 codes: max commutes
     with a monotone quantizer).
     """
+    if not _numba_can(x):
+        return maxpool_forward_reference(x, kernel)
     b, c, h, w = x.shape
     out = np.empty((b, c, h // kernel, w // kernel), dtype=x.dtype)
     idx = np.empty(out.shape, dtype=np.intp)
@@ -233,6 +248,13 @@ def _maxpool_backward_nb(dy, idx, kernel, dx):
 def maxpool_backward(dy: np.ndarray, idx: np.ndarray, x_shape: tuple[int, ...],
                      kernel: int) -> np.ndarray:
     """Routes each window's gradient to its winner; other inputs get zero."""
+    if not _numba_can(dy):
+        return maxpool_backward_reference(dy, idx, x_shape, kernel)
+    b, c, h, w = x_shape
+    _check_shape("dy", dy.shape, (b, c, h // kernel, w // kernel))
+    _check_shape("idx", idx.shape, dy.shape)
+    if idx.size and not 0 <= idx.min() <= idx.max() < kernel * kernel:
+        raise IndexError(f"max-pool winner indices must be in [0, {kernel * kernel})")
     dx = np.zeros(x_shape, dtype=dy.dtype)
     _maxpool_backward_nb(dy, idx, kernel, dx)
     return dx
