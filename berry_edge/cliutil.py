@@ -57,7 +57,7 @@ def add_vdd_argument(parser: Any, default: str | None = "0.70", extra: str = "")
 
 
 def add_unsigned_argument(parser: Any) -> None:
-    """--unsigned-activations, shared by the commands that deploy a policy."""
+    """--unsigned-activations, shared by evaluate, sweep, learn and train."""
     parser.add_argument("--unsigned-activations", action="store_true",
                         help="decode activations that are >= 0 by design (ReLU outputs, the "
                              "depth image) as 7-bit magnitudes, ignoring bit 7 (default: "

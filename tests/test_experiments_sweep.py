@@ -85,3 +85,14 @@ def test_task_ids_of_earlier_sweeps_are_kept():
     assert task_id(replace(case, unsigned_activations=True), 3) != task_id(case, 3)
     unsigned = robustness_cases(["a"], replace(case, unsigned_activations=True))
     assert {c.activation_faults for c in unsigned} == {True}
+
+
+def test_tables_say_when_activations_were_decoded_unsigned():
+    from berry_edge.experiments.sweep import chips_markdown
+
+    row = {"policy": "p.npz", "chip": "chip2", "vdd_rel": 0.7, "ber": 0.01, "success_rate": 0.8,
+           "flight_energy_J": 70.0, "missions": 40.0, "energy_savings_vs_nominal": 4.16,
+           "activation_faults": True}
+    assert "unsigned" not in chips_markdown([{**row, "unsigned_activations": False}])
+    assert "decoded unsigned" in chips_markdown([{**row, "unsigned_activations": True}])
+    assert "decoded unsigned" in robustness_markdown([{**row, "unsigned_activations": True}])

@@ -186,3 +186,12 @@ def test_train_with_unsigned_decoding_builds_that_accelerator(monkeypatch, tmp_p
     assert made[0].decode_masks  # the masks are built at load
     saved = json.loads((tmp_path / "run" / "config.json").read_text())
     assert saved["unsigned_activations"] is True
+
+
+def test_unsigned_decoding_without_activation_errors_is_refused():
+    from berry_edge.errors import BerryError
+
+    for cfg in (TrainConfig(unsigned_activations=True),
+                TrainConfig(mode="berry", unsigned_activations=True)):
+        with pytest.raises(BerryError, match="perturb-activations"):
+            cfg.validate()

@@ -106,7 +106,6 @@ def register_sweep(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_sweep)
 
 
-
 def _sweep(args: argparse.Namespace) -> int:
     from berry_edge.experiments.sweep import GRIDS, markdown, run_sweep
 

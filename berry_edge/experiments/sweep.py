@@ -29,6 +29,7 @@ ROBUSTNESS_BERS = (0.0, 1e-4, 5e-4, 1e-3, 5e-3, 1e-2, 2e-2, 5e-2, 1e-1)
 PROFILED_BERS = {"chip1": (0.0016, 0.0074), "chip2": (0.00067, 0.0032)}
 """The paper's profiled-chip table: both chips at the two voltages where chip 1 shows these."""
 VOLTAGE_GRID = (0.86, 0.83, 0.80, 0.77, 0.75, 0.73, 0.71, 0.70, 0.68, 0.66, 0.64)
+UNSIGNED_LABEL = "decoded unsigned (bit 7 ignored)"
 ROBUST_FRACTION = 0.85
 """A policy keeps its ground at p while its success rate is >= 85 % of its error-free rate."""
 
@@ -129,7 +130,7 @@ def robustness_markdown(summaries: Sequence[dict[str, Any]]) -> str:
             continue
         bers = sorted({s["ber"] for s in rows})
         if rows[0].get("unsigned_activations"):
-            label += ", non-negative activations decoded unsigned (bit 7 ignored)"
+            label += f", non-negative activations {UNSIGNED_LABEL}"
         lines += [f"Faults in {label} (success rate %, mean over maps; robust BER = highest p "
                   f"keeping >= {ROBUST_FRACTION:.0%} of the error-free rate):", "",
                   "| policy | " + " | ".join(f"p={b:g}" for b in bers) + " | robust BER |",
@@ -145,8 +146,11 @@ def robustness_markdown(summaries: Sequence[dict[str, Any]]) -> str:
 
 
 def chips_markdown(summaries: Sequence[dict[str, Any]]) -> str:
-    lines = ["| policy | chip | vdd (x Vmin) | BER % | success % | flight energy J | missions |"
-             " savings x |", "|---|---|---|---|---|---|---|---|"]
+    lines = []
+    if any(s.get("unsigned_activations") for s in summaries):
+        lines += [f"Non-negative activations {UNSIGNED_LABEL}.", ""]
+    lines += ["| policy | chip | vdd (x Vmin) | BER % | success % | flight energy J | missions |"
+              " savings x |", "|---|---|---|---|---|---|---|---|"]
     for s in summaries:
         lines.append(f"| {Path(s['policy']).stem} | {s['chip']} | {s['vdd_rel']:.3f} | "
                      f"{100 * s['ber']:.3g} | {100 * s['success_rate']:.1f} | "

@@ -132,7 +132,9 @@ class Accelerator:
     vdd is in multiples of V_min (the chip's nominal supply if None). `activation_faults`
     False keeps the activation SRAM fault-free (the paper faults activations too).
     `unsigned_activations` turns on the unsigned decoding of non-negative activations (see
-    the module docstring), with `nonnegative_inputs` the observation keys that are >= 0.
+    the module docstring). `nonnegative_inputs` names the observation keys that are >= 0
+    (e.g. `UavNavEnv.nonnegative_observations`); it defaults to none, so a network input
+    stays signed unless named. The decode masks are built by `load`.
     """
 
     def __init__(self, chip: Chip | None = None, vdd: float | None = None, die: int = 0, *,

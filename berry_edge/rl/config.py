@@ -134,6 +134,9 @@ class TrainConfig(DQNConfig):
             raise BerryError(f"--ber must be in [0, 1], got {self.ber}")
         if self.berry_warmup_updates < 0:
             raise BerryError(f"berry_warmup_updates must be >= 0, got {self.berry_warmup_updates}")
+        if self.unsigned_activations and not (self.mode == "berry" and self.perturb_activations):
+            raise BerryError("--unsigned-activations changes training only with --mode berry "
+                             "--perturb-activations (no activation bit is wrong otherwise)")
         return super().validate()
 
 

@@ -238,6 +238,7 @@ def final_report(cfg: LearnConfig, chip: Chip, policy_path: Path,
         })
     return {"chip": chip.name, "die": cfg.die, "vdd_rel": cfg.vdd_rel, "uav": cfg.uav,
             "world": cfg.world, "eval_missions": cfg.eval_episodes,
+            "unsigned_activations": cfg.unsigned_activations,
             "learning_flight_energy_J": counters["flight_J"],
             "learning_processing_energy_J": counters["processing_J"],
             "rows": rows}
