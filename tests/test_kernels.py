@@ -15,14 +15,14 @@ from berry_edge.hw import kernels
 from berry_edge.hw.kernels import gemm_int8, gemm_int8_reference
 
 
-@settings(max_examples=40, deadline=None)
-@given(m=st.integers(1, 70), k=st.integers(1, 300), n=st.integers(1, 70),
+@settings(max_examples=80, deadline=None)
+@given(m=st.integers(1, 200), k=st.integers(1, 300), n=st.integers(1, 90),
        seed=st.integers(0, 2**31))
-def test_random_ragged_shapes(m, k, n, seed):
+def test_random_ragged_shapes_both_kernels(m, k, n, seed):
     rng = np.random.default_rng(seed)
     a = rng.integers(-128, 128, (m, k), dtype=np.int8)
     bt = rng.integers(-128, 128, (n, k), dtype=np.int8)
-    np.testing.assert_array_equal(gemm_int8(a, bt), gemm_int8_reference(a, bt))
+    _both_paths(a, bt)
 
 
 @pytest.mark.parametrize("va,vb", [(-128, -128), (127, 127), (-128, 127), (127, -128)])
@@ -140,8 +140,8 @@ def guarded_page():
 
 @pytest.mark.parametrize("k", [1, 2, 3, 5, 7, 25, 33, 144])
 def test_last_rows_do_not_read_past_a(k, guarded_page):
-    # the vnni kernel reads rows in 4-byte words, up to 3 bytes past a row's end; rows whose
-    # last word would leave A go through a zero-padded copy. A ends at a guard page here.
+    # the vnni kernel copies row blocks into its scratch by (masked) 64-byte loads, which must
+    # stop at the end of A; the dot-product kernel's 32-byte reads too. A ends at a guard page.
     rng = np.random.default_rng(k)
     for m in (1, 2, 3, 4, 9, 20):
         a = guarded_page[guarded_page.size - m * k:].reshape(m, k)
@@ -195,13 +195,3 @@ def test_non_contiguous_inputs_large_m():
     bt = rng.integers(-128, 128, (40, 54), dtype=np.int8)[::2, ::2]
     _both_paths(a, bt)
     _both_paths(np.asfortranarray(a), bt.T.copy().T)
-
-
-@settings(max_examples=60, deadline=None)
-@given(m=st.integers(1, 200), k=st.integers(1, 200), n=st.integers(1, 90),
-       seed=st.integers(0, 2**31))
-def test_random_shapes_both_kernels(m, k, n, seed):
-    rng = np.random.default_rng(seed)
-    a = rng.integers(-128, 128, (m, k), dtype=np.int8)
-    bt = rng.integers(-128, 128, (n, k), dtype=np.int8)
-    _both_paths(a, bt)

@@ -413,8 +413,6 @@ def _pack_group(typingctx, bt32, pb, corr, g, n):
 
 
 _NTILE_MR = (8, 8, 6, 6)  # rows per register block for 1..4 channel groups (<= 24 accumulators)
-_nt1, _nt2, _nt3, _nt4 = (_make_ntile(mr, g + 1) for g, mr in enumerate(_NTILE_MR))
-_nt1r, _nt2r, _nt3r, _nt4r = (_make_ntile(1, g + 1) for g in range(4))
 
 
 @numba.njit(cache=True, inline="always")
@@ -426,58 +424,42 @@ def _block_start(b, nb, m, mr):
     return b * mr if (b + 1) * mr <= m else m - mr
 
 
+def _make_rows(tile, row_tile, mr: int):
+    """rows(...): all m rows for one channel-group count, in blocks of mr rows (single-row
+    tiles, latency-bound and ~4x slower per row, only when m < mr)."""
+
+    @numba.njit(cache=True)
+    def rows(a, s, pb, corr, out, m, g0, n):
+        if m >= mr:
+            nb = (m + mr - 1) // mr
+            _xor_block(a, s, 0, mr)
+            for b in range(nb):
+                tile(a, s, b % 2, pb, corr, out, _block_start(b, nb, m, mr),
+                     _block_start(b + 1, nb, m, mr), g0, n)
+        else:
+            _xor_block(a, s, 0, 1)
+            for b in range(m):
+                row_tile(a, s, b % 2, pb, corr, out, b, b + 1 if b + 1 < m else -1, g0, n)
+
+    return rows
+
+
+_rows1, _rows2, _rows3, _rows4 = (
+    _make_rows(_make_ntile(mr, g + 1), _make_ntile(1, g + 1), mr)
+    for g, mr in enumerate(_NTILE_MR))
+
+
 @numba.njit(cache=True)
 def _ntile_rows(a, s, pb, corr, out, m, g0, ng, n):
-    # all m rows, channel groups g0 .. g0 + ng - 1 (ng <= 4), in blocks of _NTILE_MR rows
-    # (single-row tiles, latency-bound and ~4x slower per row, only when m is smaller)
+    # all m rows, channel groups g0 .. g0 + ng - 1 (ng <= 4)
     if ng == 1:
-        if m >= _NTILE_MR[0]:
-            mr = _NTILE_MR[0]
-            nb = (m + mr - 1) // mr
-            _xor_block(a, s, 0, mr)
-            for b in range(nb):
-                _nt1(a, s, b % 2, pb, corr, out, _block_start(b, nb, m, mr),
-                     _block_start(b + 1, nb, m, mr), g0, n)
-        else:
-            _xor_block(a, s, 0, 1)
-            for b in range(m):
-                _nt1r(a, s, b % 2, pb, corr, out, b, b + 1 if b + 1 < m else -1, g0, n)
+        _rows1(a, s, pb, corr, out, m, g0, n)
     elif ng == 2:
-        if m >= _NTILE_MR[1]:
-            mr = _NTILE_MR[1]
-            nb = (m + mr - 1) // mr
-            _xor_block(a, s, 0, mr)
-            for b in range(nb):
-                _nt2(a, s, b % 2, pb, corr, out, _block_start(b, nb, m, mr),
-                     _block_start(b + 1, nb, m, mr), g0, n)
-        else:
-            _xor_block(a, s, 0, 1)
-            for b in range(m):
-                _nt2r(a, s, b % 2, pb, corr, out, b, b + 1 if b + 1 < m else -1, g0, n)
+        _rows2(a, s, pb, corr, out, m, g0, n)
     elif ng == 3:
-        if m >= _NTILE_MR[2]:
-            mr = _NTILE_MR[2]
-            nb = (m + mr - 1) // mr
-            _xor_block(a, s, 0, mr)
-            for b in range(nb):
-                _nt3(a, s, b % 2, pb, corr, out, _block_start(b, nb, m, mr),
-                     _block_start(b + 1, nb, m, mr), g0, n)
-        else:
-            _xor_block(a, s, 0, 1)
-            for b in range(m):
-                _nt3r(a, s, b % 2, pb, corr, out, b, b + 1 if b + 1 < m else -1, g0, n)
+        _rows3(a, s, pb, corr, out, m, g0, n)
     else:
-        if m >= _NTILE_MR[3]:
-            mr = _NTILE_MR[3]
-            nb = (m + mr - 1) // mr
-            _xor_block(a, s, 0, mr)
-            for b in range(nb):
-                _nt4(a, s, b % 2, pb, corr, out, _block_start(b, nb, m, mr),
-                     _block_start(b + 1, nb, m, mr), g0, n)
-        else:
-            _xor_block(a, s, 0, 1)
-            for b in range(m):
-                _nt4r(a, s, b % 2, pb, corr, out, b, b + 1 if b + 1 < m else -1, g0, n)
+        _rows4(a, s, pb, corr, out, m, g0, n)
 
 
 @numba.njit(cache=True)
