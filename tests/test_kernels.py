@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import ctypes
 import mmap
+import os
+import subprocess
 import sys
 
 import numpy as np
@@ -195,3 +197,25 @@ def test_non_contiguous_inputs_large_m():
     bt = rng.integers(-128, 128, (40, 54), dtype=np.int8)[::2, ::2]
     _both_paths(a, bt)
     _both_paths(np.asfortranarray(a), bt.T.copy().T)
+
+
+def test_plain_vector_tile_without_avx512bw_is_exact(tmp_path):
+    # the dot-product tile's fallback IR (no AVX-512BW, hence no VNNI either), compiled in a
+    # fresh process with an empty numba cache so the flag is read at code generation
+    script = """
+import numpy as np
+from berry_edge.hw import kernels
+kernels._HAS_AVX512BW = kernels._HAS_VNNI = False
+rng = np.random.default_rng(3)
+for m, k, n in [(1, 1, 1), (5, 31, 3), (9, 32, 4), (17, 33, 9), (8, 100, 5), (3, 1000, 7)]:
+    a = rng.integers(-128, 128, (m, k), dtype=np.int8)
+    bt = rng.integers(-128, 128, (n, k), dtype=np.int8)
+    assert np.array_equal(kernels.gemm_int8(a, bt), kernels.gemm_int8_reference(a, bt))
+a = np.full((4, 70000), -128, np.int8)
+assert np.array_equal(kernels.gemm_int8(a, a[:3]), kernels.gemm_int8_reference(a, a[:3]))
+print("exact")
+"""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                            env=env, timeout=300)
+    assert result.returncode == 0 and "exact" in result.stdout, result.stderr[-2000:]
