@@ -1,6 +1,6 @@
-"""One BERRY update (C3F2, batch 32) on the emulated accelerator vs a PyTorch CPU baseline.
+"""One BERRY update (C3F2 or C5F4, batch 32) on the emulated accelerator vs a PyTorch CPU baseline.
 
-    python benchmarks/bench_update.py [--updates 20] [--p 0.01]
+    python benchmarks/bench_update.py [--updates 20] [--p 0.01] [--policy c3f2|c5f4]
 
 The update (paper Algorithm 1 with Double DQN, 1-step for brevity): a clean pass (Q on s
 with backward, Q on s' for the argmax, target on s') and a perturbed pass with fresh random
@@ -32,7 +32,7 @@ import numpy as np
 from berry_edge.nn.losses import huber_loss
 from berry_edge.nn.network import Network
 from berry_edge.nn.optim import Adam, clip_grad_norm
-from berry_edge.nn.policies import c3f2
+from berry_edge.nn.policies import ARCHITECTURES
 
 GAMMA = 0.98
 
@@ -144,14 +144,15 @@ def torch_update_fn(arch: dict, params: dict[str, np.ndarray], p: float):
     return update
 
 
-def torch_rate(updates: int, p: float, threads: int) -> tuple[str, float]:
+def torch_rate(updates: int, p: float, threads: int, policy: str) -> tuple[str, float]:
     """PyTorch updates/s on the same batches, in a fresh process without numba."""
     import torch
 
     torch.set_num_threads(threads)
     rng = np.random.default_rng(0)
     batches = [make_batch(rng) for _ in range(4)]
-    update = torch_update_fn(c3f2(), Network(c3f2(), seed=0).params(), p)
+    arch = ARCHITECTURES[policy]()
+    update = torch_update_fn(arch, Network(arch, seed=0).params(), p)
     update(batches[0])
     t = time.perf_counter()
     for i in range(updates):
@@ -166,6 +167,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--updates", type=int, default=20)
     parser.add_argument("--p", type=float, default=0.01)
+    parser.add_argument("--policy", choices=sorted(ARCHITECTURES), default="c3f2")
     args = parser.parse_args()
     try:
         import torch  # noqa: F401
@@ -176,21 +178,21 @@ def main() -> None:
         rates = []
         for threads in (1, 2):
             with multiprocessing.get_context("spawn").Pool(1) as pool:
-                name, rate = pool.apply(torch_rate, (args.updates, args.p, threads))
+                name, rate = pool.apply(torch_rate, (args.updates, args.p, threads, args.policy))
             print(f"{name}: {rate:.1f} updates/s")
             rates.append(rate)
         theirs = max(rates)
     rng = np.random.default_rng(0)
     batches = [make_batch(rng) for _ in range(4)]
     acc = Accelerator()
-    acc.load(Network(c3f2(), seed=0))
+    acc.load(Network(ARCHITECTURES[args.policy](), seed=0))
     opt = Adam()
     berry_update(acc, opt, batches[0], args.p, seed=0)  # warm-up (numba cache)
     t = time.perf_counter()
     for i in range(args.updates):
         berry_update(acc, opt, batches[i % 4], args.p, seed=i + 1)
     ours = args.updates / (time.perf_counter() - t)
-    print(f"berry-edge: {ours:.1f} updates/s (C3F2, batch 32, p={args.p})")
+    print(f"berry-edge: {ours:.1f} updates/s ({args.policy.upper()}, batch 32, p={args.p})")
     if theirs:
         print(f"ratio berry-edge / best PyTorch: {ours / theirs:.2f}")
 
