@@ -20,8 +20,6 @@ from berry_edge.rl.replay import NStep, ReplayBuffer
 from berry_edge.rl.rollout import Obs, stack
 from berry_edge.rl.update import UpdateStats, dqn_update
 
-N_ACTIONS = 25
-
 
 class DQNAgent:
     """DQN on an `Accelerator` whose networks are already loaded."""
@@ -46,7 +44,8 @@ class DQNAgent:
         """Epsilon-greedy actions for a batch of observations (one inference on the device)."""
         greedy = np.argmax(self.acc.q_values(stack(observations)), axis=1)
         explore = self.rng.random(len(observations)) < epsilon
-        return np.where(explore, self.rng.integers(0, N_ACTIONS, len(observations)), greedy)
+        random = self.rng.integers(0, self.acc.nets["q"].n_outputs, len(observations))
+        return np.where(explore, random, greedy)
 
     def observe(self, env: int, obs: Obs, action: int, reward: float, next_obs: Obs,
                 terminated: bool, truncated: bool) -> None:
