@@ -20,19 +20,10 @@ from __future__ import annotations
 import argparse
 import multiprocessing
 import os
-import time
+from collections.abc import Callable
 
 import numpy as np
-
-
-def best_of(fn, repeats: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return min(times)
+from timing import best_of
 
 
 def blas_info() -> str:
@@ -44,7 +35,7 @@ def blas_info() -> str:
                      f"threads={i.get('num_threads')}" for i in threadpool_info())
 
 
-def best_of_rounds(fns: list, repeats: int, rounds: int) -> list[float]:
+def best_of_rounds(fns: list[Callable[[], object]], repeats: int, rounds: int) -> list[float]:
     """best_of for every fn, taken in `rounds` sweeps over all of them; the best per fn."""
     times = [float("inf")] * len(fns)
     for _ in range(rounds):
