@@ -18,6 +18,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     register_sweep(sub)
 
 
+def _add_deployment_arguments(p: argparse.ArgumentParser) -> None:
+    """Where the missions are flown and on what: shared by evaluate and sweep."""
+    p.add_argument("--world", default="medium")
+    p.add_argument("--uav", default="crazyflie")
+    add_unsigned_argument(p)
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                   help="processes (default: all cores)")
+    p.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786) instead of "
+                                       "local processes")
+
+
 def register_evaluate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "evaluate", help="deploy a policy on faulty hardware and fly seeded missions",
@@ -32,15 +43,9 @@ def register_evaluate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ber", type=float, help="random bit-error rate p in [0, 1] instead of a chip")
     p.add_argument("--maps", type=int, default=10, help="fault maps (dies) K (default 10)")
     p.add_argument("--episodes", type=int, default=10, help="missions per map E (default 10)")
-    p.add_argument("--world", default="medium")
-    p.add_argument("--uav", default="crazyflie")
     p.add_argument("--weights-only", action="store_true",
                    help="fault the weights only (default: weights and activations)")
-    add_unsigned_argument(p)
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
-                   help="processes (default: all cores)")
-    p.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786) instead of "
-                                       "local processes")
+    _add_deployment_arguments(p)
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--out", type=Path, metavar="FILE.csv", help="write the per-episode rows")
     p.set_defaults(func=_evaluate)
@@ -96,13 +101,8 @@ def register_sweep(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--policies", nargs="+", required=True, help="policy names or files")
     p.add_argument("--maps", type=int, default=100, help="fault maps per point (default 100)")
     p.add_argument("--episodes", type=int, default=2, help="missions per map (default 2)")
-    p.add_argument("--world", default="medium")
-    p.add_argument("--uav", default="crazyflie")
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    p.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786) instead of "
-                                       "local processes")
+    _add_deployment_arguments(p)
     p.add_argument("--out", type=Path, required=True, help="sweep directory (resumed if it exists)")
-    add_unsigned_argument(p)
     p.set_defaults(func=_sweep)
 
 
