@@ -20,6 +20,18 @@ TINY_ARCH = {
 }
 
 
+def assert_names_the_field(load, path: Path, field: str | None) -> None:
+    """`load(path)` raises one BerryError naming the file and the bad field (None: the YAML
+    itself is malformed)."""
+    from berry_edge.errors import BerryError
+
+    with pytest.raises(BerryError) as info:
+        load(path)
+    message = str(info.value)
+    assert str(path) in message
+    assert (f"field '{field}'" in message) if field else "malformed YAML" in message
+
+
 @pytest.fixture(scope="session")
 def tiny_policy(tmp_path_factory) -> str:
     """An untrained tiny policy checkpoint (11 k parameters)."""

@@ -9,9 +9,9 @@ import math
 from pathlib import Path
 
 import pytest
+from conftest import assert_names_the_field
 
 from berry_edge.cli import main
-from berry_edge.errors import BerryError
 from berry_edge.nav.flight import (
     Airframe,
     flight_time,
@@ -147,11 +147,7 @@ def test_flight_cli_bad_input(capsys, argv, needle):
 def test_bad_uav_yaml(tmp_path, edit, field):
     path = tmp_path / "uav.yaml"
     path.write_text(edit(UAV_YAML))
-    with pytest.raises(BerryError) as info:
-        Airframe.load(path)
-    message = str(info.value)
-    assert str(path) in message
-    assert (f"field '{field}'" in message) if field else "malformed YAML" in message
+    assert_names_the_field(Airframe.load, path, field)
     assert main(["flight", "--uav", str(path)]) == 2
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import assert_names_the_field
 from gymnasium.utils.env_checker import check_env
 
 import berry_edge.nav
@@ -171,11 +172,7 @@ WORLD_YAML = (Path(__file__).parents[1] / "sim" / "worlds" / "medium.yaml").read
 def test_bad_world_yaml(tmp_path, edit, field):
     path = tmp_path / "world.yaml"
     path.write_text(edit(WORLD_YAML))
-    with pytest.raises(BerryError) as info:
-        World.load(path)
-    message = str(info.value)
-    assert str(path) in message
-    assert (f"field '{field}'" in message) if field else "malformed YAML" in message
+    assert_names_the_field(World.load, path, field)
 
 
 def test_unknown_world_and_uav_and_vdd():
