@@ -28,7 +28,7 @@ from berry_edge.hw.accelerator import Accelerator
 from berry_edge.hw.biterrors import flip_random_bits
 from berry_edge.hw.chip import Chip
 from berry_edge.hw.hashing import derive_key
-from berry_edge.nav.env import UavNavEnv
+from berry_edge.nav.env import UavNavEnv, nonnegative_observations
 from berry_edge.nav.flight import Airframe
 from berry_edge.nn.summary import load_policy
 from berry_edge.rl.rollout import REPORT_SEED_BASE, fly_missions
@@ -116,7 +116,7 @@ def run_task(case: Case, map_index: int) -> list[dict[str, Any]]:
         return UavNavEnv(case.world, case.uav, vdd=vdd)
 
     decoding = {"unsigned_activations": case.unsigned_activations,
-                "nonnegative_inputs": make_env().nonnegative_observations}
+                "nonnegative_inputs": nonnegative_observations()}
     if case.chip is not None:
         chip = Chip.load(case.chip)
         acc = Accelerator(chip, vdd, die=map_index, activation_faults=case.activation_faults,

@@ -133,7 +133,7 @@ class Accelerator:
     False keeps the activation SRAM fault-free (the paper faults activations too).
     `unsigned_activations` turns on the unsigned decoding of non-negative activations (see
     the module docstring). `nonnegative_inputs` names the observation keys that are >= 0
-    (e.g. `UavNavEnv.nonnegative_observations`); it defaults to none, so a network input
+    (e.g. `berry_edge.nav.env.nonnegative_observations()`); it defaults to none, so a network input
     stays signed unless named. The decode masks are built by `load`.
     """
 

@@ -24,6 +24,19 @@ SUBSTEPS = 5
 """Collision and goal checks per leg (0.08 m apart, well under the UAV's radius)."""
 
 
+def observation_space() -> spaces.Dict:
+    """What every UavNavEnv observes, whatever its world and airframe."""
+    return spaces.Dict({
+        "depth": spaces.Box(0.0, 1.0, (1, HEIGHT, WIDTH), np.float32),
+        "goal": spaces.Box(-np.inf, np.inf, (4,), np.float32),
+    })
+
+
+def nonnegative_observations() -> tuple[str, ...]:
+    """Observation keys that are >= 0 by definition (their Box's lower bound)."""
+    return tuple(key for key, box in observation_space().items() if np.all(box.low >= 0))
+
+
 class UavNavEnv(gym.Env):
     """Fly from the start to within the goal radius without touching an obstacle or a wall.
 
@@ -55,17 +68,9 @@ class UavNavEnv(gym.Env):
         self.chain = self.airframe.chain(self.vdd_rel, velocity_mode)
         self.camera = DepthCamera()
         self._space = LayoutSpace(self.world)
-        self.observation_space = spaces.Dict({
-            "depth": spaces.Box(0.0, 1.0, (1, HEIGHT, WIDTH), np.float32),
-            "goal": spaces.Box(-np.inf, np.inf, (4,), np.float32),
-        })
+        self.observation_space = observation_space()
         self.action_space = spaces.Discrete(actions.N_ACTIONS)
         self.layout: Layout | None = None
-
-    @property
-    def nonnegative_observations(self) -> tuple[str, ...]:
-        """Observation keys that are >= 0 by definition (their Box's lower bound)."""
-        return tuple(key for key, box in self.observation_space.items() if np.all(box.low >= 0))
 
     # -- Gymnasium API ------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None

@@ -38,7 +38,7 @@ from berry_edge.errors import BerryError
 from berry_edge.experiments.evaluate import Case, run_all, summarize, validate_case
 from berry_edge.hw.accelerator import Accelerator
 from berry_edge.hw.chip import Chip
-from berry_edge.nav.env import UavNavEnv
+from berry_edge.nav.env import UavNavEnv, nonnegative_observations
 from berry_edge.nn.checkpoint import save_checkpoint
 from berry_edge.nn.summary import load_policy
 from berry_edge.rl.agent import DQNAgent
@@ -126,12 +126,12 @@ def learn(cfg: LearnConfig, out_dir: Path, resume: bool = False,
     chip = check_inputs(cfg)
     vdd_volts = chip.to_volts(cfg.vdd_rel)
     net = load_policy(cfg.init_from).astype(np.float32)
-    env = UavNavEnv(cfg.world, cfg.uav, vdd=cfg.vdd_rel)
     acc = Accelerator(chip, cfg.vdd_rel, die=cfg.die, activation_faults=cfg.activation_faults,
                       unsigned_activations=cfg.unsigned_activations,
-                      nonnegative_inputs=env.nonnegative_observations)
+                      nonnegative_inputs=nonnegative_observations())
     acc.load(net)
     agent = DQNAgent(acc, cfg, cfg.seed)
+    env = UavNavEnv(cfg.world, cfg.uav, vdd=cfg.vdd_rel)
     e_inference, e_update = update_energy_j(acc, cfg.batch_size, vdd_volts)
 
     counters = {"env_step": 0, "episode": 0, "flight_J": 0.0, "processing_J": 0.0}

@@ -22,7 +22,7 @@ from tqdm import tqdm
 
 from berry_edge.errors import BerryError
 from berry_edge.hw.accelerator import Accelerator, QuantConfig
-from berry_edge.nav.env import UavNavEnv
+from berry_edge.nav.env import UavNavEnv, nonnegative_observations
 from berry_edge.nn.checkpoint import save_checkpoint
 from berry_edge.nn.network import Network
 from berry_edge.nn.policies import ARCHITECTURES
@@ -64,10 +64,9 @@ def train(cfg: TrainConfig, out_dir: Path, progress: bool = True) -> dict[str, A
     out_dir.mkdir(parents=True, exist_ok=True)
     cfg.save(out_dir / "config.json")
     net = initial_network(cfg).astype(np.float32)
-    envs = [UavNavEnv(cfg.world, cfg.uav) for _ in range(cfg.num_envs)]
     acc = Accelerator(chip=None, quant_config=QuantConfig(),
                       unsigned_activations=cfg.unsigned_activations,
-                      nonnegative_inputs=envs[0].nonnegative_observations)
+                      nonnegative_inputs=nonnegative_observations())
     acc.load(net)
     agent = DQNAgent(acc, cfg, cfg.seed, cfg.num_envs,
                      berry_p=cfg.ber if cfg.mode == "berry" else None,
@@ -75,6 +74,7 @@ def train(cfg: TrainConfig, out_dir: Path, progress: bool = True) -> dict[str, A
                      berry_from_update=cfg.berry_warmup_updates)
     meta = policy_metadata(cfg, acc)
 
+    envs = [UavNavEnv(cfg.world, cfg.uav) for _ in range(cfg.num_envs)]
     episode_of = list(range(cfg.num_envs))  # env i runs episodes i, i + n, i + 2n, ...
     obs = [env.reset(seed=training_seed(cfg.seed, i, 0))[0] for i, env in enumerate(envs)]
     returns, lengths = [0.0] * cfg.num_envs, [0] * cfg.num_envs
