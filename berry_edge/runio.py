@@ -1,10 +1,15 @@
-"""Run directories: created fresh, never overwritten without --force, checked writable."""
+"""Run directories (created fresh, never overwritten without --force, checked writable) and
+atomic writes (a reader never sees half a file; a crash leaves the old one in place)."""
 
 from __future__ import annotations
 
+import csv
 import os
 import shutil
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 from berry_edge.errors import BerryError
 
@@ -36,3 +41,24 @@ def prepare_run_dir(path: str | Path, force: bool = False) -> Path:
 def _check_writable(path: Path) -> None:
     if not os.access(path, os.W_OK | os.X_OK):
         raise BerryError(f"output location {path} is not writable")
+
+
+@contextmanager
+def atomic_path(path: Path, suffix: str = "") -> Iterator[Path]:
+    """A temporary sibling of `path` to write; it replaces `path` when the block succeeds
+    and is removed if the block fails. `suffix` ends its name (".npz": np.savez would
+    otherwise append one)."""
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}{suffix}")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
+    """Dict rows (the first row's keys as the header) as CSV, written atomically."""
+    with atomic_path(path) as tmp, tmp.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)

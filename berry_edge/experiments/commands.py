@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 from pathlib import Path
 
@@ -11,6 +10,7 @@ from berry_edge.cliutil import add_unsigned_argument, add_vdd_argument, emit
 from berry_edge.errors import BerryError
 from berry_edge.experiments.evaluate import Case, evaluate
 from berry_edge.hw.chip import Chip
+from berry_edge.runio import write_csv
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -77,13 +77,8 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 def write_rows(path: Path, rows: list[dict]) -> None:
     """Per-episode rows as CSV, written atomically."""
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     try:
-        with tmp.open("w", newline="") as fh:
-            writer = csv.DictWriter(fh, list(rows[0]))
-            writer.writeheader()
-            writer.writerows(rows)
-        os.replace(tmp, path)
+        write_csv(path, rows)
     except OSError as exc:
         raise BerryError(f"cannot write {path}: {exc.strerror}") from None
 

@@ -8,10 +8,8 @@ are written to DIR/summary.csv and the table to DIR/table.md.
 
 from __future__ import annotations
 
-import csv
 import hashlib
 import json
-import os
 from collections.abc import Sequence
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -23,6 +21,7 @@ from berry_edge.errors import BerryError
 from berry_edge.experiments.backends import run_tasks
 from berry_edge.experiments.evaluate import Case, run_task, summarize, validate_case
 from berry_edge.hw.chip import Chip
+from berry_edge.runio import atomic_path, write_csv
 
 ROBUSTNESS_BERS = (0.0, 1e-4, 5e-4, 1e-3, 5e-3, 1e-2, 2e-2, 5e-2, 1e-1)
 """The paper's grid (0 to 1 %) extended to 2, 5 and 10 % (TRAINING-NOTES)."""
@@ -67,9 +66,8 @@ GRIDS = {"robustness": robustness_cases, "chips": chip_cases, "voltage": voltage
 
 
 def _write_json(path: Path, obj: Any) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(obj))
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(obj))
 
 
 def run_sweep(cases: Sequence[Case], maps: int, out_dir: Path, workers: int | None = None,
@@ -95,17 +93,8 @@ def run_sweep(cases: Sequence[Case], maps: int, out_dir: Path, workers: int | No
         per_map = [json.loads((tasks_dir / f"{task_id(case, k)}.json").read_text())["rows"]
                    for k in range(maps)]
         summaries.append(summarize(case, per_map))
-    write_summary(out_dir / "summary.csv", summaries)
+    write_csv(out_dir / "summary.csv", summaries)
     return summaries
-
-
-def write_summary(path: Path, summaries: Sequence[dict[str, Any]]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with tmp.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, list(summaries[0]))
-        writer.writeheader()
-        writer.writerows(summaries)
-    os.replace(tmp, path)
 
 
 def robust_ber(rows: Sequence[dict[str, Any]]) -> float:

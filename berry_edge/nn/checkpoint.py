@@ -8,7 +8,6 @@ every float master weight as `param/<layer>.<W|b>`. Writes are atomic (temp file
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import zipfile
 from collections.abc import Mapping
@@ -20,6 +19,7 @@ import numpy as np
 
 from berry_edge.errors import BerryError
 from berry_edge.nn.network import Network
+from berry_edge.runio import atomic_path
 
 FORMAT = "berry-edge-policy"
 VERSION = 1
@@ -61,10 +61,9 @@ def save_checkpoint(path: str | Path, network: Network, quant: Mapping[str, Any]
         "git_commit": np.array(git_commit()),
     }
     arrays.update({f"param/{k}": v for k, v in network.params().items()})
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}.npz")
     path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
+    with atomic_path(path, ".npz") as tmp:
+        np.savez(tmp, **arrays)
     return path
 
 

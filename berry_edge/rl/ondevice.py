@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import signal
 import time
 from contextlib import contextmanager
@@ -45,6 +44,7 @@ from berry_edge.rl.agent import DQNAgent
 from berry_edge.rl.config import LearnConfig
 from berry_edge.rl.plots import plot_on_device
 from berry_edge.rl.rollout import training_seed
+from berry_edge.runio import atomic_path
 
 STATE_FILE = "state.npz"
 MAX_BER = 0.5
@@ -105,9 +105,8 @@ def stop_requests():
 def _save_state(path: Path, agent: DQNAgent, counters: dict[str, float]) -> None:
     arrays = agent.state()
     arrays["progress"] = np.array(json.dumps(counters))
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
+    with atomic_path(path, ".npz") as tmp:
+        np.savez(tmp, **arrays)
 
 
 def _load_state(path: Path) -> dict[str, Any]:
