@@ -108,10 +108,9 @@ def _xor_bits_nb(flat, positions):  # pragma: no cover - numba
 
 def _positions(n_bits: int, p: float, seed: int, stream: int) -> np.ndarray:
     """Unsorted flip positions (numba path)."""
-    _check_rate(p)
-    key_count, key_position = _keys(seed, stream)
-    count = _binomial_quantile_nb(int(n_bits), float(p), _count_uniform(key_count))
-    return _distinct_positions_nb(int(n_bits), count, key_position)
+    _, key_position = _keys(seed, stream)
+    return _distinct_positions_nb(int(n_bits), flip_count(n_bits, p, seed, stream),
+                                  key_position)
 
 
 def random_bit_positions(n_bits: int, p: float, seed: int, stream: int = 0) -> np.ndarray:
