@@ -12,12 +12,12 @@ import pytest
 from conftest import assert_names_the_field
 
 from berry_edge.cli import main
+from berry_edge.hw.chip import parse_vdd
 from berry_edge.nav.flight import (
     Airframe,
     flight_time,
     fly_leg,
     missions,
-    nominal_vdd_rel,
     reference_mission,
 )
 
@@ -46,14 +46,14 @@ def model_value(uav: str, vdd_rel: float, quantity: str) -> float:
 @pytest.mark.parametrize("row", paper_rows(), ids=lambda r: f"{r['uav']}-{r['quantity']}@"
                          f"{r['vdd_rel']}")
 def test_chain_reproduces_paper_within_2_percent(row):
-    vdd = nominal_vdd_rel() if row["vdd_rel"] == "1.4286" else float(row["vdd_rel"])
+    vdd = parse_vdd("nominal") if row["vdd_rel"] == "1.4286" else float(row["vdd_rel"])
     got = model_value(row["uav"], vdd, row["quantity"])
     assert got == pytest.approx(float(row["value"]), rel=0.02)
 
 
 def test_chain_is_monotone_in_voltage():
     cf = Airframe.load("crazyflie")
-    chains = [cf.chain(v) for v in (0.64, 0.77, 1.0, 1.28, nominal_vdd_rel())]
+    chains = [cf.chain(v) for v in (0.64, 0.77, 1.0, 1.28, parse_vdd("nominal"))]
     for low, high in itertools.pairwise(chains):
         assert low.compute_power_W < high.compute_power_W
         assert low.heatsink_g < high.heatsink_g
@@ -64,7 +64,7 @@ def test_chain_is_monotone_in_voltage():
 
 def test_compute_power_is_cv2():
     chain = Airframe.load("crazyflie").chain(0.77)
-    nominal = Airframe.load("crazyflie").chain(nominal_vdd_rel())
+    nominal = Airframe.load("crazyflie").chain(parse_vdd("nominal"))
     assert chain.compute_power_W / nominal.compute_power_W == pytest.approx((0.77 * 0.7) ** 2)
 
 
@@ -80,7 +80,7 @@ def test_stopping_distance_mode_is_physical():
 
 
 def test_leg_kinematics():
-    chain = Airframe.load("crazyflie").chain(nominal_vdd_rel())
+    chain = Airframe.load("crazyflie").chain(parse_vdd("nominal"))
     a, v, overhead = chain.a_max_mps2, chain.v_safe_mps, chain.leg_overhead_s
     # from hover, a short leg is pure acceleration: L = a t^2 / 2
     dt, end = fly_leg(chain, 0.0, 0.0, 0.4)

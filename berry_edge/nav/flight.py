@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from berry_edge.errors import BerryError
-from berry_edge.hw.energy import NOMINAL_VOLTS, VMIN_VOLTS, energy_scale, rel_to_volts
+from berry_edge.hw.energy import NOMINAL_VOLTS, energy_scale, rel_to_volts
 from berry_edge.nav.actions import LEG_LENGTH_M
 from berry_edge.resources import resolve
 from berry_edge.schema import Section, read_yaml
@@ -127,11 +127,6 @@ class Airframe:
 
     def missions(self, success_rate: float, mission_energy_J: float) -> float:
         return missions(success_rate, mission_energy_J, self.battery_J)
-
-
-def nominal_vdd_rel() -> float:
-    """The nominal 1.00 V supply in multiples of V_min (the paper's baseline rows)."""
-    return NOMINAL_VOLTS / VMIN_VOLTS
 
 
 def fly_leg(chain: Chain, speed_in: float, turn_rad: float, length_m: float) -> tuple[float, float]:
