@@ -57,7 +57,6 @@ def time_blas(shapes: list[tuple[int, int, int]], repeats: int,
 
 def main() -> None:
     from berry_edge.hw.kernels import gemm_int8, gemm_int8_reference
-    from berry_edge.hw.systolic import gemm_shapes
     from berry_edge.nn.network import Network
     from berry_edge.nn.policies import ARCHITECTURES
 
@@ -70,11 +69,11 @@ def main() -> None:
     for name, arch in ARCHITECTURES.items():
         net = Network(arch())
         for batch in (1, 32):
-            for i, kind, m, k, n in gemm_shapes(net.layers, net.shapes, batch):
+            for layer, m, k, n in net.gemm_shapes(batch):
                 a = rng.integers(-128, 128, (m, k), dtype=np.int8)
                 bt = rng.integers(-128, 128, (n, k), dtype=np.int8)
                 assert np.array_equal(gemm_int8(a, bt), gemm_int8_reference(a, bt))
-                cases.append((name, f"{i}:{kind}", batch, a, bt))
+                cases.append((name, layer, batch, a, bt))
     shapes = [(a.shape[0], a.shape[1], bt.shape[0]) for *_, a, bt in cases]
     with multiprocessing.get_context("spawn").Pool(1) as pool:
         info, t_f = pool.apply(time_blas, (shapes, args.repeats, args.rounds))

@@ -49,14 +49,14 @@ def make_batch(rng: np.random.Generator, batch: int = 32) -> dict[str, np.ndarra
 
 def berry_update(acc, opt: Adam, b: dict, p: float, seed: int) -> float:
     """One update on an `Accelerator` (numba is imported only in the parent process)."""
-    from berry_edge.hw.biterrors import RandomBitErrors
+    from berry_edge.hw.biterrors import FreshBitErrors
 
     rows = np.arange(len(b["a"]))
     a2 = acc.q_values(b["s2"]).argmax(axis=1)
     grads, loss = [], 0.0
-    for errors in (None, RandomBitErrors(p, seed)):
-        q, cache = acc.forward(b["s"], "q", weight_errors=errors)
-        q_next = acc.forward(b["s2"], "target", weight_errors=errors)[0][rows, a2]
+    for errors in (None, FreshBitErrors(p, seed)):
+        q, cache = acc.forward(b["s"], "q", errors)
+        q_next = acc.forward(b["s2"], "target", errors)[0][rows, a2]
         target = b["r"] + GAMMA * (1 - b["done"]) * q_next
         pred = q[rows, b["a"]]
         value, dpred = huber_loss(pred, target)
@@ -162,7 +162,7 @@ def torch_rate(updates: int, p: float, threads: int, policy: str) -> tuple[str, 
 
 
 def main() -> None:
-    from berry_edge.hw.accelerator import Accelerator
+    from berry_edge.accelerator import Accelerator
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--updates", type=int, default=20)

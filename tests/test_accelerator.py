@@ -6,10 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from berry_edge.accelerator import Accelerator, QuantConfig, unsigned_decode_masks
+from berry_edge.accelerator.steps import GemmCache, ReluCache
 from berry_edge.errors import BerryError
 from berry_edge.hw import quant
-from berry_edge.hw.accelerator import Accelerator, QuantConfig
-from berry_edge.hw.biterrors import RandomBitErrors
+from berry_edge.hw.biterrors import FreshBitErrors, Site
 from berry_edge.hw.chip import Chip
 from berry_edge.hw.kernels import gemm_int8_reference
 from berry_edge.hw.requant import quantize_per_sample
@@ -80,11 +81,12 @@ def test_same_inputs_same_bits_and_bit_errors_are_seeded():
     obs = _obs(4)
     clean = acc.q_values(obs)
     np.testing.assert_array_equal(clean, acc.q_values(obs))
-    p1, _ = acc.forward(obs, weight_errors=RandomBitErrors(0.05, seed=7))
-    p2, _ = acc.forward(obs, weight_errors=RandomBitErrors(0.05, seed=7))
+    p1, _ = acc.forward(obs, errors=FreshBitErrors(0.05, seed=7))
+    p2, _ = acc.forward(obs, errors=FreshBitErrors(0.05, seed=7))
     np.testing.assert_array_equal(p1, p2)
     assert not np.array_equal(p1, clean)
-    pa, _ = acc.forward(obs, activation_errors=RandomBitErrors(0.05, seed=7))
+    pa, _ = acc.forward(obs, errors=FreshBitErrors(0.05, seed=7, weights=False,
+                                                   activations=True))
     assert not np.array_equal(pa, clean)
     np.testing.assert_array_equal(clean, acc.q_values(obs))  # errors never stick
 
@@ -145,22 +147,21 @@ def test_backward_uses_the_weights_actually_read():
     acc = Accelerator()
     acc.load(net)
     obs = _obs(3)
-    errors = RandomBitErrors(0.1, seed=1)
-    q, cache = acc.forward(obs, weight_errors=errors)
+    errors = FreshBitErrors(0.1, seed=1)
+    q, cache = acc.forward(obs, errors=errors)
     dq = np.random.default_rng(0).standard_normal(q.shape).astype(np.float32)
     grads = acc.backward(cache, dq)
     # last layer: dW = dq^T x_used; the layer before sees dq @ W_used (with the bit errors)
-    i, _, x_codes, xs, w_codes, ws, _ = cache.steps[-1]
-    assert i == 9
-    x_used = x_codes.astype(np.float32) * xs[:, None]
+    last, relu, fc1 = cache.layers[-1], cache.layers[-2], cache.layers[-3]
+    assert isinstance(last, GemmCache) and last.index == 9
+    x_used = last.a_codes.astype(np.float32) * last.a_scale[:, None]
     np.testing.assert_allclose(grads["9.W"], dq.T @ x_used, rtol=1e-5)
-    w_used = quant.dequantize(w_codes, ws)
-    assert not np.array_equal(w_codes, acc.read_weights("q", 9))  # errors were injected
-    relu_mask = cache.steps[-2][2]
-    dh = (dq @ w_used) * relu_mask
-    _, _, h_codes, hs, _, _, _ = cache.steps[-3]
-    np.testing.assert_allclose(grads["7.W"], dh.T @ (h_codes * hs[:, None]), rtol=1e-4,
-                               atol=1e-6)
+    w_used = quant.dequantize(last.w_codes, last.w_scale)
+    assert not np.array_equal(last.w_codes, acc.read_weights("q", 9))  # errors were injected
+    assert isinstance(relu, ReluCache) and isinstance(fc1, GemmCache) and fc1.index == 7
+    dh = (dq @ w_used) * relu.positive
+    np.testing.assert_allclose(grads["7.W"], dh.T @ (fc1.a_codes * fc1.a_scale[:, None]),
+                               rtol=1e-4, atol=1e-6)
     assert set(grads) == set(net.params())
 
 
@@ -203,7 +204,6 @@ def test_unloaded_and_mismatched():
 
 
 def test_unsigned_decode_masks_follow_the_architecture():
-    from berry_edge.hw.accelerator import unsigned_decode_masks
     from berry_edge.nn.policies import c3f2
 
     net = Network(c3f2(), seed=0)
@@ -216,8 +216,10 @@ def test_unsigned_decode_masks_follow_the_architecture():
     assert np.all(unsigned_decode_masks(net)[0] == 0xFF)  # the input not declared >= 0
 
 
-def _sign_bit_flips(codes: np.ndarray) -> np.ndarray:
+def _sign_bit_flips(codes: np.ndarray, site: Site) -> np.ndarray:
     """Activation corruptor: bit 7 of the first five codes of every sample flipped."""
+    if site.buffer != "activations":
+        return codes
     out = codes.copy().reshape(codes.shape[0], -1).view(np.uint8)
     out[:, :5] ^= 0x80
     return out.view(np.int8).reshape(codes.shape)
@@ -232,20 +234,21 @@ def test_unsigned_decoding_changes_nothing_fault_free_and_ignores_sign_flips(chi
     unsigned.load(net)
     clean = signed.q_values(obs)
     np.testing.assert_array_equal(unsigned.q_values(obs), clean)
-    hit = signed.forward(obs, "q", activation_errors=_sign_bit_flips)[0]
+    hit = signed.forward(obs, "q", errors=_sign_bit_flips)[0]
     assert not np.array_equal(hit, clean)  # the flips matter on the signed path ...
     np.testing.assert_array_equal(
-        unsigned.forward(obs, "q", activation_errors=_sign_bit_flips)[0], clean)  # ... not here
+        unsigned.forward(obs, "q", errors=_sign_bit_flips)[0], clean)  # ... not here
     # a persistent fault map too: no non-negative input code read on the device has bit 7
     signed_faulty = Accelerator(chip, 0.66)
     signed_faulty.load(net)
-    assert min(s[2].min() for s in signed_faulty.forward(obs)[1].steps[:1]) < 0
+    assert signed_faulty.forward(obs)[1].layers[0].a_codes.min() < 0
     faulty = Accelerator(chip, 0.66, unsigned_activations=True, nonnegative_inputs=("depth",))
     faulty.load(net)
     _, cache = faulty.forward(obs)
-    for step in cache.steps:
-        if step[1] == "conv2d" or (step[1] == "linear" and step[0] != 7):
-            assert step[2].min() >= 0
-    fc1_codes = next(s[2] for s in cache.steps if s[0] == 7)
+    gemms = {c.index: c for c in cache.layers if isinstance(c, GemmCache)}
+    assert sorted(gemms) == [0, 3, 7, 9]
+    for i in (0, 3, 9):
+        assert gemms[i].a_codes.min() >= 0
+    fc1_codes = gemms[7].a_codes
     assert fc1_codes[:, :-4].min() >= 0  # post-ReLU features: bit 7 ignored
     assert fc1_codes[:, -4:].min() < 0  # the signed goal keeps its sign bit

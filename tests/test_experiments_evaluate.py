@@ -11,7 +11,8 @@ from conftest import EASY_WORLD, TINY_ARCH
 
 from berry_edge.cli import main
 from berry_edge.errors import BerryError
-from berry_edge.experiments.evaluate import Case, PersistentFlips, evaluate, mission_seeds
+from berry_edge.experiments.evaluate import RANDOM_MAP_SEED, Case, evaluate, mission_seeds
+from berry_edge.hw.biterrors import PersistentBitErrors, Site
 from berry_edge.hw.chip import Chip
 from berry_edge.nn.checkpoint import save_checkpoint
 from berry_edge.nn.network import Network
@@ -45,13 +46,21 @@ def test_policies_fly_the_same_maps_and_missions(tiny_policy, other_policy):
 
 def test_random_error_maps_are_fixed_and_nested():
     codes = np.zeros((6, 500), np.int8)
-    low, high = PersistentFlips(0.01, 3, "a"), PersistentFlips(0.05, 3, "a")
-    a = low.forward_pass()(codes)
-    assert np.array_equal(a, low.forward_pass()(codes)), "the map is persistent"
+    site = Site("q", "activations", 1, 3)
+    low = PersistentBitErrors(0.01, RANDOM_MAP_SEED, 3)
+    high = PersistentBitErrors(0.05, RANDOM_MAP_SEED, 3)
+    a = low(codes, site)
+    assert np.array_equal(a, low(codes, site)), "the map is persistent"
     assert all(np.array_equal(a[0], row) for row in a), "one mask per sample-sized buffer"
-    b = high.forward_pass()(codes)
+    b = high(codes, site)
     assert np.all((a.view(np.uint8) & ~b.view(np.uint8)) == 0), "lower p flips a subset"
-    assert not np.array_equal(a, PersistentFlips(0.01, 4, "a").forward_pass()(codes))
+    assert not np.array_equal(a, PersistentBitErrors(0.01, RANDOM_MAP_SEED, 4)(codes, site))
+    assert not np.array_equal(a, low(codes, Site("q", "activations", 2, 6))), "per layer"
+    weights_only = PersistentBitErrors(0.01, RANDOM_MAP_SEED, 3, activations=False)
+    assert np.array_equal(weights_only(codes, site), codes)
+    w = np.zeros((6, 500), np.int8)
+    flipped = low(w, Site("q", "weights", 1, 3))
+    assert not all(np.array_equal(flipped[0], row) for row in flipped), "weights: one mask"
 
 
 def test_summary_fields(tiny_policy):

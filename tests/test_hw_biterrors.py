@@ -6,7 +6,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from berry_edge.hw.biterrors import (
-    RandomBitErrors,
+    FreshBitErrors,
+    Site,
     flip_count,
     flip_random_bits,
     flip_random_bits_reference,
@@ -56,14 +57,23 @@ def test_positions_are_distinct_sorted_and_spread():
     assert hist.min() > 0.9 * hist.mean()
 
 
-def test_fresh_pattern_per_call_and_reproducible():
-    data = np.zeros(100_000, np.uint8)
-    berr = RandomBitErrors(0.01, seed=5)
-    first, second = berr(data), berr(data)
-    assert not np.array_equal(first, second)
-    again = RandomBitErrors(0.01, seed=5)
-    assert np.array_equal(again(data), first) and np.array_equal(again(data), second)
-    assert np.array_equal(first, flip_random_bits_reference(data, 0.01, 5, 0))
+def test_fresh_pattern_per_pass_and_site_and_reproducible():
+    data = np.zeros(100_000, np.int8)
+    site = Site("q", "weights", 2, 5)
+    berr = FreshBitErrors(0.01, seed=5, pass_key=0)
+    first = berr(data, site)
+    assert np.array_equal(berr(data, site), first), "one pass key, one pattern per site"
+    assert np.array_equal(first, flip_random_bits_reference(data, 0.01, 5, berr.stream(site)))
+    second = FreshBitErrors(0.01, seed=5, pass_key=1)(data, site)
+    assert not np.array_equal(first, second), "a new pass key draws a fresh pattern"
+    for other in (Site("target", "weights", 2, 5), Site("q", "weights", 1, 2)):
+        assert not np.array_equal(berr(data, other), first)
+    # activations: off by default, and one pattern per layer whatever the network
+    act = Site("q", "activations", 2, 5)
+    assert np.array_equal(berr(data, act), data)
+    both = FreshBitErrors(0.01, seed=5, pass_key=0, activations=True)
+    assert np.array_equal(both(data, act), both(data, Site("target", "activations", 2, 5)))
+    assert not np.array_equal(both(data, act), data)
 
 
 def test_zero_rate_changes_nothing_and_bad_rates_raise():

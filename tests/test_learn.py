@@ -12,7 +12,7 @@ import pytest
 import yaml
 from conftest import EASY_WORLD, TINY_ARCH
 
-from berry_edge.hw.accelerator import Accelerator
+from berry_edge.accelerator import Accelerator
 from berry_edge.hw.chip import Chip
 from berry_edge.nn.checkpoint import save_checkpoint
 from berry_edge.nn.network import Network

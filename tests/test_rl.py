@@ -6,16 +6,17 @@ import numpy as np
 import pytest
 from conftest import EASY_WORLD, TINY_ARCH
 
+from berry_edge.accelerator import Accelerator
 from berry_edge.cli import main
 from berry_edge.experiments.evaluate import Case, evaluate
-from berry_edge.hw.accelerator import Accelerator
+from berry_edge.hw.biterrors import FreshBitErrors, Site
 from berry_edge.hw.quant import quantize
 from berry_edge.nn.network import Network
 from berry_edge.nn.optim import Adam
 from berry_edge.rl.config import TrainConfig
 from berry_edge.rl.replay import NStep, ReplayBuffer, decode_depth, encode_depth
 from berry_edge.rl.train import train
-from berry_edge.rl.update import LayerPattern, dqn_update, td_pass
+from berry_edge.rl.update import dqn_update, td_pass
 
 
 def _obs(value: float) -> dict:
@@ -65,32 +66,35 @@ def test_berry_perturbed_pass_perturbs_both_networks_and_keeps_masters_clean():
     acc.load(net)
     masters = {k: v.copy() for k, v in net.params().items()}
     seen = {"q": [], "target": []}
+    berr = FreshBitErrors(0.05, seed=9, pass_key=0)
 
-    def spy(name):
-        if name == "act":
-            return None
-        pattern = LayerPattern(0.05, seed=9, update=0, network=name)
-
-        def corrupt(codes):
-            out = pattern(codes)
-            seen[name].append(int(np.count_nonzero(out != codes)))
-            return out
-        return corrupt
+    def spy(codes, site):
+        out = berr(codes, site)
+        if site.buffer == "weights":
+            seen[site.network].append((site.gemm, int(np.count_nonzero(out != codes))))
+        else:
+            assert np.array_equal(out, codes), "activations are not perturbed by default"
+        return out
 
     batch = _batch(np.random.default_rng(2))
     clean_loss, _, clean_grads = td_pass(acc, batch, 1.0)
     loss, _, grads = td_pass(acc, batch, 1.0, spy)
-    assert all(n > 0 for n in seen["q"]) and len(seen["q"]) == 2 * 3  # two Q passes, 3 layers
-    assert all(n > 0 for n in seen["target"]) and len(seen["target"]) == 3
+    # two Q passes and one target pass, each reading the 3 GEMM layers in order
+    assert [g for g, _ in seen["q"]] == [0, 1, 2] * 2
+    assert [g for g, _ in seen["target"]] == [0, 1, 2]
+    assert all(n > 0 for _, n in seen["q"] + seen["target"])
     assert loss != clean_loss
     assert any(not np.allclose(grads[k], clean_grads[k]) for k in grads)
     for k, v in net.params().items():
         assert np.array_equal(v, masters[k]), "a pass must not touch the master weights"
-    # the same update draws the same pattern for both Q passes (argmax and Q(s, a))
-    a, b = LayerPattern(0.05, 9, 0, "q"), LayerPattern(0.05, 9, 0, "q")
+    # the same update draws the same pattern for both Q passes (argmax and Q(s, a)), the
+    # target network and the next update their own
     w = acc.read_weights("q", 0)
-    assert np.array_equal(a(w), b(w))
-    assert not np.array_equal(LayerPattern(0.05, 9, 1, "q")(w), LayerPattern(0.05, 9, 0, "q")(w))
+    site = Site("q", "weights", 0, 0)
+    same = FreshBitErrors(0.05, 9, pass_key=0)
+    assert np.array_equal(berr(w, site), same(w, site))
+    assert not np.array_equal(FreshBitErrors(0.05, 9, pass_key=1)(w, site), berr(w, site))
+    assert not np.array_equal(berr(w, Site("target", "weights", 0, 0)), berr(w, site))
 
 
 def test_berry_update_steps_from_the_average_gradient():

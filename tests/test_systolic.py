@@ -57,10 +57,10 @@ def test_bad_array():
 
 def test_c3f2_energy_scales_with_v_squared():
     net = Network(c3f2())
-    cost = network_cost(net, batch=1)
+    cost = network_cost(net.gemm_shapes(batch=1))
     assert cost.macs == 22 * 22 * 25 * 16 + 81 * 144 * 32 + 16 * 288 * 64 + 1028 * 1024 + 1024 * 25
     e_nom = cost.energy_j(1.0)
     assert cost.energy_j(0.7) == pytest.approx(0.49 * e_nom)
     assert cost.latency_s(0.7) > cost.latency_s(1.0) == pytest.approx(
         cost.cycles / energy.NOMINAL_FREQUENCY_HZ)
-    assert network_cost(net, batch=32).macs == 32 * cost.macs
+    assert network_cost(net.gemm_shapes(batch=32)).macs == 32 * cost.macs

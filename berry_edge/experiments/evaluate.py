@@ -8,8 +8,9 @@ identity, never by position: map k's bit-error pattern and mission seeds depend 
 evaluated on the same case fly the same maps and missions (paired comparisons), and any
 subset of tasks re-runs bit-identically on any number of processes.
 
-Random-error maps are persistent like a chip's: the flipped weight bits are fixed for the
-map, and each activation buffer has fixed flipped positions, the same for every sample.
+Random-error maps are persistent like a chip's (`PersistentBitErrors`): the flipped weight
+bits are fixed for the map, and each activation buffer has fixed flipped positions, the same
+for every sample.
 """
 
 from __future__ import annotations
@@ -22,12 +23,11 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from berry_edge.accelerator import Accelerator
 from berry_edge.errors import BerryError
 from berry_edge.experiments.backends import run_tasks
-from berry_edge.hw.accelerator import Accelerator
-from berry_edge.hw.biterrors import flip_random_bits
+from berry_edge.hw.biterrors import PersistentBitErrors
 from berry_edge.hw.chip import Chip
-from berry_edge.hw.hashing import derive_key
 from berry_edge.nav.env import UavNavEnv, nonnegative_observations
 from berry_edge.nav.flight import Airframe
 from berry_edge.nn.summary import load_policy
@@ -55,41 +55,6 @@ class Case:
     """Decode activations that are >= 0 by design as 7-bit magnitudes (`Accelerator`)."""
     seed_offset: int = 0
     """Shifts the mission seeds (0: the report maps)."""
-
-
-class PersistentFlips:
-    """A fixed random bit-error map at rate p for one forward pass at a time.
-
-    Layer k of the weights (or of the activation buffer) always gets the same flip mask;
-    activations get one mask per sample-sized buffer, broadcast over the batch.
-    """
-
-    def __init__(self, p: float, map_index: int, kind: str):
-        self.p, self.map_index, self.kind = p, map_index, kind
-        self._masks: dict[tuple[int, int], np.ndarray] = {}
-
-    def forward_pass(self) -> _LayerFlips:
-        return _LayerFlips(self)
-
-    def mask(self, layer: int, shape: tuple[int, ...]) -> np.ndarray:
-        size = int(np.prod(shape))
-        key = (layer, size)
-        if key not in self._masks:
-            stream = derive_key(self.map_index, layer, {"w": 1, "a": 2}[self.kind])
-            zeros = np.zeros(size, np.uint8)
-            self._masks[key] = flip_random_bits(zeros, self.p, RANDOM_MAP_SEED, stream)
-        return self._masks[key].reshape(shape)
-
-
-class _LayerFlips:
-    def __init__(self, owner: PersistentFlips):
-        self.owner, self.layer = owner, 0
-
-    def __call__(self, codes: np.ndarray) -> np.ndarray:
-        shape = codes.shape if self.owner.kind == "w" else codes.shape[1:]
-        mask = self.owner.mask(self.layer, shape)
-        self.layer += 1
-        return (codes.view(np.uint8) ^ mask).view(np.int8)
 
 
 def case_vdd(case: Case) -> float:
@@ -128,14 +93,13 @@ def run_task(case: Case, map_index: int) -> list[dict[str, Any]]:
         acc = Accelerator(None, **decoding)
         acc.load(net)
         ber = float(case.ber or 0.0)
-        weights = PersistentFlips(ber, map_index, "w")
-        acts = PersistentFlips(ber, map_index, "a") if case.activation_faults else None
+        flips = PersistentBitErrors(ber, RANDOM_MAP_SEED, map_index,
+                                    activations=case.activation_faults)
 
         def q_function(obs):
             if not ber:
                 return acc.q_values(obs)
-            act = acts.forward_pass() if acts else None
-            return acc.forward(obs, "q", weights.forward_pass(), act)[0]
+            return acc.forward(obs, "q", flips)[0]
 
     infos = fly_missions(q_function, make_env, mission_seeds(case, map_index))
     return [{"policy": case.policy, "chip": case.chip or "random", "die": map_index,

@@ -10,7 +10,13 @@ The public API users write their own tests against::
     sram.vdd = 0.65                                # lowering adds faults; raising restores nothing
 """
 
-from berry_edge.hw.biterrors import RandomBitErrors, flip_random_bits, random_bit_positions
+from berry_edge.hw.biterrors import (
+    FreshBitErrors,
+    PersistentBitErrors,
+    Site,
+    flip_random_bits,
+    random_bit_positions,
+)
 from berry_edge.hw.chip import Chip, parse_vdd
 from berry_edge.hw.faultmap import fault_map
 from berry_edge.hw.quant import QTensor, dequantize, quantize
@@ -19,8 +25,10 @@ from berry_edge.hw.sram import SRAM
 __all__ = [
     "SRAM",
     "Chip",
+    "FreshBitErrors",
+    "PersistentBitErrors",
     "QTensor",
-    "RandomBitErrors",
+    "Site",
     "dequantize",
     "fault_map",
     "flip_random_bits",

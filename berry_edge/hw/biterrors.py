@@ -13,12 +13,18 @@ built from the bits that do flip:
 Both steps read counter-based hashes of (seed, stream) (`berry_edge.hw.hashing`), so one
 (seed, stream) is one fixed pattern, and because a lower p only takes a shorter prefix of the
 same position sequence, the pattern at a lower p is a subset of the pattern at a higher p.
-A fresh pattern per perturbed pass is a fresh `stream`; `RandomBitErrors` counts them.
+
+The accelerator applies bit errors through one protocol, `Corruptor`: it is called once per
+buffer read and told the `Site` (network, buffer, layer). Two implementations cover every
+use: `FreshBitErrors` (offline BERRY's perturbed pass, a fresh pattern per pass key) and
+`PersistentBitErrors` (a fixed random bit-error map, deployed like a chip's faults).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from numba import njit
@@ -174,14 +180,96 @@ def flip_random_bits_reference(data: np.ndarray, p: float, seed: int,
     return out
 
 
-class RandomBitErrors:
-    """BErr_p with a fresh pattern per call: call i uses stream i of `seed`."""
+WEIGHTS, ACTIVATIONS = "weights", "activations"
+BUFFERS = (WEIGHTS, ACTIVATIONS)
 
-    def __init__(self, p: float, seed: int):
+
+@dataclass(frozen=True)
+class Site:
+    """Where a corruptor acts: the `buffer` ("weights" or "activations") read by GEMM
+    number `gemm` (0 = the network's first conv / linear layer) of network `network`
+    ("q" or "target"); `layer` is that GEMM's index in the network's layer list."""
+
+    network: str
+    buffer: str
+    gemm: int
+    layer: int
+
+
+class Corruptor(Protocol):
+    """Bit errors on top of what the SRAM returned: called once per buffer read, with the
+    codes as read (int8; for activations, batch-first) and the `Site` they were read from.
+    Returns the corrupted codes (a new array) or the codes unchanged."""
+
+    def __call__(self, codes: np.ndarray, site: Site) -> np.ndarray: ...
+
+
+_NETWORK_STREAM = {"q": 1, "target": 2}
+_ACTIVATION_STREAM = 3
+
+
+class FreshBitErrors:
+    """BErr_p for one perturbed pass of offline BERRY: each bit of the targeted buffers
+    flips independently with probability p.
+
+    The pattern is a pure function of (seed, `pass_key`, site): every forward pass made with
+    the same `pass_key` sees the same perturbed weights (the online network's passes on s'
+    and on s share them, as in the paper's Algorithm 1), and a new `pass_key` (e.g. the
+    update number) draws a fresh pattern. Weights get one pattern per network and layer;
+    the activation buffers one per layer, the same for the Q and the target network.
+    """
+
+    def __init__(self, p: float, seed: int, pass_key: int = 0, *, weights: bool = True,
+                 activations: bool = False):
         _check_rate(p)
-        self.p, self.seed, self.calls = float(p), int(seed), 0
+        self.p, self.seed, self.pass_key = float(p), int(seed), int(pass_key)
+        self.weights, self.activations = weights, activations
 
-    def __call__(self, data: np.ndarray) -> np.ndarray:
-        out = flip_random_bits(data, self.p, self.seed, self.calls)
-        self.calls += 1
-        return out
+    def stream(self, site: Site) -> int:
+        kind = (_ACTIVATION_STREAM if site.buffer == ACTIVATIONS
+                else _NETWORK_STREAM[site.network])
+        return derive_key(derive_key(self.pass_key, kind), site.gemm)
+
+    def __call__(self, codes: np.ndarray, site: Site) -> np.ndarray:
+        if not (self.weights if site.buffer == WEIGHTS else self.activations):
+            return codes
+        return flip_random_bits(codes, self.p, self.seed, self.stream(site))
+
+
+class PersistentBitErrors:
+    """Random bit-error map `map_index` at rate p: fixed flipped bits, like a chip's faults.
+
+    GEMM k's weights always get the same flip mask; its activation buffer has one fixed
+    mask the size of one sample, applied to every sample of a batch (the device runs a
+    batch one sample after the other through one buffer). The mask depends on the layer and
+    the buffer, not on the network. Maps nest in p: the flips at a lower p are a subset of
+    those at a higher p (`flip_random_bits`).
+    """
+
+    def __init__(self, p: float, seed: int, map_index: int, *, weights: bool = True,
+                 activations: bool = True):
+        _check_rate(p)
+        self.p, self.seed, self.map_index = float(p), int(seed), int(map_index)
+        self.weights, self.activations = weights, activations
+        self._masks: dict[tuple[str, int, int], np.ndarray] = {}
+
+    def mask(self, buffer: str, gemm: int, size: int) -> np.ndarray:
+        """The uint8 XOR mask of `size` bytes of one buffer."""
+        key = (buffer, gemm, size)
+        if key not in self._masks:
+            stream = derive_key(self.map_index, gemm, 1 if buffer == WEIGHTS else 2)
+            zeros = np.zeros(size, np.uint8)
+            self._masks[key] = flip_random_bits(zeros, self.p, self.seed, stream)
+        return self._masks[key]
+
+    def __call__(self, codes: np.ndarray, site: Site) -> np.ndarray:
+        if site.buffer == WEIGHTS:
+            if not self.weights:
+                return codes
+            shape = codes.shape
+        else:
+            if not self.activations:
+                return codes
+            shape = codes.shape[1:]
+        mask = self.mask(site.buffer, site.gemm, int(np.prod(shape))).reshape(shape)
+        return (codes.view(np.uint8) ^ mask).view(np.int8)

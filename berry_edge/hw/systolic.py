@@ -25,8 +25,10 @@ SRAM. Latency = cycles / f(V) with the alpha-power frequency model.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from math import ceil
+from typing import NamedTuple
 
 from berry_edge.hw import energy
 
@@ -129,26 +131,16 @@ class NetworkCost:
         return self.cycles / energy.frequency_hz(vdd_volts)
 
 
-def gemm_shapes(layers: list, shapes: list[tuple[int, ...]], batch: int
-                ) -> list[tuple[int, str, int, int, int]]:
-    """(layer index, kind, M, K, N) of every conv / linear layer of a network.
+class GemmShape(NamedTuple):
+    """One layer call as a GEMM: (M x K) @ (K x N), named for reports ("<index>:<kind>")."""
 
-    `layers` and `shapes` are a `berry_edge.nn.network.Network`'s (shapes[i] is the
-    per-sample input shape of layer i).
-    """
-    out = []
-    for i, layer in enumerate(layers):
-        if layer.kind == "conv2d":
-            w = layer.params["W"]
-            _, oh, ow = shapes[i + 1]
-            out.append((i, "conv2d", batch * oh * ow, w[0].size, w.shape[0]))
-        elif layer.kind == "linear":
-            w = layer.params["W"]
-            out.append((i, "linear", batch, w.shape[1], w.shape[0]))
-    return out
+    name: str
+    m: int
+    k: int
+    n: int
 
 
-def network_cost(net, batch: int = 1, array: ArrayConfig = DEFAULT_ARRAY) -> NetworkCost:
-    """Counts of one forward pass of `net` (a Network) over `batch` samples on `array`."""
-    return NetworkCost([gemm_cost(m, k, n, array, name=f"{i}:{kind}")
-                        for i, kind, m, k, n in gemm_shapes(net.layers, net.shapes, batch)])
+def network_cost(gemms: Iterable[GemmShape], array: ArrayConfig = DEFAULT_ARRAY
+                 ) -> NetworkCost:
+    """Counts of one forward pass made of `gemms` (e.g. `Network.gemm_shapes(batch)`)."""
+    return NetworkCost([gemm_cost(g.m, g.k, g.n, array, name=g.name) for g in gemms])

@@ -33,6 +33,11 @@ class Layer:
         """Per-sample output shape for a per-sample input shape (no batch axis)."""
         return shape
 
+    def gemm_dims(self, shape: tuple[int, ...], batch: int) -> tuple[int, int, int] | None:
+        """(M, K, N) of this layer as one matrix product over a batch of inputs of
+        per-sample `shape`, or None for a layer that is not a matrix product."""
+        return None
+
     def astype(self, dtype: type) -> Layer:
         """Casts the parameters (and zeroes the gradients) in place; returns self."""
         for key, value in self.params.items():
@@ -72,6 +77,12 @@ class Conv2d(Layer):
         return (out, F.conv_output_size(h, self.kernel, self.stride, self.padding),
                 F.conv_output_size(w, self.kernel, self.stride, self.padding))
 
+    def gemm_dims(self, shape: tuple[int, ...], batch: int) -> tuple[int, int, int]:
+        """im2col: one row per output pixel, one column per weight of a filter."""
+        w = self.params["W"]
+        _, oh, ow = self.output_shape(shape)
+        return batch * oh * ow, w[0].size, w.shape[0]
+
     def forward(self, x: np.ndarray) -> np.ndarray:
         w = self.params["W"]
         cols = F.im2col(x, self.kernel, self.stride, self.padding)
@@ -104,6 +115,10 @@ class Linear(Layer):
 
     def output_shape(self, shape: tuple[int, ...]) -> tuple[int, ...]:
         return (self.params["W"].shape[0],)
+
+    def gemm_dims(self, shape: tuple[int, ...], batch: int) -> tuple[int, int, int]:
+        out, inputs = self.params["W"].shape
+        return batch, inputs, out
 
     def forward(self, x: np.ndarray) -> np.ndarray:
         self._cache = (x,)

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from berry_edge.errors import BerryError
+from berry_edge.hw.systolic import GemmShape
 from berry_edge.nn.layers import Concat, Conv2d, Flatten, Layer, Linear, MaxPool2d, ReLU
 
 Obs = Mapping[str, np.ndarray]
@@ -140,6 +141,21 @@ class Network:
     def grads(self) -> dict[str, np.ndarray]:
         return {f"{i}.{k}": v for i, layer in enumerate(self.layers)
                 for k, v in layer.grads.items()}
+
+    def gemm_shapes(self, batch: int = 1) -> list[GemmShape]:
+        """Every matrix-product layer (conv2d, linear) as one GEMM over `batch` samples, in
+        order; named "<layer index>:<kind>"."""
+        out = []
+        for i, layer in enumerate(self.layers):
+            dims = layer.gemm_dims(self.shapes[i], batch)
+            if dims is not None:
+                out.append(GemmShape(f"{i}:{layer.kind}", *dims))
+        return out
+
+    def gemm_layers(self) -> list[int]:
+        """Indices of the matrix-product layers (those whose weights an accelerator holds)."""
+        return [i for i, layer in enumerate(self.layers)
+                if layer.gemm_dims(self.shapes[i], 1) is not None]
 
     def n_params(self) -> int:
         return int(sum(v.size for v in self.params().values()))

@@ -47,12 +47,12 @@ def policy_summary(name_or_path: str | Path, vdd: str | float = "0.70",
         vmin, nominal = energy.VMIN_VOLTS, energy.NOMINAL_VOLTS
         vdd_rel = parse_vdd(vdd, vmin, nominal)
     volts = vdd_rel * vmin
-    cost = network_cost(net, batch=1, array=array)
+    gemms = net.gemm_shapes(batch=1)
+    cost = network_cost(gemms, array)
     row: dict[str, Any] = {
         "policy": net.name,
         "params": net.n_params(),
-        "int8_bytes": int(sum(layer.params["W"].size for layer in net.layers
-                              if layer.kind in ("conv2d", "linear"))),
+        "int8_bytes": int(sum(g.k * g.n for g in gemms)),
         "macs": cost.macs,
         "cycles": cost.cycles,
         "sram_weight_reads": cost.total("weight_reads"),

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from berry_edge.hw.accelerator import Accelerator
+from berry_edge.accelerator import Accelerator
 from berry_edge.nn.optim import Adam
 from berry_edge.rl.config import DQNConfig
 from berry_edge.rl.replay import NStep, ReplayBuffer

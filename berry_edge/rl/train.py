@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from berry_edge.accelerator import Accelerator, QuantConfig
 from berry_edge.errors import BerryError
-from berry_edge.hw.accelerator import Accelerator, QuantConfig
 from berry_edge.nav.env import UavNavEnv, nonnegative_observations
 from berry_edge.nn.checkpoint import save_checkpoint
 from berry_edge.nn.network import Network

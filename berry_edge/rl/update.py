@@ -5,40 +5,23 @@ loss on Q(s, a), and gradients of the float master weights through the weights a
 activations the device actually used (`Accelerator.backward`).
 
 BERRY adds a perturbed pass: the quantized weights of both the Q network and the target
-network carry fresh random bit errors at rate p (one pattern per network and layer per
-update, the O(p n) injector), the loss and the gradient are computed again, and the step uses
+network carry fresh random bit errors at rate p (`FreshBitErrors` keyed by the update: one
+pattern per network and layer per update, the same for the online passes on s' and on s, the
+O(p n) injector), the loss and the gradient are computed again, and the step uses
 the average of the clean and perturbed gradients. The master weights stay clean: the errors
 live only in the codes read for that pass.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-from berry_edge.hw.accelerator import Accelerator, Corruptor
-from berry_edge.hw.biterrors import flip_random_bits
-from berry_edge.hw.hashing import derive_key
+from berry_edge.accelerator import Accelerator
+from berry_edge.hw.biterrors import Corruptor, FreshBitErrors
 from berry_edge.nn.losses import huber_loss
 from berry_edge.nn.optim import Adam, clip_grad_norm
-
-
-class LayerPattern:
-    """BErr_p for one network in one update: layer k of every forward pass built from the
-    same (seed, update, network) sees the same fresh pattern, so the online pass on s' (for
-    the argmax) and on s share the perturbed weights, as in Algorithm 1."""
-
-    def __init__(self, p: float, seed: int, update: int, network: str):
-        self.p, self.seed = p, seed
-        self.base = derive_key(update, {"q": 1, "target": 2, "act": 3}[network])
-        self.layer = 0
-
-    def __call__(self, codes: np.ndarray) -> np.ndarray:
-        stream = derive_key(self.base, self.layer)
-        self.layer += 1
-        return flip_random_bits(codes, self.p, self.seed, stream)
 
 
 @dataclass
@@ -48,23 +31,15 @@ class UpdateStats:
     grad_norm: float
 
 
-def _clean(network: str) -> Corruptor | None:
-    return None
-
-
-def td_pass(acc: Accelerator, batch: dict, delta: float,
-            make_errors: Callable[[str], Corruptor | None] = _clean
+def td_pass(acc: Accelerator, batch: dict, delta: float, errors: Corruptor | None = None
             ) -> tuple[float, float, dict[str, np.ndarray]]:
-    """Loss, mean Q(s, a) and master-weight gradients of one TD pass.
-
-    `make_errors(name)` gives the corruptor of one forward pass for the weights of network
-    'q' or 'target', or for the activations ('act'); None means clean.
-    """
+    """Loss, mean Q(s, a) and master-weight gradients of one TD pass; `errors` (None:
+    clean) corrupts every buffer read of its three forward passes."""
     obs, next_obs = batch["obs"], batch["next_obs"]
     rows, action = np.arange(batch["action"].size), batch["action"]
 
     def forward(o, net):
-        return acc.forward(o, net, make_errors(net), make_errors("act"))
+        return acc.forward(o, net, errors)
 
     best = np.argmax(forward(next_obs, "q")[0], axis=1)
     y = batch["ret"] + batch["discount"] * forward(next_obs, "target")[0][rows, best]
@@ -99,11 +74,8 @@ def _step(acc, opt, batch, update, delta, max_grad_norm, weight_clip_std, berry_
           perturb_activations, seed) -> UpdateStats:
     loss, q_mean, grads = td_pass(acc, batch, delta)
     if berry_p is not None:
-        def errors(net: str) -> Corruptor | None:
-            if net == "act" and not perturb_activations:
-                return None
-            return LayerPattern(berry_p, seed, update, net)
-
+        errors = FreshBitErrors(berry_p, seed, pass_key=update,
+                                activations=perturb_activations)
         p_loss, p_q, p_grads = td_pass(acc, batch, delta, errors)
         grads = {k: 0.5 * (g + p_grads[k]) for k, g in grads.items()}
         loss, q_mean = 0.5 * (loss + p_loss), 0.5 * (q_mean + p_q)

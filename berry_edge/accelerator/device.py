@@ -1,6 +1,6 @@
 """The emulated accelerator: int8 Q and target networks in a bit-level weight SRAM.
 
-Memory map (ARCHITECTURE §3). Faulty at vdd:
+Memory map (docs/architecture.md §3). Faulty at vdd:
 - weight SRAM: the int8 codes of every conv / linear weight of the Q network, then of the
   target network, row-major, from `weight_offset` on (`Accelerator.layout`);
 - activation SRAM (its own cells of the same die, just after the weight SRAM): the int8
@@ -15,14 +15,15 @@ rounding) -> int8 codes -> activation SRAM -> im2col -> int8 x int8 -> int32 GEM
 (`berry_edge.hw.kernels`) with the weight codes read back from the weight SRAM -> dequantize
 (x_scale * w_scale), add the bias; ReLU, max-pool, flatten and the goal concatenation run in
 the output stage before the next requantization (so the goal shares the features' scale).
-The last layer's dequantized outputs are the Q-values.
+The last layer's dequantized outputs are the Q-values. What each layer kind does, and what it
+keeps for the backward pass, is one table: `berry_edge.accelerator.steps.STEPS`.
 
 The three uses and their calls::
 
     acc = Accelerator(chip=None)                    # (a) offline BERRY: fault-free SRAM
     acc.load(qnet, target)                          # writes both networks' codes
     q, cache = acc.forward(obs, "q")                # clean pass
-    qp, cache_p = acc.forward(obs, "q", weight_errors=RandomBitErrors(p, seed))
+    qp, cache_p = acc.forward(obs, "q", errors=FreshBitErrors(p, seed, pass_key=update))
     grads = acc.backward(cache, dq)                 # grads of the float master weights
     ...optimizer step on qnet.params()...; acc.write_back("q")
 
@@ -43,30 +44,29 @@ into a large negative value. Which elements are decoded this way is fixed by the
 architecture (`unsigned_decode_masks`), not by the data; the 7-bit codes keep the signed
 path's resolution.
 
-`weight_errors` / `activation_errors` take any callable that corrupts an int8 array
-(e.g. `berry_edge.hw.biterrors.RandomBitErrors(p, seed)`, a fresh pattern per call): it
-acts on the codes as read, on top of the persistent faults.
+`errors` takes any `berry_edge.hw.biterrors.Corruptor`: it is called once per buffer read
+(each GEMM's input codes, then its weight codes) with the codes as read and the `Site` they
+come from (network, buffer, layer), and acts on top of the persistent faults. Offline BERRY
+uses `FreshBitErrors`, random bit-error maps `PersistentBitErrors`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Collection, Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from berry_edge.accelerator.steps import STEPS, LayerCache, PassContext, unsigned_decode_masks
 from berry_edge.errors import BerryError
 from berry_edge.hw import quant
+from berry_edge.hw.biterrors import Corruptor
 from berry_edge.hw.chip import Chip
-from berry_edge.hw.kernels import gemm_int8
-from berry_edge.hw.requant import dequantize_accumulators, quantize_per_sample
 from berry_edge.hw.sram import SRAM, apply_stuck_reference
 from berry_edge.hw.systolic import DEFAULT_ARRAY, ArrayConfig, NetworkCost, network_cost
-from berry_edge.nn import functional as F
 from berry_edge.nn.network import Network, Obs
 
-Corruptor = Callable[[np.ndarray], np.ndarray]
 NETWORKS = ("q", "target")
 
 
@@ -92,38 +92,12 @@ class QuantConfig:
 
 
 @dataclass
-class Cache:
-    """What `Accelerator.backward` needs from one `forward`."""
+class ForwardCache:
+    """What `Accelerator.backward` needs from one `forward`: network `which` and one typed
+    cache per layer, in layer order (`berry_edge.accelerator.steps`)."""
 
     which: str
-    steps: list[tuple] = field(default_factory=list)
-
-
-def unsigned_decode_masks(net: Network, nonnegative_inputs: Collection[str] = ()
-                          ) -> dict[int, np.ndarray]:
-    """Per conv/linear layer, a uint8 AND-mask over one sample's input codes: 0x7f where the
-    input is non-negative by design (bit 7 ignored), 0xff elsewhere.
-
-    Non-negative: the observation inputs named in `nonnegative_inputs`, ReLU outputs, a
-    max-pool window with a non-negative input (its max is >= that input), and what flatten
-    and concatenation carry along. A conv/linear output is signed.
-    """
-    nonneg = np.full(net.shapes[0], net.arch["input"] in nonnegative_inputs)
-    masks = {}
-    for i, layer in enumerate(net.layers):
-        if layer.kind in ("conv2d", "linear"):
-            masks[i] = np.where(nonneg, 0x7F, 0xFF).astype(np.uint8)
-            nonneg = np.zeros(net.shapes[i + 1], dtype=bool)
-        elif layer.kind == "relu":
-            nonneg = np.ones(net.shapes[i + 1], dtype=bool)
-        elif layer.kind == "maxpool2d":
-            nonneg = F.maxpool_forward(nonneg[None].astype(np.int8), layer.kernel)[0][0] > 0
-        elif layer.kind == "flatten":
-            nonneg = nonneg.reshape(-1)
-        else:  # concat
-            extra = np.full(net.arch["obs"][layer.key], layer.key in nonnegative_inputs)
-            nonneg = np.concatenate([nonneg, extra])
-    return masks
+    layers: list[LayerCache] = field(default_factory=list)
 
 
 class Accelerator:
@@ -151,6 +125,7 @@ class Accelerator:
         self.unsigned_activations = unsigned_activations
         self.nonnegative_inputs = tuple(nonnegative_inputs)
         self.decode_masks: dict[int, np.ndarray] = {}
+        self.gemm_number: dict[int, int] = {}
         self._vdd = vdd if vdd is not None else (chip.nominal_rel if chip else None)
         self.nets: dict[str, Network] = {}
         self.layout: dict[str, dict[int, tuple[int, tuple[int, ...]]]] = {}
@@ -179,15 +154,15 @@ class Accelerator:
         if target.arch["layers"] != qnet.arch["layers"] or target.arch["obs"] != qnet.arch["obs"]:
             raise BerryError("Q and target networks must have the same architecture")
         self.nets = {"q": qnet, "target": target}
+        self.gemm_number = {i: k for k, i in enumerate(qnet.gemm_layers())}
         addr = self.weight_offset
         self.layout = {}
         for which in NETWORKS:
             self.layout[which] = {}
-            for i, layer in enumerate(self.nets[which].layers):
-                if layer.kind in ("conv2d", "linear"):
-                    w = layer.params["W"]
-                    self.layout[which][i] = (addr, w.shape)
-                    addr += w.size
+            for i in self.gemm_number:
+                w = self.nets[which].layers[i].params["W"]
+                self.layout[which][i] = (addr, w.shape)
+                addr += w.size
         act_bytes = max(int(np.prod(qnet.shapes[i])) for i in self.layout["q"])
         die_args = {"chip": self.chip, "vdd": self._vdd, "die": self.die}
         self.weight_sram = SRAM(addr, **die_args)
@@ -223,7 +198,7 @@ class Accelerator:
         addr, shape = self.layout[which][index]
         return self.weight_sram.read(addr, int(np.prod(shape))).view(np.int8).reshape(shape)
 
-    def _through_act_sram(self, codes: np.ndarray) -> np.ndarray:
+    def through_activation_sram(self, codes: np.ndarray) -> np.ndarray:
         """Each sample written to and read back from the activation buffer at address 0.
 
         Vectorized over the batch: a store-and-load of the SRAM is exactly
@@ -245,61 +220,26 @@ class Accelerator:
             raise RuntimeError("no network loaded: call Accelerator.load(qnet) first")
 
     # -- compute ---------------------------------------------------------------------------
-    def forward(self, obs: Obs, which: str = "q", weight_errors: Corruptor | None = None,
-                activation_errors: Corruptor | None = None) -> tuple[np.ndarray, Cache]:
+    def forward(self, obs: Obs, which: str = "q", errors: Corruptor | None = None
+                ) -> tuple[np.ndarray, ForwardCache]:
         """Q-values (B, n_actions) float32 of network `which` on the device, and the cache
-        for `backward`. Weights are read from the weight SRAM at every call."""
+        for `backward`. Weights are read from the weight SRAM at every call; `errors`, if
+        given, corrupts every buffer read on top of the persistent faults."""
         self._check_loaded(which)
         net = self.nets[which]
-        batch = net.check_obs(obs)
-        cache = Cache(which)
+        ctx = PassContext(self, which, net, obs, net.check_obs(obs), errors)
+        cache = ForwardCache(which)
         x = np.asarray(obs[net.arch["input"]], dtype=np.float32)
         for i, layer in enumerate(net.layers):
-            kind = layer.kind
-            if kind in ("conv2d", "linear"):
-                codes, xs = quantize_per_sample(x)
-                codes = self._through_act_sram(codes)
-                if activation_errors is not None:
-                    codes = activation_errors(codes)
-                if i in self.decode_masks:
-                    codes = (codes.view(np.uint8) & self.decode_masks[i]).view(np.int8)
-                w = self.read_weights(which, i)
-                if weight_errors is not None:
-                    w = weight_errors(w)
-                ws = self.scales[which][i]
-                b = layer.params["b"]
-                if kind == "conv2d":
-                    cols = F.im2col(codes, layer.kernel, layer.stride, layer.padding)
-                    out_shape = (batch, *net.shapes[i + 1])
-                    pixels = out_shape[2] * out_shape[3]
-                    acc = gemm_int8(cols, w.reshape(w.shape[0], -1))
-                    x_next = dequantize_accumulators(acc, xs, ws, b, pixels).reshape(out_shape)
-                    cache.steps.append((i, kind, cols, np.repeat(xs, pixels), w, ws,
-                                        codes.shape))
-                else:
-                    acc = gemm_int8(codes, w)
-                    x_next = dequantize_accumulators(acc, xs, ws, b)[:, :, 0]
-                    cache.steps.append((i, kind, codes, xs, w, ws, codes.shape))
-            elif kind == "relu":
-                cache.steps.append((i, kind, x > 0))
-                x_next = np.maximum(x, 0)
-            elif kind == "maxpool2d":
-                x_next, idx = F.maxpool_forward(x, layer.kernel)
-                cache.steps.append((i, kind, idx, x.shape))
-            elif kind == "flatten":
-                cache.steps.append((i, kind, x.shape))
-                x_next = x.reshape(batch, -1)
-            else:  # concat
-                cache.steps.append((i, kind, x.shape[1]))
-                x_next = np.concatenate([x, np.asarray(obs[layer.key], np.float32)], axis=1)
-            x = x_next
+            x, layer_cache = STEPS[layer.kind].forward(ctx, i, layer, x)
+            cache.layers.append(layer_cache)
         return x, cache
 
     def q_values(self, obs: Obs, which: str = "q") -> np.ndarray:
         """Forward pass without keeping the cache (evaluation, target values)."""
         return self.forward(obs, which)[0]
 
-    def backward(self, cache: Cache, dq: np.ndarray) -> dict[str, np.ndarray]:
+    def backward(self, cache: ForwardCache, dq: np.ndarray) -> dict[str, np.ndarray]:
         """Gradients of the loss wrt the float master weights of `cache.which`.
 
         This is where the protected domain meets the faulty one: gradients flow through the
@@ -307,42 +247,20 @@ class Accelerator:
         their faults and injected bit errors, times their scales) and are applied to the
         float master weights unchanged: a straight-through estimator for the rounding, the
         clipping and the corruption. Keys match `Network.params()` ("<layer>.W", "<layer>.b").
+        Nothing before the first GEMM has parameters, so the pass stops there.
         """
         grads: dict[str, np.ndarray] = {}
         dy = np.asarray(dq, dtype=np.float32)
-        first_gemm = min(s[0] for s in cache.steps if s[1] in ("conv2d", "linear"))
-        for step in reversed(cache.steps):
-            i, kind = step[0], step[1]
-            if kind in ("conv2d", "linear"):
-                _, _, a_codes, a_scale, w_codes, ws, x_shape = step
-                x_used = a_codes.astype(np.float32) * a_scale.reshape(-1, 1)
-                w_used = quant.dequantize(w_codes, ws)
-                need_dx = i != first_gemm
-                if kind == "conv2d":
-                    layer = self.nets[cache.which].layers[i]
-                    dy, grads[f"{i}.W"], grads[f"{i}.b"] = F.conv_backward(
-                        dy, x_used, w_used, x_shape, layer.stride, layer.padding, need_dx)
-                else:
-                    dy, grads[f"{i}.W"], grads[f"{i}.b"] = F.linear_backward(
-                        dy, x_used, w_used, need_dx)
-                if not need_dx:
-                    break
-            elif kind == "relu":
-                dy = dy * step[2]
-            elif kind == "maxpool2d":
-                kernel = self.nets[cache.which].layers[i].kernel
-                dy = F.maxpool_backward(dy, step[2], step[3], kernel)
-            elif kind == "flatten":
-                dy = dy.reshape(step[2])
-            else:
-                dy = dy[:, :step[2]]
+        first = min(self.gemm_number)
+        for layer_cache in reversed(cache.layers[first:]):
+            dy = layer_cache.backward(dy, grads, need_dx=layer_cache.index != first)
         return grads
 
     # -- accounting ------------------------------------------------------------------------
     def cost(self, batch: int = 1, which: str = "q") -> NetworkCost:
         """Systolic counts of one forward pass of `which` over `batch` samples."""
         self._check_loaded(which)
-        return network_cost(self.nets[which], batch, self.array)
+        return network_cost(self.nets[which].gemm_shapes(batch), self.array)
 
     def summary(self) -> Mapping[str, Any]:
         """Where things are: SRAM sizes, faulty cells and the vdd."""

@@ -1,0 +1,258 @@
+"""What each layer kind does on the device, in one table: forward, cache, backward, sign.
+
+`STEPS[kind]` is the only dispatch on layer kind in the accelerator. A step's `forward`
+computes one layer of a device pass and returns the next activation with a typed cache
+(one small dataclass per kind, holding exactly what that layer's backward needs); the
+cache's `backward` takes dloss/dy and returns dloss/dx, writing the layer's gradients of the
+float master weights into `grads`. `nonnegative` says which outputs are >= 0 by design,
+given which inputs are (the unsigned activation decoding).
+
+The GEMM layers (conv2d and linear, `Network.gemm_layers`) are where the silicon is: their
+input is quantized per sample to int8, stored in and read back from the activation SRAM,
+their weight codes are read from the weight SRAM, bit errors may act on both
+(`berry_edge.hw.biterrors.Corruptor`), the int8 x int8 -> int32 GEMM runs in the numba
+kernels and the accumulators are dequantized with the bias added. ReLU, max-pool, flatten
+and the goal concatenation run in the output stage before the next requantization (so the
+goal shares the features' scale).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
+
+from berry_edge.hw import quant
+from berry_edge.hw.biterrors import ACTIVATIONS, WEIGHTS, Corruptor, Site
+from berry_edge.hw.kernels import gemm_int8
+from berry_edge.hw.requant import dequantize_accumulators, quantize_per_sample
+from berry_edge.nn import functional as F
+from berry_edge.nn.layers import Concat, Conv2d, Layer, MaxPool2d
+from berry_edge.nn.network import Network, Obs
+
+if TYPE_CHECKING:
+    from berry_edge.accelerator.device import Accelerator
+
+Grads = dict[str, np.ndarray]
+
+
+class LayerCache(Protocol):
+    """What one layer of a device pass keeps for the backward pass."""
+
+    index: int
+
+    def backward(self, dy: np.ndarray, grads: Grads, need_dx: bool = True) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class GemmCache:
+    """A conv2d or linear layer: the int8 operands the GEMM actually used, and their scales.
+
+    For a conv, `a_codes` are the im2col rows (one per output pixel, `a_scale` repeated per
+    pixel); for a linear layer, the input codes (one row per sample)."""
+
+    index: int
+    layer: Layer
+    a_codes: np.ndarray
+    a_scale: np.ndarray
+    w_codes: np.ndarray
+    w_scale: float
+    x_shape: tuple[int, ...]
+
+    def backward(self, dy: np.ndarray, grads: Grads, need_dx: bool = True) -> np.ndarray:
+        """Straight-through: gradients flow through the dequantized operands as used (codes
+        as read, with their faults and injected bit errors, times their scales)."""
+        x_used = self.a_codes.astype(np.float32) * self.a_scale.reshape(-1, 1)
+        w_used = quant.dequantize(self.w_codes, self.w_scale)
+        i = self.index
+        if isinstance(self.layer, Conv2d):
+            dx, grads[f"{i}.W"], grads[f"{i}.b"] = F.conv_backward(
+                dy, x_used, w_used, self.x_shape, self.layer.stride, self.layer.padding, need_dx)
+        else:
+            dx, grads[f"{i}.W"], grads[f"{i}.b"] = F.linear_backward(dy, x_used, w_used, need_dx)
+        return dx
+
+
+@dataclass(frozen=True)
+class ReluCache:
+    index: int
+    positive: np.ndarray
+
+    def backward(self, dy: np.ndarray, grads: Grads, need_dx: bool = True) -> np.ndarray:
+        return dy * self.positive
+
+
+@dataclass(frozen=True)
+class MaxPoolCache:
+    index: int
+    argmax: np.ndarray
+    x_shape: tuple[int, ...]
+    kernel: int
+
+    def backward(self, dy: np.ndarray, grads: Grads, need_dx: bool = True) -> np.ndarray:
+        return F.maxpool_backward(dy, self.argmax, self.x_shape, self.kernel)
+
+
+@dataclass(frozen=True)
+class FlattenCache:
+    index: int
+    x_shape: tuple[int, ...]
+
+    def backward(self, dy: np.ndarray, grads: Grads, need_dx: bool = True) -> np.ndarray:
+        return dy.reshape(self.x_shape)
+
+
+@dataclass(frozen=True)
+class ConcatCache:
+    """The gradient wrt the appended observation is not needed and is dropped."""
+
+    index: int
+    features: int
+
+    def backward(self, dy: np.ndarray, grads: Grads, need_dx: bool = True) -> np.ndarray:
+        return dy[:, :self.features]
+
+
+@dataclass(frozen=True)
+class PassContext:
+    """One device pass: network `which` of `acc` on `obs`, with optional bit errors."""
+
+    acc: Accelerator
+    which: str
+    net: Network
+    obs: Obs
+    batch: int
+    errors: Corruptor | None = None
+
+    def site(self, i: int, buffer: str) -> Site:
+        return Site(self.which, buffer, self.acc.gemm_number[i], i)
+
+    def input_codes(self, i: int, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Layer i's input as the GEMM reads it: per-sample int8 codes through the
+        activation SRAM, then the bit errors, then the decoder; and the per-sample scales."""
+        codes, scales = quantize_per_sample(x)
+        codes = self.acc.through_activation_sram(codes)
+        if self.errors is not None:
+            codes = self.errors(codes, self.site(i, ACTIVATIONS))
+        mask = self.acc.decode_masks.get(i)
+        if mask is not None:
+            codes = (codes.view(np.uint8) & mask).view(np.int8)
+        return codes, scales
+
+    def weight_codes(self, i: int) -> np.ndarray:
+        """Layer i's weight codes as the weight SRAM returns them, then the bit errors."""
+        w = self.acc.read_weights(self.which, i)
+        if self.errors is not None:
+            w = self.errors(w, self.site(i, WEIGHTS))
+        return w
+
+
+def _gemm_forward(ctx: PassContext, i: int, layer: Layer, x: np.ndarray
+                  ) -> tuple[np.ndarray, GemmCache]:
+    codes, xs = ctx.input_codes(i, x)
+    w = ctx.weight_codes(i)
+    ws = ctx.acc.scales[ctx.which][i]
+    b = layer.params["b"]
+    if isinstance(layer, Conv2d):
+        cols = F.im2col(codes, layer.kernel, layer.stride, layer.padding)
+        out_shape = (ctx.batch, *ctx.net.shapes[i + 1])
+        pixels = out_shape[2] * out_shape[3]
+        acc_rows = gemm_int8(cols, w.reshape(w.shape[0], -1))
+        y = dequantize_accumulators(acc_rows, xs, ws, b, pixels).reshape(out_shape)
+        return y, GemmCache(i, layer, cols, np.repeat(xs, pixels), w, ws, codes.shape)
+    y = dequantize_accumulators(gemm_int8(codes, w), xs, ws, b)[:, :, 0]
+    return y, GemmCache(i, layer, codes, xs, w, ws, codes.shape)
+
+
+def _relu_forward(ctx: PassContext, i: int, layer: Layer, x: np.ndarray
+                  ) -> tuple[np.ndarray, ReluCache]:
+    return np.maximum(x, 0), ReluCache(i, x > 0)
+
+
+def _maxpool_forward(ctx: PassContext, i: int, layer: Layer, x: np.ndarray
+                     ) -> tuple[np.ndarray, MaxPoolCache]:
+    assert isinstance(layer, MaxPool2d)
+    y, idx = F.maxpool_forward(x, layer.kernel)
+    return y, MaxPoolCache(i, idx, x.shape, layer.kernel)
+
+
+def _flatten_forward(ctx: PassContext, i: int, layer: Layer, x: np.ndarray
+                     ) -> tuple[np.ndarray, FlattenCache]:
+    return x.reshape(ctx.batch, -1), FlattenCache(i, x.shape)
+
+
+def _concat_forward(ctx: PassContext, i: int, layer: Layer, x: np.ndarray
+                    ) -> tuple[np.ndarray, ConcatCache]:
+    assert isinstance(layer, Concat)
+    extra = np.asarray(ctx.obs[layer.key], np.float32)
+    return np.concatenate([x, extra], axis=1), ConcatCache(i, x.shape[1])
+
+
+# -- which outputs are >= 0 by design, per sample (the unsigned activation decoding) --------
+def _signed(net: Network, i: int, layer: Layer, nonneg: np.ndarray,
+            nonnegative_inputs: tuple[str, ...]) -> np.ndarray:
+    return np.zeros(net.shapes[i + 1], dtype=bool)
+
+
+def _all_nonnegative(net: Network, i: int, layer: Layer, nonneg: np.ndarray,
+                     nonnegative_inputs: tuple[str, ...]) -> np.ndarray:
+    return np.ones(net.shapes[i + 1], dtype=bool)
+
+
+def _pool_sign(net: Network, i: int, layer: Layer, nonneg: np.ndarray,
+               nonnegative_inputs: tuple[str, ...]) -> np.ndarray:
+    """A window's max is >= any of its inputs: >= 0 if one input is >= 0 by design."""
+    assert isinstance(layer, MaxPool2d)
+    return F.maxpool_forward(nonneg[None].astype(np.int8), layer.kernel)[0][0] > 0
+
+
+def _flatten_sign(net: Network, i: int, layer: Layer, nonneg: np.ndarray,
+                  nonnegative_inputs: tuple[str, ...]) -> np.ndarray:
+    return nonneg.reshape(-1)
+
+
+def _concat_sign(net: Network, i: int, layer: Layer, nonneg: np.ndarray,
+                 nonnegative_inputs: tuple[str, ...]) -> np.ndarray:
+    assert isinstance(layer, Concat)
+    extra = np.full(net.arch["obs"][layer.key], layer.key in nonnegative_inputs)
+    return np.concatenate([nonneg, extra.reshape(-1)])
+
+
+@dataclass(frozen=True)
+class Step:
+    """How the device runs one layer kind."""
+
+    forward: Callable[[PassContext, int, Layer, np.ndarray], tuple[np.ndarray, LayerCache]]
+    nonnegative: Callable[[Network, int, Layer, np.ndarray, tuple[str, ...]], np.ndarray]
+
+
+STEPS: dict[str, Step] = {
+    "conv2d": Step(_gemm_forward, _signed),
+    "linear": Step(_gemm_forward, _signed),
+    "relu": Step(_relu_forward, _all_nonnegative),
+    "maxpool2d": Step(_maxpool_forward, _pool_sign),
+    "flatten": Step(_flatten_forward, _flatten_sign),
+    "concat": Step(_concat_forward, _concat_sign),
+}
+
+
+def unsigned_decode_masks(net: Network, nonnegative_inputs: tuple[str, ...] = ()
+                          ) -> dict[int, np.ndarray]:
+    """Per GEMM layer, a uint8 AND-mask over one sample's input codes: 0x7f where the input
+    is non-negative by design (bit 7 ignored), 0xff elsewhere.
+
+    Non-negative: the observation inputs named in `nonnegative_inputs`, ReLU outputs, a
+    max-pool window with a non-negative input, and what flatten and concatenation carry
+    along. A conv/linear output is signed.
+    """
+    nonnegative_inputs = tuple(nonnegative_inputs)
+    nonneg = np.full(net.shapes[0], net.arch["input"] in nonnegative_inputs)
+    gemms = set(net.gemm_layers())
+    masks = {}
+    for i, layer in enumerate(net.layers):
+        if i in gemms:
+            masks[i] = np.where(nonneg, 0x7F, 0xFF).astype(np.uint8)
+        nonneg = STEPS[layer.kind].nonnegative(net, i, layer, nonneg, nonnegative_inputs)
+    return masks
