@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -29,7 +29,7 @@ from berry_edge.hw.biterrors import ACTIVATIONS, WEIGHTS, Corruptor, Site
 from berry_edge.hw.kernels import gemm_int8
 from berry_edge.hw.requant import dequantize_accumulators, quantize_per_sample
 from berry_edge.nn import functional as F
-from berry_edge.nn.layers import Concat, Conv2d, Layer, MaxPool2d
+from berry_edge.nn.layers import Concat, Conv2d, Layer, Linear, MaxPool2d
 from berry_edge.nn.network import Network, Obs
 
 if TYPE_CHECKING:
@@ -50,28 +50,44 @@ class LayerCache(Protocol):
 class GemmCache:
     """A conv2d or linear layer: the int8 operands the GEMM actually used, and their scales.
 
-    For a conv, `a_codes` are the im2col rows (one per output pixel, `a_scale` repeated per
-    pixel); for a linear layer, the input codes (one row per sample)."""
+    Gradients flow straight-through the dequantized operands as used (codes as read, with
+    their faults and injected bit errors, times their scales)."""
 
     index: int
-    layer: Layer
     a_codes: np.ndarray
+    """Linear: the input codes, one row per sample. Conv: the im2col rows, one per output
+    pixel."""
     a_scale: np.ndarray
+    """The activation scale of each row of `a_codes`."""
     w_codes: np.ndarray
     w_scale: float
     x_shape: tuple[int, ...]
 
+    def operands(self) -> tuple[np.ndarray, np.ndarray]:
+        """The float activations and weights the GEMM used."""
+        return (self.a_codes.astype(np.float32) * self.a_scale.reshape(-1, 1),
+                quant.dequantize(self.w_codes, self.w_scale))
+
+
+@dataclass(frozen=True)
+class LinearCache(GemmCache):
     def backward(self, dy: np.ndarray, grads: Grads, need_dx: bool = True) -> np.ndarray:
-        """Straight-through: gradients flow through the dequantized operands as used (codes
-        as read, with their faults and injected bit errors, times their scales)."""
-        x_used = self.a_codes.astype(np.float32) * self.a_scale.reshape(-1, 1)
-        w_used = quant.dequantize(self.w_codes, self.w_scale)
+        x_used, w_used = self.operands()
         i = self.index
-        if isinstance(self.layer, Conv2d):
-            dx, grads[f"{i}.W"], grads[f"{i}.b"] = F.conv_backward(
-                dy, x_used, w_used, self.x_shape, self.layer.stride, self.layer.padding, need_dx)
-        else:
-            dx, grads[f"{i}.W"], grads[f"{i}.b"] = F.linear_backward(dy, x_used, w_used, need_dx)
+        dx, grads[f"{i}.W"], grads[f"{i}.b"] = F.linear_backward(dy, x_used, w_used, need_dx)
+        return dx
+
+
+@dataclass(frozen=True)
+class ConvCache(GemmCache):
+    stride: int = 1
+    padding: int = 0
+
+    def backward(self, dy: np.ndarray, grads: Grads, need_dx: bool = True) -> np.ndarray:
+        x_used, w_used = self.operands()
+        i = self.index
+        dx, grads[f"{i}.W"], grads[f"{i}.b"] = F.conv_backward(
+            dy, x_used, w_used, self.x_shape, self.stride, self.padding, need_dx)
         return dx
 
 
@@ -149,21 +165,27 @@ class PassContext:
         return w
 
 
-def _gemm_forward(ctx: PassContext, i: int, layer: Layer, x: np.ndarray
-                  ) -> tuple[np.ndarray, GemmCache]:
+def _conv_forward(ctx: PassContext, i: int, layer: Conv2d, x: np.ndarray
+                  ) -> tuple[np.ndarray, ConvCache]:
     codes, xs = ctx.input_codes(i, x)
     w = ctx.weight_codes(i)
     ws = ctx.acc.scales[ctx.which][i]
-    b = layer.params["b"]
-    if isinstance(layer, Conv2d):
-        cols = F.im2col(codes, layer.kernel, layer.stride, layer.padding)
-        out_shape = (ctx.batch, *ctx.net.shapes[i + 1])
-        pixels = out_shape[2] * out_shape[3]
-        acc_rows = gemm_int8(cols, w.reshape(w.shape[0], -1))
-        y = dequantize_accumulators(acc_rows, xs, ws, b, pixels).reshape(out_shape)
-        return y, GemmCache(i, layer, cols, np.repeat(xs, pixels), w, ws, codes.shape)
-    y = dequantize_accumulators(gemm_int8(codes, w), xs, ws, b)[:, :, 0]
-    return y, GemmCache(i, layer, codes, xs, w, ws, codes.shape)
+    cols = F.im2col(codes, layer.kernel, layer.stride, layer.padding)
+    out_shape = (ctx.batch, *ctx.net.shapes[i + 1])
+    pixels = out_shape[2] * out_shape[3]
+    acc_rows = gemm_int8(cols, w.reshape(w.shape[0], -1))
+    y = dequantize_accumulators(acc_rows, xs, ws, layer.params["b"], pixels)
+    return y.reshape(out_shape), ConvCache(i, cols, np.repeat(xs, pixels), w, ws, codes.shape,
+                                           layer.stride, layer.padding)
+
+
+def _linear_forward(ctx: PassContext, i: int, layer: Linear, x: np.ndarray
+                    ) -> tuple[np.ndarray, LinearCache]:
+    codes, xs = ctx.input_codes(i, x)
+    w = ctx.weight_codes(i)
+    ws = ctx.acc.scales[ctx.which][i]
+    y = dequantize_accumulators(gemm_int8(codes, w), xs, ws, layer.params["b"])[:, :, 0]
+    return y, LinearCache(i, codes, xs, w, ws, codes.shape)
 
 
 def _relu_forward(ctx: PassContext, i: int, layer: Layer, x: np.ndarray
@@ -171,9 +193,8 @@ def _relu_forward(ctx: PassContext, i: int, layer: Layer, x: np.ndarray
     return np.maximum(x, 0), ReluCache(i, x > 0)
 
 
-def _maxpool_forward(ctx: PassContext, i: int, layer: Layer, x: np.ndarray
+def _maxpool_forward(ctx: PassContext, i: int, layer: MaxPool2d, x: np.ndarray
                      ) -> tuple[np.ndarray, MaxPoolCache]:
-    assert isinstance(layer, MaxPool2d)
     y, idx = F.maxpool_forward(x, layer.kernel)
     return y, MaxPoolCache(i, idx, x.shape, layer.kernel)
 
@@ -183,9 +204,8 @@ def _flatten_forward(ctx: PassContext, i: int, layer: Layer, x: np.ndarray
     return x.reshape(ctx.batch, -1), FlattenCache(i, x.shape)
 
 
-def _concat_forward(ctx: PassContext, i: int, layer: Layer, x: np.ndarray
+def _concat_forward(ctx: PassContext, i: int, layer: Concat, x: np.ndarray
                     ) -> tuple[np.ndarray, ConcatCache]:
-    assert isinstance(layer, Concat)
     extra = np.asarray(ctx.obs[layer.key], np.float32)
     return np.concatenate([x, extra], axis=1), ConcatCache(i, x.shape[1])
 
@@ -201,10 +221,9 @@ def _all_nonnegative(net: Network, i: int, layer: Layer, nonneg: np.ndarray,
     return np.ones(net.shapes[i + 1], dtype=bool)
 
 
-def _pool_sign(net: Network, i: int, layer: Layer, nonneg: np.ndarray,
+def _pool_sign(net: Network, i: int, layer: MaxPool2d, nonneg: np.ndarray,
                nonnegative_inputs: tuple[str, ...]) -> np.ndarray:
     """A window's max is >= any of its inputs: >= 0 if one input is >= 0 by design."""
-    assert isinstance(layer, MaxPool2d)
     return F.maxpool_forward(nonneg[None].astype(np.int8), layer.kernel)[0][0] > 0
 
 
@@ -213,9 +232,8 @@ def _flatten_sign(net: Network, i: int, layer: Layer, nonneg: np.ndarray,
     return nonneg.reshape(-1)
 
 
-def _concat_sign(net: Network, i: int, layer: Layer, nonneg: np.ndarray,
+def _concat_sign(net: Network, i: int, layer: Concat, nonneg: np.ndarray,
                  nonnegative_inputs: tuple[str, ...]) -> np.ndarray:
-    assert isinstance(layer, Concat)
     extra = np.full(net.arch["obs"][layer.key], layer.key in nonnegative_inputs)
     return np.concatenate([nonneg, extra.reshape(-1)])
 
@@ -224,13 +242,16 @@ def _concat_sign(net: Network, i: int, layer: Layer, nonneg: np.ndarray,
 class Step:
     """How the device runs one layer kind."""
 
-    forward: Callable[[PassContext, int, Layer, np.ndarray], tuple[np.ndarray, LayerCache]]
-    nonnegative: Callable[[Network, int, Layer, np.ndarray, tuple[str, ...]], np.ndarray]
+    forward: Callable[[PassContext, int, Any, np.ndarray], tuple[np.ndarray, LayerCache]]
+    """(pass, layer index, the layer, its input) -> (its output, its cache)."""
+    nonnegative: Callable[[Network, int, Any, np.ndarray, tuple[str, ...]], np.ndarray]
+    """(network, layer index, the layer, which inputs are >= 0, non-negative observation
+    keys) -> which outputs are >= 0 by design."""
 
 
 STEPS: dict[str, Step] = {
-    "conv2d": Step(_gemm_forward, _signed),
-    "linear": Step(_gemm_forward, _signed),
+    "conv2d": Step(_conv_forward, _signed),
+    "linear": Step(_linear_forward, _signed),
     "relu": Step(_relu_forward, _all_nonnegative),
     "maxpool2d": Step(_maxpool_forward, _pool_sign),
     "flatten": Step(_flatten_forward, _flatten_sign),
