@@ -63,7 +63,7 @@ from berry_edge.errors import BerryError
 from berry_edge.hw import quant
 from berry_edge.hw.biterrors import Corruptor
 from berry_edge.hw.chip import Chip
-from berry_edge.hw.sram import SRAM, apply_stuck_reference
+from berry_edge.hw.sram import SRAM
 from berry_edge.hw.systolic import DEFAULT_ARRAY, ArrayConfig, NetworkCost, network_cost
 from berry_edge.nn.network import Network, Obs
 
@@ -199,19 +199,13 @@ class Accelerator:
         return self.weight_sram.read(addr, int(np.prod(shape))).view(np.int8).reshape(shape)
 
     def through_activation_sram(self, codes: np.ndarray) -> np.ndarray:
-        """Each sample written to and read back from the activation buffer at address 0.
-
-        Vectorized over the batch: a store-and-load of the SRAM is exactly
-        (x & ~mask) | (stuck & mask) with its faulty-cell mask and stuck values.
-        """
+        """Each sample of a batch of int8 codes written to and read back from the activation
+        buffer at address 0 (`SRAM.round_trip`)."""
         sram = self.act_sram
         if sram is None or sram.chip is None:
             return codes
-        n = codes[0].size
-        mask, stuck = sram.faulty_mask(0, n), sram.stuck_values(0, n)
-        flat = codes.reshape(codes.shape[0], n).view(np.uint8)
-        sram.write(0, flat[-1])  # the buffer holds the last sample afterwards
-        return apply_stuck_reference(flat, mask, stuck).view(np.int8).reshape(codes.shape)
+        flat = codes.reshape(codes.shape[0], -1).view(np.uint8)
+        return sram.round_trip(flat).view(np.int8).reshape(codes.shape)
 
     def _check_loaded(self, which: str) -> None:
         if which not in NETWORKS:
