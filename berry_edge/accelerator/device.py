@@ -63,8 +63,10 @@ from berry_edge.errors import BerryError
 from berry_edge.hw import quant
 from berry_edge.hw.biterrors import Corruptor
 from berry_edge.hw.chip import Chip
+from berry_edge.hw.protection import NO_PROTECTION, Protection
 from berry_edge.hw.sram import SRAM
 from berry_edge.hw.systolic import DEFAULT_ARRAY, ArrayConfig, NetworkCost, network_cost
+from berry_edge.hw.writeverify import WriteVerifyStats, write_verify
 from berry_edge.nn.network import Network, Obs
 
 NETWORKS = ("q", "target")
@@ -107,15 +109,18 @@ class Accelerator:
     False keeps the activation SRAM fault-free (the paper faults activations too).
     `unsigned_activations` turns on the unsigned decoding of non-negative activations (see
     the module docstring). `nonnegative_inputs` names the observation keys that are >= 0
-    (e.g. `berry_edge.nav.env.nonnegative_observations()`); it defaults to none, so a network input
-    stays signed unless named. The decode masks are built by `load`.
+    (e.g. `berry_edge.nav.env.nonnegative_observations()`); it defaults to none, so a network
+    input stays signed unless named. The decode masks are built by `load`. `protection` adds
+    SECDED ECC to the weight and/or activation SRAM and write-verify to the weight writes
+    (`berry_edge.hw.protection`).
     """
 
     def __init__(self, chip: Chip | None = None, vdd: float | None = None, die: int = 0, *,
                  array: ArrayConfig = DEFAULT_ARRAY, quant_config: QuantConfig | None = None,
                  weight_offset: int = 0, activation_faults: bool = True,
                  unsigned_activations: bool = False,
-                 nonnegative_inputs: Collection[str] = ()) -> None:
+                 nonnegative_inputs: Collection[str] = (),
+                 protection: Protection = NO_PROTECTION) -> None:
         if weight_offset < 0:
             raise BerryError(f"weight offset must be >= 0, got {weight_offset}")
         self.chip, self.die, self.array = chip, int(die), array
@@ -124,6 +129,8 @@ class Accelerator:
         self.activation_faults = activation_faults
         self.unsigned_activations = unsigned_activations
         self.nonnegative_inputs = tuple(nonnegative_inputs)
+        self.protection = protection
+        self.write_verify_stats = WriteVerifyStats()
         self.decode_masks: dict[int, np.ndarray] = {}
         self.gemm_number: dict[int, int] = {}
         self._vdd = vdd if vdd is not None else (chip.nominal_rel if chip else None)
@@ -164,11 +171,16 @@ class Accelerator:
                 self.layout[which][i] = (addr, w.shape)
                 addr += w.size
         act_bytes = max(int(np.prod(qnet.shapes[i])) for i in self.layout["q"])
-        die_args = {"chip": self.chip, "vdd": self._vdd, "die": self.die}
-        self.weight_sram = SRAM(addr, **die_args)
-        act_chip = die_args if self.activation_faults else {"chip": None}
-        self.act_sram = SRAM(act_bytes, **act_chip, **({"origin": addr}
-                                                       if self.activation_faults else {}))
+        die_args = {"chip": self.chip, "vdd": self._vdd, "die": self.die,
+                    "uncorrectable": self.protection.uncorrectable}
+        self.weight_sram = SRAM(addr, **die_args,
+                                ecc="secded72" if self.protection.weight_ecc else None)
+        act_ecc = "secded72" if self.protection.activation_ecc else None
+        if self.activation_faults:  # the activation buffer's cells follow the weights'
+            self.act_sram = SRAM(act_bytes, **die_args, ecc=act_ecc,
+                                 origin=self.weight_sram.cell_bytes)
+        else:
+            self.act_sram = SRAM(act_bytes, ecc=act_ecc)
         self.decode_masks = (unsigned_decode_masks(qnet, self.nonnegative_inputs)
                              if self.unsigned_activations else {})
         self.scales = {}
@@ -177,14 +189,19 @@ class Accelerator:
 
     def write_back(self, which: str = "q") -> None:
         """Re-quantizes the master weights of `which` (new scales from the clean weights)
-        and writes the codes to the weight SRAM, where faulty cells keep their stuck bits."""
+        and writes the codes to the weight SRAM, where faulty cells keep their stuck bits
+        (with write-verify: settled on the nearest codes the cells hold, its cost summed in
+        `write_verify_stats`)."""
         self._check_loaded(which)
         net = self.nets[which]
         self.scales[which] = {}
         for i, (addr, _) in self.layout[which].items():
             w = net.layers[i].params["W"]
             q = quant.quantize(w, clip=self.quant_config.layer_clip(w))
-            self.weight_sram.write(addr, q.codes)
+            if self.protection.write_verify:
+                self.write_verify_stats.add(write_verify(self.weight_sram, addr, q.codes)[1])
+            else:
+                self.weight_sram.write(addr, q.codes)
             self.scales[which][i] = q.scale
 
     def sync_target(self) -> None:
@@ -260,6 +277,7 @@ class Accelerator:
         """Where things are: SRAM sizes, faulty cells and the vdd."""
         return {"chip": self.chip.name if self.chip else None, "die": self.die,
                 "vdd": self._vdd, "unsigned_activations": self.unsigned_activations,
+                "protection": self.protection.to_dict(),
                 "weight_sram_bytes": self.weight_sram.size if self.weight_sram else 0,
                 "activation_sram_bytes": self.act_sram.size if self.act_sram else 0,
                 "weight_faulty_cells": self.weight_sram.faulty_cells if self.weight_sram else 0}

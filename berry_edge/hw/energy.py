@@ -37,6 +37,17 @@ OP_ENERGY_PJ = {
 Horowitz (ISSCC 2014, 45 nm: 8-bit multiply 0.2 pJ + add 0.03 pJ; 32-bit read of an 8 KB
 SRAM about 5 pJ, i.e. 1.25 pJ per byte). Only ratios between voltages are calibrated."""
 
+ECC_ENERGY_PJ = {
+    "encode_word": 0.5,
+    "decode_word": 1.0,
+}
+"""Per-word energies of the (72, 64) SECDED encoder and decoder at the nominal supply, in
+picojoules. Placeholders, not calibrated: the encoder is 8 parity trees over 64 data bits
+(about 200 two-input XORs), the decoder the same trees plus the syndrome decode and the
+correcting XOR (about twice that); at a few fJ per gate in 45 nm that is 0.5-1 pJ, small
+next to the 9 x 1.25 pJ of reading the word's cells. The extra check byte per word is charged
+as an SRAM access at `OP_ENERGY_PJ`."""
+
 
 def energy_scale(vdd_volts: float, nominal_volts: float = NOMINAL_VOLTS,
                  leakage_fraction: float = 0.0) -> float:

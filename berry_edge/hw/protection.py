@@ -1,0 +1,80 @@
+"""Protection of the accelerator's SRAM against low-voltage faults, and what it costs.
+
+Three mechanisms, each off by default (the paper's device has none):
+
+- SECDED ECC on the weight SRAM and/or the activation SRAM (`berry_edge.hw.ecc`): one check
+  byte per 8 data bytes in cells of the same die; every access touches 9/8 of the cells and
+  runs the encoder (writes) or the decoder (reads);
+- stuck-aware write-verify of the weights (`berry_edge.hw.writeverify`): every weight
+  write-back is read back and settled on the nearest code the cells hold; its extra reads
+  and writes are counted where it runs;
+- the unsigned decoding of non-negative activations is a decoder setting of the accelerator
+  (`Accelerator(unsigned_activations=True)`), free in this energy model.
+
+`Protection.energy_overhead_j(cost)` is the extra energy of one forward pass at the nominal
+supply, from the systolic counts; processing-energy savings with protection are
+(V_nom / V)^2 x E / (E + overhead).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from berry_edge.hw.ecc import UNCORRECTABLE, WORD_BYTES
+from berry_edge.hw.energy import ECC_ENERGY_PJ, OP_ENERGY_PJ
+from berry_edge.hw.systolic import NetworkCost
+
+
+@dataclass(frozen=True)
+class Protection:
+    """Which protection the accelerator's SRAM has."""
+
+    weight_ecc: bool = False
+    """SECDED ECC on the weight SRAM."""
+    activation_ecc: bool = False
+    """SECDED ECC on the activation SRAM."""
+    uncorrectable: str = "raw"
+    """What an ECC read returns for a detected uncorrectable word: "raw" data bits or "zero"."""
+    write_verify: bool = False
+    """Stuck-aware write-verify of every weight write (not with weight ECC)."""
+
+    def __post_init__(self) -> None:
+        if self.uncorrectable not in UNCORRECTABLE:
+            raise ValueError(f"uncorrectable must be one of {UNCORRECTABLE}, "
+                             f"got {self.uncorrectable!r}")
+        if self.write_verify and self.weight_ecc:
+            raise ValueError("write-verify reads the raw cells: it does not combine with "
+                             "weight ECC")
+
+    @property
+    def any(self) -> bool:
+        return self.weight_ecc or self.activation_ecc or self.write_verify
+
+    def energy_overhead_j(self, cost: NetworkCost) -> float:
+        """Extra energy of one forward pass at the nominal supply: the check bytes read and
+        written and the ECC encoder/decoder runs. Write-verify costs nothing per inference
+        (its reads and writes happen at write-back, `write_verify_energy_j`)."""
+        read, write = OP_ENERGY_PJ["sram_read_byte"], OP_ENERGY_PJ["sram_write_byte"]
+        pj = 0.0
+        if self.weight_ecc:
+            weight_bytes = cost.total("weight_reads")
+            pj += weight_bytes / WORD_BYTES * (read + ECC_ENERGY_PJ["decode_word"])
+        if self.activation_ecc:
+            reads = cost.total("input_reads")
+            writes = sum(g.m * g.n for g in cost.layers)
+            pj += reads / WORD_BYTES * (read + ECC_ENERGY_PJ["decode_word"])
+            pj += writes / WORD_BYTES * (write + ECC_ENERGY_PJ["encode_word"])
+        return pj * 1e-12
+
+    def to_dict(self) -> dict[str, object]:
+        return {"weight_ecc": self.weight_ecc, "activation_ecc": self.activation_ecc,
+                "uncorrectable": self.uncorrectable, "write_verify": self.write_verify}
+
+
+NO_PROTECTION = Protection()
+
+
+def write_verify_energy_j(extra_reads: int, extra_writes: int) -> float:
+    """Nominal-supply energy of write-verify's extra read-backs and rewrites (bytes)."""
+    return (extra_reads * OP_ENERGY_PJ["sram_read_byte"]
+            + extra_writes * OP_ENERGY_PJ["sram_write_byte"]) * 1e-12
