@@ -28,6 +28,8 @@ from berry_edge.errors import BerryError
 from berry_edge.experiments.backends import run_tasks
 from berry_edge.hw.biterrors import PersistentBitErrors
 from berry_edge.hw.chip import Chip
+from berry_edge.hw.protection import NO_PROTECTION, Protection, protection_label
+from berry_edge.hw.systolic import network_cost
 from berry_edge.nav.env import UavNavEnv, nonnegative_observations
 from berry_edge.nav.flight import Airframe
 from berry_edge.nn.summary import load_policy
@@ -55,6 +57,8 @@ class Case:
     """Decode activations that are >= 0 by design as 7-bit magnitudes (`Accelerator`)."""
     seed_offset: int = 0
     """Shifts the mission seeds (0: the report maps)."""
+    protection: Protection = NO_PROTECTION
+    """ECC and write-verify of the chip's SRAM (`berry_edge.hw.protection`); chip cases only."""
 
 
 def case_vdd(case: Case) -> float:
@@ -85,7 +89,7 @@ def run_task(case: Case, map_index: int) -> list[dict[str, Any]]:
     if case.chip is not None:
         chip = Chip.load(case.chip)
         acc = Accelerator(chip, vdd, die=map_index, activation_faults=case.activation_faults,
-                          **decoding)
+                          protection=case.protection, **decoding)
         acc.load(net)
         ber = chip.ber(vdd)
         q_function = acc.q_values
@@ -136,6 +140,8 @@ def validate_case(case: Case) -> Case:
     if case.chip is not None:
         chip = Chip.load(case.chip)
         chip.check_vdd(case.vdd_rel)
+    elif case.protection.any:
+        raise BerryError("ECC and write-verify protect a chip's SRAM: give --chip with --vdd")
     if case.episodes < 1:
         raise BerryError(f"--episodes must be >= 1, got {case.episodes}")
     return case
@@ -143,7 +149,8 @@ def validate_case(case: Case) -> Case:
 
 def summarize(case: Case, rows_per_map: Sequence[Sequence[dict[str, Any]]]) -> dict[str, Any]:
     """Success rate (mean and spread over maps), flight figures of the successful missions,
-    missions per battery, BER and processing energy savings."""
+    missions per battery, BER and processing energy savings (with the protection's energy
+    overhead per inference charged)."""
     per_map = [np.mean([r["success"] for r in rows]) for rows in rows_per_map]
     rows = [r for m in rows_per_map for r in m]
     ok = [r for r in rows if r["success"]] or rows
@@ -152,8 +159,14 @@ def summarize(case: Case, rows_per_map: Sequence[Sequence[dict[str, Any]]]) -> d
     energy = float(np.mean([r["flight_energy_J"] for r in ok]))
     sr = float(np.mean(per_map))
     ref = Chip.load(case.chip or REFERENCE_CHIP)
+    savings = ref.energy_savings(vdd)
+    if case.protection.any:
+        cost = network_cost(load_policy(case.policy).gemm_shapes(1))
+        base = cost.energy_j(ref.nominal_volts, ref.nominal_volts)
+        savings *= base / (base + case.protection.energy_overhead_j(cost))
     return {
-        **{k: v for k, v in asdict(case).items() if k != "seed_offset"},
+        **{k: v for k, v in asdict(case).items() if k not in ("seed_offset", "protection")},
+        "protection": protection_label(case.protection),
         "vdd_rel": vdd, "vdd_volts": vdd * ref.vmin_volts, "maps": len(rows_per_map),
         "episodes_total": len(rows),
         "success_rate": sr,
@@ -164,7 +177,7 @@ def summarize(case: Case, rows_per_map: Sequence[Sequence[dict[str, Any]]]) -> d
         "flight_energy_J": energy,
         "missions": airframe.missions(sr, energy),
         "ber": rows[0]["ber"] if rows else case.ber,
-        "energy_savings_vs_nominal": ref.energy_savings(vdd),
+        "energy_savings_vs_nominal": savings,
     }
 
 

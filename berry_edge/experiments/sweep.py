@@ -21,6 +21,7 @@ from berry_edge.errors import BerryError
 from berry_edge.experiments.backends import run_tasks
 from berry_edge.experiments.evaluate import Case, run_task, summarize, validate_case
 from berry_edge.hw.chip import Chip
+from berry_edge.hw.protection import NO_PROTECTION, Protection
 from berry_edge.runio import atomic_path, write_csv
 
 ROBUSTNESS_BERS = (0.0, 1e-4, 5e-4, 1e-3, 5e-3, 1e-2, 2e-2, 5e-2, 1e-1)
@@ -35,8 +36,11 @@ ROBUST_FRACTION = 0.85
 
 def task_id(case: Case, map_index: int) -> str:
     fields = asdict(case)
-    if not case.unsigned_activations:  # added later: sweeps made before keep their task ids
+    # fields added later are left out at their defaults: sweeps made before keep their ids
+    if not case.unsigned_activations:
         del fields["unsigned_activations"]
+    if not case.protection.any:
+        del fields["protection"]
     blob = json.dumps({"case": fields, "map": map_index}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
@@ -62,7 +66,45 @@ def voltage_cases(policies: Sequence[str], base: Case) -> list[Case]:
             for pol in policies for chip in ("chip1", "chip2") for v in VOLTAGE_GRID]
 
 
-GRIDS = {"robustness": robustness_cases, "chips": chip_cases, "voltage": voltage_cases}
+PROTECTION_GRID = (0.77, 0.73, 0.70, 0.68, 0.66, 0.64, 0.62)
+"""Where protection matters: from the paper's 0.77 Vmin down past where BERRY breaks."""
+SCHEMES: dict[str, tuple[bool, Protection]] = {
+    "none": (False, NO_PROTECTION),
+    "unsigned": (True, NO_PROTECTION),
+    "ecc-weights": (False, Protection(weight_ecc=True)),
+    "ecc-all": (False, Protection(weight_ecc=True, activation_ecc=True)),
+    "ecc-all-zero": (False, Protection(weight_ecc=True, activation_ecc=True,
+                                       uncorrectable="zero")),
+    "write-verify": (False, Protection(write_verify=True)),
+    "unsigned+ecc-all": (True, Protection(weight_ecc=True, activation_ecc=True)),
+    "unsigned+write-verify+ecc-activations": (True, Protection(activation_ecc=True,
+                                                               write_verify=True)),
+}
+"""The protection schemes compared: (unsigned activation decoding, SRAM protection)."""
+
+
+def scheme_of(case: Case) -> str:
+    """The name of a case's scheme in SCHEMES."""
+    key = (case.unsigned_activations, case.protection)
+    return next(name for name, scheme in SCHEMES.items() if scheme == key)
+
+
+def protection_cases(policies: Sequence[str], base: Case) -> list[Case]:
+    """Every scheme on both chips across PROTECTION_GRID, plus each chip at nominal (the
+    error-free reference of the 85 % criterion)."""
+    cases = []
+    for pol in policies:
+        for unsigned, prot in SCHEMES.values():
+            for chip in ("chip1", "chip2"):
+                nominal = Chip.load(chip).nominal_rel
+                cases += [replace(base, policy=pol, chip=chip, vdd_rel=v, ber=None,
+                                  unsigned_activations=unsigned, protection=prot)
+                          for v in (nominal, *PROTECTION_GRID)]
+    return cases
+
+
+GRIDS = {"robustness": robustness_cases, "chips": chip_cases, "voltage": voltage_cases,
+         "protection": protection_cases}
 
 
 def _write_json(path: Path, obj: Any) -> None:
@@ -148,5 +190,47 @@ def chips_markdown(summaries: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def markdown(grid: str, summaries: Sequence[dict[str, Any]]) -> str:
+def lowest_robust_vdd(rows: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
+    """Of one policy, scheme and chip: the lowest voltage whose success rate is >= 85 % of
+    the rate at nominal, scanning down and stopping at the first voltage below (None when
+    even the highest grid voltage is below)."""
+    rows = sorted(rows, key=lambda r: -r["vdd_rel"])
+    clean = rows[0]["success_rate"]
+    best = None
+    for r in rows[1:]:
+        if r["success_rate"] < ROBUST_FRACTION * clean:
+            break
+        best = r
+    return best
+
+
+def protection_markdown(summaries: Sequence[dict[str, Any]], cases: Sequence[Case]) -> str:
+    """Per policy, chip and scheme: success across the grid, the lowest robust voltage, and
+    there the processing energy savings (overheads charged), mission energy and missions."""
+    grid = sorted({s["vdd_rel"] for s in summaries}, reverse=True)
+    heads = ["nominal" if v > 1 else f"{v:g}" for v in grid]
+    lines = [f"Success rate % over dies (mean); robust = lowest voltage keeping >= "
+             f"{ROBUST_FRACTION:.0%} of the nominal rate; savings include the protection's "
+             "energy overhead.", "",
+             "| policy | chip | scheme | " + " | ".join(heads)
+             + " | robust vdd | savings x | flight J | missions |",
+             "|---" * (len(grid) + 7) + "|"]
+    groups: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
+    for s, case in zip(summaries, cases, strict=True):
+        groups.setdefault((Path(s["policy"]).stem, s["chip"], scheme_of(case)), []).append(s)
+    for (policy, chip, scheme), rows in groups.items():
+        by_vdd = {r["vdd_rel"]: r for r in rows}
+        cells = [f"{100 * by_vdd[v]['success_rate']:.1f}" if v in by_vdd else "" for v in grid]
+        robust = lowest_robust_vdd(rows)
+        tail = (["-", "", "", ""] if robust is None else
+                [f"{robust['vdd_rel']:g}", f"{robust['energy_savings_vs_nominal']:.2f}",
+                 f"{robust['flight_energy_J']:.2f}", f"{robust['missions']:.2f}"])
+        lines.append(f"| {policy} | {chip} | {scheme} | " + " | ".join(cells + tail) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def markdown(grid: str, summaries: Sequence[dict[str, Any]],
+             cases: Sequence[Case] = ()) -> str:
+    if grid == "protection":
+        return protection_markdown(summaries, cases)
     return robustness_markdown(summaries) if grid == "robustness" else chips_markdown(summaries)

@@ -74,6 +74,17 @@ class Protection:
 NO_PROTECTION = Protection()
 
 
+def protection_label(protection: Protection) -> str:
+    """A short name: "none", or the parts joined by "+" ("ecc-weights+ecc-activations")."""
+    parts = [name for name, on in (("ecc-weights", protection.weight_ecc),
+                                   ("ecc-activations", protection.activation_ecc),
+                                   ("write-verify", protection.write_verify)) if on]
+    if parts and protection.uncorrectable != "raw" and (protection.weight_ecc
+                                                        or protection.activation_ecc):
+        parts.append(f"uncorrectable-{protection.uncorrectable}")
+    return "+".join(parts) or "none"
+
+
 def write_verify_energy_j(extra_reads: int, extra_writes: int) -> float:
     """Nominal-supply energy of write-verify's extra read-backs and rewrites (bytes)."""
     return (extra_reads * OP_ENERGY_PJ["sram_read_byte"]

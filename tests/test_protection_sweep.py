@@ -1,0 +1,64 @@
+"""The protection comparison: its grid, its criterion, and protected evaluations end to end."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+from conftest import EASY_WORLD
+
+from berry_edge.errors import BerryError
+from berry_edge.experiments.evaluate import Case, evaluate
+from berry_edge.experiments.sweep import (
+    PROTECTION_GRID,
+    SCHEMES,
+    lowest_robust_vdd,
+    protection_cases,
+    scheme_of,
+    task_id,
+)
+from berry_edge.hw.protection import Protection
+
+
+def test_grid_has_every_scheme_chip_and_voltage_with_a_nominal_reference():
+    cases = protection_cases(["a", "b"], Case(policy="x"))
+    assert len(cases) == 2 * len(SCHEMES) * 2 * (1 + len(PROTECTION_GRID))
+    assert {scheme_of(c) for c in cases} == set(SCHEMES)
+    for c in cases[: 1 + len(PROTECTION_GRID)]:
+        assert c.policy == "a" and c.chip == "chip1" and scheme_of(c) == "none"
+    assert cases[0].vdd_rel > 1  # nominal first
+    ids = {task_id(c, 0) for c in cases}
+    assert len(ids) == len(cases), "every scheme is its own task"
+
+
+def test_protection_is_left_out_of_unprotected_task_ids():
+    case = Case(policy="p", chip="chip2", vdd_rel=0.7)
+    assert task_id(replace(case, protection=Protection()), 1) == task_id(case, 1)
+    assert task_id(replace(case, protection=Protection(weight_ecc=True)), 1) != task_id(case, 1)
+
+
+def _row(v: float, sr: float) -> dict:
+    return {"vdd_rel": v, "success_rate": sr}
+
+
+def test_lowest_robust_vdd_stops_at_the_first_drop():
+    rows = [_row(1.43, 0.9), _row(0.77, 0.88), _row(0.70, 0.80), _row(0.68, 0.70),
+            _row(0.66, 0.85)]
+    assert lowest_robust_vdd(rows)["vdd_rel"] == 0.70  # 0.80 >= 0.85 * 0.9; 0.70 is not
+    assert lowest_robust_vdd([_row(1.43, 0.9), _row(0.77, 0.5)]) is None
+
+
+def test_protected_evaluation_charges_its_overhead(tiny_policy):
+    base = Case(policy=tiny_policy, chip="chip2", vdd_rel=0.72, world=EASY_WORLD, episodes=2)
+    _, plain = evaluate(base, maps=1, workers=1)
+    _, ecc = evaluate(replace(base, protection=Protection(weight_ecc=True, activation_ecc=True)),
+                      maps=1, workers=1)
+    assert plain["protection"] == "none" and ecc["protection"] == "ecc-weights+ecc-activations"
+    assert ecc["energy_savings_vs_nominal"] < plain["energy_savings_vs_nominal"]
+    assert ecc["energy_savings_vs_nominal"] > 0.8 * plain["energy_savings_vs_nominal"]
+
+
+def test_protection_needs_a_chip(tiny_policy):
+    with pytest.raises(BerryError, match="chip"):
+        evaluate(Case(policy=tiny_policy, ber=0.01, world=EASY_WORLD, episodes=1,
+                      protection=Protection(write_verify=True)), maps=1, workers=1)
