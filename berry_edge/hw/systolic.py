@@ -8,8 +8,13 @@ dataflow   stationary      folds                       cycles per fold
 =========  ==============  ==========================  =========================
 ws         weights K x N   ceil(K/R) * ceil(N/C)       2R + C + M - 2
 is         inputs  K x M   ceil(K/R) * ceil(M/C)       2R + C + N - 2
-os         outputs M x N   ceil(M/R) * ceil(N/C)       2R + C + K - 2
+os         outputs M x N   ceil(M/R) * ceil(N/C)       R + C + K - 2
 =========  ==============  ==========================  =========================
+
+A ws / is fold first preloads its stationary tile (R cycles), then streams; an os fold has
+nothing to preload (its outputs start at zero in the PEs), hence one R less. These are
+SCALE-Sim v3's counts (tests/data/scalesim_32x32.json; SCALE-Sim reports the index of the
+last cycle, one less than the count).
 
 Weight-stationary (the default) reads each weight once per layer call (K*N), each input
 ceil(N/C) times (M*K*ceil(N/C)) and writes each output ceil(K/R) times (M*N*ceil(K/R),
@@ -92,7 +97,7 @@ def gemm_cost(m: int, k: int, n: int, array: ArrayConfig = DEFAULT_ARRAY,
         folds, per_fold = ceil(k / r) * ceil(m / c), 2 * r + c + n - 2
         wr, ir, ow = k * n * ceil(m / c), m * k, m * n * ceil(k / r)
     else:
-        folds, per_fold = ceil(m / r) * ceil(n / c), 2 * r + c + k - 2
+        folds, per_fold = ceil(m / r) * ceil(n / c), r + c + k - 2
         wr, ir, ow = k * n * ceil(m / r), m * k * ceil(n / c), m * n
     return GemmCost(name, m, k, n, m * k * n, folds * per_fold, wr, ir, ow)
 
