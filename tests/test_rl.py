@@ -93,7 +93,63 @@ def test_berry_perturbed_pass_perturbs_both_networks_and_keeps_masters_clean():
     assert not np.array_equal(LayerPattern(0.05, 9, 1, "q")(w), LayerPattern(0.05, 9, 0, "q")(w))
 
 
-def test_berry_update_steps_from_the_average_gradient():
+def _berry_errors(p: float, seed: int, update: int, perturb_activations: bool):
+    """The corruptors of BERRY's perturbed pass, as `dqn_update` builds them for
+    (p, seed, update): a fresh pattern per forward pass for the weights of 'q' and 'target',
+    and for the activations ('act') only with perturb_activations."""
+    def errors(name):
+        if name == "act" and not perturb_activations:
+            return None
+        return LayerPattern(p, seed=seed, update=update, network=name)
+    return errors
+
+
+@pytest.mark.parametrize("perturb_activations", [False, True])
+def test_berry_update_steps_from_the_exact_average_of_clean_and_perturbed_gradients(
+        perturb_activations):
+    """The step `dqn_update` takes in BERRY mode is the Adam step on 0.5 x (clean TD-pass
+    gradient + perturbed TD-pass gradient), the perturbed pass drawing the errors of that
+    update; not the clean one, not the perturbed one, not another mix. (No gradient clipping
+    here: max_grad_norm is far above the norm.)"""
+    p, seed, update, lr = 0.05, 4, 7, 1e-2
+    batch = _batch(np.random.default_rng(3))
+    net = Network(TINY_ARCH, seed=1).astype(np.float32)
+    acc = Accelerator()
+    acc.load(net)
+    before = {k: v.copy() for k, v in net.params().items()}
+    clean_loss, clean_q, clean = td_pass(acc, batch, 1.0)
+    errors = _berry_errors(p, seed, update, perturb_activations)
+    perturbed_loss, perturbed_q, perturbed = td_pass(acc, batch, 1.0, errors)
+
+    stats = dqn_update(acc, Adam(lr=lr), batch, update=update, delta=1.0, max_grad_norm=1e9,
+                       weight_clip_std=None, berry_p=p,
+                       perturb_activations=perturb_activations, seed=seed)
+    after = acc.nets["q"].params()
+
+    def adam_step(grads):
+        params = {k: v.copy() for k, v in before.items()}
+        Adam(lr=lr).step(params, grads)
+        return params
+
+    average = {k: 0.5 * (clean[k] + perturbed[k]) for k in clean}
+    expected = adam_step(average)
+    for k in after:
+        np.testing.assert_allclose(after[k], expected[k], rtol=1e-6, atol=1e-9, err_msg=k)
+    assert stats.loss == pytest.approx(0.5 * (clean_loss + perturbed_loss), rel=1e-6)
+    assert stats.q_mean == pytest.approx(0.5 * (clean_q + perturbed_q), rel=1e-6)
+    norm = float(np.sqrt(sum(float(np.vdot(g, g)) for g in average.values())))
+    assert stats.grad_norm == pytest.approx(norm, rel=1e-6)
+    # the check has the power to tell: the other candidate steps are far from the one taken
+    assert clean_loss != perturbed_loss
+    for weights in ((1.0, 0.0), (0.0, 1.0), (0.25, 0.75), (0.75, 0.25)):
+        wrong = adam_step({k: weights[0] * clean[k] + weights[1] * perturbed[k] for k in clean})
+        assert any(not np.allclose(after[k], wrong[k], rtol=1e-4, atol=1e-7) for k in after), \
+            weights
+    # the step was written back: the weight SRAM holds the codes of the new master weights
+    assert np.array_equal(acc.read_weights("q", 0), quantize(after["0.W"]).codes)
+
+
+def test_berry_update_differs_from_a_classical_one():
     rng = np.random.default_rng(3)
     batch = _batch(rng)
     accs = []
