@@ -1,4 +1,6 @@
-"""The flight-energy chain against the paper's numbers (tests/data/nav_flight_paper.csv)."""
+"""The flight-energy chain: its calibration against the paper's numbers
+(tests/data/nav_flight_paper.csv), the few of those numbers no constant was fitted to, and
+its physics and command line."""
 
 from __future__ import annotations
 
@@ -43,12 +45,51 @@ def model_value(uav: str, vdd_rel: float, quantity: str) -> float:
             "a_max_mps2": chain.a_max_mps2, "v_safe_mps": chain.v_safe_mps}[quantity]
 
 
-@pytest.mark.parametrize("row", paper_rows(), ids=lambda r: f"{r['uav']}-{r['quantity']}@"
-                         f"{r['vdd_rel']}")
-def test_chain_reproduces_paper_within_2_percent(row):
+# The paper numbers of nav_flight_paper.csv that no constant of sim/uavs/*.yaml was fitted to
+# (every other row is the target of a "calibrated:" constant or is a battery spec).
+HELD_OUT = {
+    # the velocity, acceleration and leg-overhead laws are fitted at 1.28 / 0.79 Vmin and 1 V;
+    # the rotor exponent at 0.77 Vmin is fitted to the power 44.88 J / 6.35 s, not to the time
+    ("crazyflie", "0.77", "mission_time_s"),
+    # the missions formula (success rate x battery / mission energy) on the fitted energies
+    ("crazyflie", "1.4286", "missions"),
+    ("crazyflie", "0.77", "missions"),
+}
+
+
+def _row_id(row: dict[str, str]) -> str:
+    return f"{row['uav']}-{row['quantity']}@{row['vdd_rel']}"
+
+
+def _check_row(row: dict[str, str]) -> None:
     vdd = parse_vdd("nominal") if row["vdd_rel"] == "1.4286" else float(row["vdd_rel"])
     got = model_value(row["uav"], vdd, row["quantity"])
     assert got == pytest.approx(float(row["value"]), rel=0.02)
+
+
+def _is_held_out(row: dict[str, str]) -> bool:
+    return (row["uav"], row["vdd_rel"], row["quantity"]) in HELD_OUT
+
+
+@pytest.mark.parametrize("row", [r for r in paper_rows() if not _is_held_out(r)], ids=_row_id)
+def test_calibration_regression_chain_within_2_percent_of_the_paper(row):
+    """The fitted constants still reproduce the numbers they were fitted to; not a
+    validation."""
+    _check_row(row)
+
+
+@pytest.mark.parametrize("row", [r for r in paper_rows() if _is_held_out(r)], ids=_row_id)
+def test_chain_predicts_held_out_paper_numbers_within_2_percent(row):
+    """Paper numbers no constant was fitted to (HELD_OUT) follow from the fitted chain."""
+    assert HELD_OUT <= {(r["uav"], r["vdd_rel"], r["quantity"]) for r in paper_rows()}
+    _check_row(row)
+
+
+def test_calibration_regression_stopping_distance_mode_at_1_28_vmin():
+    """The fitted stopping distance still gives the paper's 4.91 m/s at 1.28 Vmin (what it
+    was fitted to); not a validation."""
+    assert Airframe.load("crazyflie").chain(1.28, "stopping_distance").v_safe_mps == \
+        pytest.approx(4.91, rel=1e-3)
 
 
 def test_chain_is_monotone_in_voltage():
@@ -74,8 +115,7 @@ def test_stopping_distance_mode_is_physical():
         chain = cf.chain(vdd, "stopping_distance")
         assert chain.v_safe_mps == pytest.approx(
             math.sqrt(2 * chain.a_max_mps2 * cf.stopping_distance_m))
-    # it is calibrated at 1.28 Vmin and grows slower than the paper's pair above it
-    assert cf.chain(1.28, "stopping_distance").v_safe_mps == pytest.approx(4.91, rel=1e-3)
+    # calibrated at 1.28 Vmin (test above), it grows slower than the paper's pair above it
     assert cf.chain(0.79, "stopping_distance").v_safe_mps < cf.chain(0.79).v_safe_mps
 
 

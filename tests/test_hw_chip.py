@@ -1,4 +1,5 @@
-"""Chip profiles: the BER curve against the paper, validation of every field, vdd parsing."""
+"""Chip profiles: the BER curves' calibration against the paper's numbers, validation of every
+field, vdd parsing."""
 
 import dataclasses
 import math
@@ -17,7 +18,9 @@ from berry_edge.reference import SWEEP_VOLTS, paper_table, sweep_points
 CHIPS = Path(__file__).resolve().parents[1] / "chips"
 
 
-def test_chip1_curve_within_10_percent_of_the_paper_sweep():
+def test_calibration_regression_chip1_curve_within_10_percent_of_the_paper_sweep():
+    """The fitted (m, s) still reproduce the 13-point sweep they were fitted to; not a
+    validation."""
     chip = Chip.load("chip1")
     errors = [abs(chip.ber(v) / p - 1) for v, p in sweep_points()]
     assert len(errors) == 13
@@ -32,9 +35,11 @@ def test_sweep_voltages_round_to_the_paper_column():
 
 
 @pytest.mark.parametrize("chip_name", ["chip1", "chip2"])
-def test_profiled_chip_table_points(chip_name):
+def test_calibration_regression_profiled_chip_table_points(chip_name):
     """The profiled-chip table: chip 1 at 0.16 / 0.74 %, chip 2 at 0.067 / 0.32 %, both at the
-    two voltages where chip 1's curve gives those numbers."""
+    two voltages where chip 1's curve gives those numbers. The fitted shift still reproduces
+    chip 2's two numbers it was fitted to (for chip 1 this holds by construction of the
+    voltages); not a validation."""
     chip1, chip = Chip.load("chip1"), Chip.load(chip_name)
     rows = [r for r in paper_table("profiled_chips") if r["chip"] == chip_name]
     chip1_rows = [r for r in paper_table("profiled_chips") if r["chip"] == "chip1"]
@@ -43,7 +48,9 @@ def test_profiled_chip_table_points(chip_name):
         assert chip.ber(v) == pytest.approx(float(row["ber_percent"]) / 100, rel=0.10)
 
 
-def test_chip2_is_about_a_quarter_sigma_more_robust():
+def test_calibration_regression_chip2_is_chip1_shifted_about_a_quarter_sigma():
+    """Chip 2's curve is chip 1's shifted by the fitted shift_sigma (0.264, the mean of the
+    table's two shifts) at every voltage; not a validation."""
     c1, c2 = Chip.load("chip1"), Chip.load("chip2")
     for v in (0.70, 0.72, 0.75):
         assert c1.curve.z(v) - c2.curve.z(v) == pytest.approx(0.27, abs=0.02)
