@@ -4,6 +4,7 @@ the named policies have the paper's sizes; `berry-edge policy show` reports them
 from __future__ import annotations
 
 import json
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -20,10 +21,32 @@ TINY = {"name": "tiny", "input": "depth", "obs": {"depth": [1, 8, 8], "goal": [4
                    {"type": "linear", "out": 25}]}
 
 
+def _conv(out: int, channels: int, kernel: int) -> int:
+    return out * channels * kernel * kernel + out
+
+
+def _linear(out: int, features: int) -> int:
+    return out * features + out
+
+
+# By hand from nn/policies.py, on the 1 x 48 x 48 depth image: conv 5x5/2 -> 22 x 22 x 16,
+# pool -> 11 x 11, (C5F4: conv 3x3 pad 1 -> 11 x 11 x 32), conv 3x3 -> 9 x 9 x 32,
+# pool -> 4 x 4, conv 3x3 pad 1 -> 4 x 4 x 64 (C5F4: twice), flatten 1024 + goal 4 = 1028.
+C3F2_PARAMS = (_conv(16, 1, 5) + _conv(32, 16, 3) + _conv(64, 32, 3)
+               + _linear(1024, 1028) + _linear(25, 1024))
+C5F4_PARAMS = (_conv(16, 1, 5) + _conv(32, 16, 3) + _conv(32, 32, 3) + _conv(64, 32, 3)
+               + _conv(64, 64, 3) + _linear(1024, 1028) + _linear(1024, 1024)
+               + _linear(64, 1024) + _linear(25, 64))
+
+
 def test_policy_sizes():
     small, big = Network(c3f2()), Network(c5f4())
     assert 1.0e6 <= small.n_params() <= 1.4e6
-    assert abs(big.n_params() / small.n_params() - 1.98) <= 0.198
+    assert (small.n_params(), big.n_params()) == (C3F2_PARAMS, C5F4_PARAMS) == (1_102_873,
+                                                                                2_240_249)
+    # 2.031x (the paper: about 1.98x)
+    assert Fraction(big.n_params(), small.n_params()) == Fraction(2_240_249, 1_102_873)
+    assert round(big.n_params() / small.n_params(), 3) == 2.031
     assert small.n_outputs == big.n_outputs == 25
     convs = [sum(layer.kind == k for layer in n.layers) for n in (small, big)
              for k in ("conv2d", "linear")]
