@@ -187,9 +187,38 @@ def test_frozen_map_replaces_die_0(tmp_path):
     assert not np.array_equal(fault_map(chip, 1, 0.6, 0, 200)[0], sram.faulty_mask(0, 200))
 
 
-def test_large_sram_is_cheap():
-    sram = SRAM(6 * 2**20, chip=CHIP2, vdd=0.70, die=7)  # 50 Mbit
-    assert sram.faulty_cells == pytest.approx(8 * sram.size * CHIP2.ber(0.70), rel=0.2)
+def _phi(x: np.ndarray) -> np.ndarray:
+    return 0.5 * np.vectorize(math.erfc)(-x / math.sqrt(2.0))
+
+
+def faulty_count_sd(chip: Chip, vdd: float, cells: int) -> float:
+    """Standard deviation of the number of faulty cells among `cells` (whole columns from
+    cell 0) under the chip's model. Random pattern: Binomial(cells, p). Column-aligned: a sum
+    of independent columns of `rows` cells, column j Binomial(rows, p_j) with
+    p_j = Phi((Phi^-1(p) - sqrt(rho) z_j) / sqrt(1 - rho)), z_j ~ N(0, 1), so
+    Var = columns x (rows E[p_j (1 - p_j)] + rows^2 Var[p_j]) (Gauss-Hermite over z_j)."""
+    p = chip.ber(vdd)
+    if chip.pattern == "random":
+        return math.sqrt(cells * p * (1 - p))
+    rows, rho = chip.geometry.rows, chip.column_correlation
+    z, w = np.polynomial.hermite_e.hermegauss(200)
+    w = w / w.sum()
+    p_j = _phi((chip.curve.z(vdd) - math.sqrt(rho) * z) / math.sqrt(1 - rho))
+    assert float(w @ p_j) == pytest.approx(p, rel=1e-9)  # the marginal is the chip's curve
+    var_column = rows * float(w @ (p_j * (1 - p_j))) + rows**2 * float(w @ p_j**2 - p**2)
+    return math.sqrt(cells // rows * var_column)
+
+
+@pytest.mark.parametrize("chip", [CHIP1, CHIP2], ids=["chip1", "chip2"])
+def test_large_sram_is_cheap(chip):
+    """A 50 Mbit SRAM holds the model's number of faulty cells within 5 standard deviations:
+    0.45 % for chip 1 (binomial), 8.8 % for chip 2, whose column clustering makes the count
+    14x more spread than a binomial one (1.8 % against 0.13 %)."""
+    sram = SRAM(6 * 2**20, chip=chip, vdd=0.70, die=7)  # 50 Mbit
+    cells, mean = 8 * sram.size, 8 * sram.size * chip.ber(0.70)
+    sd = faulty_count_sd(chip, 0.70, cells)
+    assert 5 * sd < 0.2 * mean
+    assert abs(sram.faulty_cells - mean) < 5 * sd, (sram.faulty_cells, mean, sd)
 
 
 def test_bad_access_and_types():
