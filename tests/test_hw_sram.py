@@ -1,4 +1,5 @@
-"""The fault semantics of ARCHITECTURE §3, bit by bit, and the fault-map kernel's twin."""
+"""The SRAM fault semantics (persistent, nested fault maps; stuck cells on read and write),
+bit by bit, and the fault-map kernel's twin."""
 
 import itertools
 import math

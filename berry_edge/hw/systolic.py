@@ -1,7 +1,7 @@
 """Closed-form cycle, access and energy accounting of a systolic array (SCALE-Sim style).
 
 Every conv / linear layer is one GEMM with M = output pixels x batch, K = window (C*R*S or
-in-features) and N = filters (out-features). On an R x C array (ARCHITECTURE §2):
+in-features) and N = filters (out-features). On an R x C array:
 
 =========  ==============  ==========================  =========================
 dataflow   stationary      folds                       cycles per fold
