@@ -98,14 +98,10 @@ def test_berry_perturbed_pass_perturbs_both_networks_and_keeps_masters_clean():
 
 
 def _berry_errors(p: float, seed: int, update: int, perturb_activations: bool):
-    """The corruptors of BERRY's perturbed pass, as `dqn_update` builds them for
-    (p, seed, update): a fresh pattern per forward pass for the weights of 'q' and 'target',
-    and for the activations ('act') only with perturb_activations."""
-    def errors(name):
-        if name == "act" and not perturb_activations:
-            return None
-        return LayerPattern(p, seed=seed, update=update, network=name)
-    return errors
+    """The corruptor of BERRY's perturbed pass, as `dqn_update` builds it for (p, seed,
+    update): fresh patterns for the weights of 'q' and 'target', and for the activations
+    only with perturb_activations."""
+    return FreshBitErrors(p, seed, pass_key=update, activations=perturb_activations)
 
 
 @pytest.mark.parametrize("perturb_activations", [False, True])

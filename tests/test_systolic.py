@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from berry_edge.hw import energy
-from berry_edge.hw.systolic import ArrayConfig, gemm_cost, gemm_shapes, network_cost
+from berry_edge.hw.systolic import ArrayConfig, gemm_cost, network_cost
 from berry_edge.nn.network import Network
 from berry_edge.nn.policies import c3f2, c5f4
 
@@ -31,7 +31,7 @@ def test_scalesim_fixture_covers_every_policy_layer_on_a_32x32_array():
     for flow, config in SCALESIM["configs"].items():
         assert "ArrayHeight: 32\nArrayWidth: 32\n" in config and f"Dataflow: {flow}\n" in config
     shapes = {(m, k, n) for arch in (c3f2, c5f4) for net in [Network(arch())]
-              for _, _, m, k, n in gemm_shapes(net.layers, net.shapes, batch=1)}
+              for _, m, k, n in net.gemm_shapes(batch=1)}
     assert {(g["m"], g["k"], g["n"]) for g in SCALESIM["layers"]} == shapes
 
 

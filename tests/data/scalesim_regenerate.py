@@ -19,7 +19,6 @@ from pathlib import Path
 
 import numpy as np
 
-from berry_edge.hw.systolic import gemm_shapes
 from berry_edge.nn.network import Network
 from berry_edge.nn.policies import c3f2, c5f4
 
@@ -72,10 +71,10 @@ def distinct_layers() -> list[dict]:
     layers: dict[tuple[int, int, int], dict] = {}
     for arch in (c3f2, c5f4):
         net = Network(arch())
-        for index, kind, m, k, n in gemm_shapes(net.layers, net.shapes, batch=1):
+        for name, m, k, n in net.gemm_shapes(batch=1):
             entry = layers.setdefault((m, k, n), {"name": f"L{len(layers)}", "m": m, "k": k,
                                                    "n": n, "layers": []})
-            entry["layers"].append(f"{net.arch['name']}:{index}:{kind}")
+            entry["layers"].append(f"{net.arch['name']}:{name}")
     return list(layers.values())
 
 
