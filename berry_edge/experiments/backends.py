@@ -23,19 +23,28 @@ def _single_thread() -> None:
     numba.set_num_threads(1)  # the processes share the cores; no nested threading
 
 
-def run_local(fn: Callable, tasks: Sequence[Task], workers: int | None = None
-              ) -> Iterator[tuple[int, Any]]:
-    """(task index, result) pairs as tasks finish, on `workers` processes (1: inline)."""
+def process_pool(workers: int) -> ProcessPoolExecutor:
+    """Worker processes for `run_local`: spawned, one numba thread each."""
+    return ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
+                               initializer=_single_thread)
+
+
+def run_local(fn: Callable, tasks: Sequence[Task], workers: int | None = None,
+              pool: ProcessPoolExecutor | None = None) -> Iterator[tuple[int, Any]]:
+    """(task index, result) pairs as tasks finish, on `workers` processes (1: inline), or
+    on an existing `pool` (kept warm across calls by the caller)."""
     workers = workers or os.cpu_count() or 1
-    if workers == 1 or len(tasks) <= 1:
+    if pool is None and (workers == 1 or len(tasks) <= 1):
         for i, task in enumerate(tasks):
             yield i, fn(*task)
         return
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
-                             initializer=_single_thread) as pool:
-        futures = {pool.submit(fn, *task): i for i, task in enumerate(tasks)}
-        for future in as_completed(futures):
-            yield futures[future], future.result()
+    if pool is None:
+        with process_pool(workers) as own:
+            yield from run_local(fn, tasks, workers, own)
+        return
+    futures = {pool.submit(fn, *task): i for i, task in enumerate(tasks)}
+    for future in as_completed(futures):
+        yield futures[future], future.result()
 
 
 def run_dask(fn: Callable, tasks: Sequence[Task], scheduler: Any
@@ -64,7 +73,8 @@ def run_dask(fn: Callable, tasks: Sequence[Task], scheduler: Any
 
 
 def run_tasks(fn: Callable, tasks: Sequence[Task], workers: int | None = None,
-              scheduler: Any = None) -> Iterator[tuple[int, Any]]:
+              scheduler: Any = None, pool: ProcessPoolExecutor | None = None
+              ) -> Iterator[tuple[int, Any]]:
     if scheduler is not None:
         return run_dask(fn, tasks, scheduler)
-    return run_local(fn, tasks, workers)
+    return run_local(fn, tasks, workers, pool)

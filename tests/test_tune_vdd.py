@@ -1,0 +1,50 @@
+"""The per-die voltage search: its statistics, its bisection and its bad input."""
+
+from __future__ import annotations
+
+import pytest
+from conftest import EASY_WORLD
+
+from berry_edge.errors import BerryError
+from berry_edge.experiments.evaluate import Case
+from berry_edge.experiments.tune import Target, tune_vdd, wilson, z_for
+
+
+def test_wilson_interval_and_quantile():
+    assert z_for(0.95) == pytest.approx(1.959964, abs=1e-6)
+    lo, hi = wilson(45, 50, 1.959964)
+    assert (lo, hi) == pytest.approx((0.7864, 0.9565), abs=1e-4)  # textbook values
+    assert wilson(0, 10, 1.96)[0] == 0.0 and wilson(10, 10, 1.96)[1] == 1.0
+
+
+def test_targets():
+    assert Target().threshold(0.9) == pytest.approx(0.765)
+    assert Target(fraction=None, within_points=1.0).threshold(0.9) == pytest.approx(0.89)
+    for bad in ({"fraction": 0.0}, {"fraction": 1.5}, {"fraction": None},
+                {"fraction": 0.8, "within_points": 1.0}):
+        with pytest.raises(BerryError):
+            Target(**bad)
+
+
+def test_search_brackets_the_lowest_voltage_that_meets_the_target(tiny_policy):
+    case = Case(policy=tiny_policy, chip="chip1", world=EASY_WORLD)
+    report = tune_vdd(case, die=1, batch=8, max_missions=16, workers=1)
+    probes = {p["vdd_rel"]: p for p in report["probes"]}
+    low = report["lowest_vdd_rel"]
+    assert low is not None and probes[low]["verdict"].startswith("meets")
+    below = report["next_lower_vdd_rel"]
+    if below is not None:
+        assert below == pytest.approx(low - 0.01) and probes[below]["verdict"].startswith(
+            "misses")
+    assert report["evaluations"] <= 8, "bisection, not a scan of the 41-point grid"
+    assert report["energy_savings_vs_nominal"] > 1
+    again = tune_vdd(case, die=1, batch=8, max_missions=16, workers=1)
+    assert again == report, "same die, same missions, same answer"
+
+
+def test_bad_input(tiny_policy):
+    case = Case(policy=tiny_policy, chip="chip1", world=EASY_WORLD)
+    with pytest.raises(BerryError, match="die"):
+        tune_vdd(case, die=-1)
+    with pytest.raises(BerryError, match="confidence"):
+        tune_vdd(case, die=0, confidence=1.0)
