@@ -22,11 +22,13 @@ from berry_edge.hw.protection import Protection
 
 def test_grid_has_every_scheme_chip_and_voltage_with_a_nominal_reference():
     cases = protection_cases(["a", "b"], Case(policy="x"))
-    assert len(cases) == 2 * len(SCHEMES) * 2 * (1 + len(PROTECTION_GRID))
+    assert len(cases) == 2 * 2 * (1 + len(SCHEMES) * len(PROTECTION_GRID))
     assert {scheme_of(c) for c in cases} == set(SCHEMES)
-    for c in cases[: 1 + len(PROTECTION_GRID)]:
-        assert c.policy == "a" and c.chip == "chip1" and scheme_of(c) == "none"
-    assert cases[0].vdd_rel > 1  # nominal first
+    nominal = [c for c in cases if c.vdd_rel > 1]
+    assert [(c.policy, c.chip, scheme_of(c)) for c in nominal] == [
+        ("a", "chip1", "none"), ("a", "chip2", "none"), ("b", "chip1", "none"),
+        ("b", "chip2", "none")]
+    assert cases[0] is nominal[0]  # each (policy, chip) block starts with its reference
     ids = {task_id(c, 0) for c in cases}
     assert len(ids) == len(cases), "every scheme is its own task"
 
@@ -42,10 +44,9 @@ def _row(v: float, sr: float) -> dict:
 
 
 def test_lowest_robust_vdd_stops_at_the_first_drop():
-    rows = [_row(1.43, 0.9), _row(0.77, 0.88), _row(0.70, 0.80), _row(0.68, 0.70),
-            _row(0.66, 0.85)]
-    assert lowest_robust_vdd(rows)["vdd_rel"] == 0.70  # 0.80 >= 0.85 * 0.9; 0.70 is not
-    assert lowest_robust_vdd([_row(1.43, 0.9), _row(0.77, 0.5)]) is None
+    rows = [_row(0.77, 0.88), _row(0.70, 0.80), _row(0.68, 0.70), _row(0.66, 0.85)]
+    assert lowest_robust_vdd(rows, 0.9)["vdd_rel"] == 0.70  # 0.80 >= 0.85 x 0.9; 0.70 is not
+    assert lowest_robust_vdd([_row(0.77, 0.5)], 0.9) is None
 
 
 def test_protected_evaluation_charges_its_overhead(tiny_policy):

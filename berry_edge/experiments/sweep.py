@@ -66,7 +66,7 @@ def voltage_cases(policies: Sequence[str], base: Case) -> list[Case]:
             for pol in policies for chip in ("chip1", "chip2") for v in VOLTAGE_GRID]
 
 
-PROTECTION_GRID = (0.77, 0.73, 0.70, 0.68, 0.66, 0.64, 0.62)
+PROTECTION_GRID = (0.77, 0.73, 0.70, 0.68, 0.66, 0.64)
 """Where protection matters: from the paper's 0.77 Vmin down past where BERRY breaks."""
 SCHEMES: dict[str, tuple[bool, Protection]] = {
     "none": (False, NO_PROTECTION),
@@ -90,16 +90,18 @@ def scheme_of(case: Case) -> str:
 
 
 def protection_cases(policies: Sequence[str], base: Case) -> list[Case]:
-    """Every scheme on both chips across PROTECTION_GRID, plus each chip at nominal (the
-    error-free reference of the 85 % criterion)."""
+    """Per policy and chip: the unprotected policy at nominal supply (the error-free
+    reference of the 85 % criterion: at nominal no scheme changes anything), then every
+    scheme across PROTECTION_GRID."""
     cases = []
     for pol in policies:
-        for unsigned, prot in SCHEMES.values():
-            for chip in ("chip1", "chip2"):
-                nominal = Chip.load(chip).nominal_rel
-                cases += [replace(base, policy=pol, chip=chip, vdd_rel=v, ber=None,
-                                  unsigned_activations=unsigned, protection=prot)
-                          for v in (nominal, *PROTECTION_GRID)]
+        for chip in ("chip1", "chip2"):
+            cases.append(replace(base, policy=pol, chip=chip, ber=None,
+                                 vdd_rel=Chip.load(chip).nominal_rel,
+                                 unsigned_activations=False, protection=NO_PROTECTION))
+            cases += [replace(base, policy=pol, chip=chip, vdd_rel=v, ber=None,
+                              unsigned_activations=unsigned, protection=prot)
+                      for unsigned, prot in SCHEMES.values() for v in PROTECTION_GRID]
     return cases
 
 
@@ -190,14 +192,12 @@ def chips_markdown(summaries: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def lowest_robust_vdd(rows: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
-    """Of one policy, scheme and chip: the lowest voltage whose success rate is >= 85 % of
-    the rate at nominal, scanning down and stopping at the first voltage below (None when
-    even the highest grid voltage is below)."""
-    rows = sorted(rows, key=lambda r: -r["vdd_rel"])
-    clean = rows[0]["success_rate"]
+def lowest_robust_vdd(rows: Sequence[dict[str, Any]], clean: float) -> dict[str, Any] | None:
+    """The lowest voltage whose success rate is >= 85 % of `clean` (the rate at nominal),
+    scanning down and stopping at the first voltage below; None when even the highest grid
+    voltage is below."""
     best = None
-    for r in rows[1:]:
+    for r in sorted(rows, key=lambda r: -r["vdd_rel"]):
         if r["success_rate"] < ROBUST_FRACTION * clean:
             break
         best = r
@@ -207,25 +207,31 @@ def lowest_robust_vdd(rows: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
 def protection_markdown(summaries: Sequence[dict[str, Any]], cases: Sequence[Case]) -> str:
     """Per policy, chip and scheme: success across the grid, the lowest robust voltage, and
     there the processing energy savings (overheads charged), mission energy and missions."""
-    grid = sorted({s["vdd_rel"] for s in summaries}, reverse=True)
-    heads = ["nominal" if v > 1 else f"{v:g}" for v in grid]
-    lines = [f"Success rate % over dies (mean); robust = lowest voltage keeping >= "
-             f"{ROBUST_FRACTION:.0%} of the nominal rate; savings include the protection's "
-             "energy overhead.", "",
-             "| policy | chip | scheme | " + " | ".join(heads)
-             + " | robust vdd | savings x | flight J | missions |",
-             "|---" * (len(grid) + 7) + "|"]
+    nominal: dict[tuple[str, str], float] = {}
     groups: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
     for s, case in zip(summaries, cases, strict=True):
-        groups.setdefault((Path(s["policy"]).stem, s["chip"], scheme_of(case)), []).append(s)
+        key = (Path(s["policy"]).stem, s["chip"])
+        if s["vdd_rel"] > 1:
+            nominal[key] = s["success_rate"]
+        else:
+            groups.setdefault((*key, scheme_of(case)), []).append(s)
+    grid = sorted({s["vdd_rel"] for rows in groups.values() for s in rows}, reverse=True)
+    lines = [f"Success rate % over dies (mean); robust vdd = lowest voltage keeping >= "
+             f"{ROBUST_FRACTION:.0%} of the rate at nominal supply (unprotected, same dies and "
+             "missions); savings x include the protection's energy overhead.", "",
+             "| policy | chip | scheme | nominal | " + " | ".join(f"{v:g}" for v in grid)
+             + " | robust vdd | savings x | flight J | missions |",
+             "|---" * (len(grid) + 8) + "|"]
     for (policy, chip, scheme), rows in groups.items():
+        clean = nominal[(policy, chip)]
         by_vdd = {r["vdd_rel"]: r for r in rows}
         cells = [f"{100 * by_vdd[v]['success_rate']:.1f}" if v in by_vdd else "" for v in grid]
-        robust = lowest_robust_vdd(rows)
+        robust = lowest_robust_vdd(rows, clean)
         tail = (["-", "", "", ""] if robust is None else
                 [f"{robust['vdd_rel']:g}", f"{robust['energy_savings_vs_nominal']:.2f}",
                  f"{robust['flight_energy_J']:.2f}", f"{robust['missions']:.2f}"])
-        lines.append(f"| {policy} | {chip} | {scheme} | " + " | ".join(cells + tail) + " |")
+        lines.append(f"| {policy} | {chip} | {scheme} | {100 * clean:.1f} | "
+                     + " | ".join(cells + tail) + " |")
     return "\n".join(lines) + "\n"
 
 
