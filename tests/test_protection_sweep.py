@@ -13,6 +13,7 @@ from berry_edge.experiments.sweep import (
     PROTECTION_GRID,
     SCHEMES,
     lowest_robust_vdd,
+    markdown,
     protection_cases,
     scheme_of,
     task_id,
@@ -63,3 +64,26 @@ def test_protection_needs_a_chip(tiny_policy):
     with pytest.raises(BerryError, match="chip"):
         evaluate(Case(policy=tiny_policy, ber=0.01, world=EASY_WORLD, episodes=1,
                       protection=Protection(write_verify=True)), maps=1, workers=1)
+
+
+def test_protection_table_reads_each_scheme_against_the_nominal_reference():
+    cases = [c for c in protection_cases(["p"], Case(policy="p")) if c.chip == "chip1"]
+    rates = {"none": (0.6, 0.2), "write-verify": (0.85, 0.7)}
+    summaries = []
+    for c in cases:
+        scheme = scheme_of(c)
+        if c.vdd_rel > 1:
+            sr = 0.9
+        else:
+            high, low = rates.get(scheme, (0.5, 0.4))
+            sr = high if c.vdd_rel >= 0.70 else low
+        summaries.append({"policy": "p", "chip": "chip1", "vdd_rel": c.vdd_rel,
+                          "success_rate": sr, "energy_savings_vs_nominal": 1 / c.vdd_rel ** 2,
+                          "flight_energy_J": 60.0, "missions": 40.0})
+    table = markdown("protection", summaries, cases)
+    lines = {line.split(" | ")[2]: line for line in table.splitlines() if line.startswith("| p |")}
+    assert set(lines) == set(SCHEMES)
+    # threshold 0.85 x 0.9 = 0.765: write-verify holds down to 0.70 Vmin, none nowhere
+    assert "| 90.0 | 85.0 | 85.0 | 85.0 | 70.0 | 70.0 | 70.0 |" in lines["write-verify"]
+    assert lines["write-verify"].endswith("| 0.7 | 2.04 | 60.00 | 40.00 |")
+    assert "| - |" in lines["none"]
