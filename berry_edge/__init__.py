@@ -1,3 +1,53 @@
-"""berry-edge: emulated on-device RL on an undervolted accelerator (BERRY, DAC 2023)."""
+"""berry-edge: emulated on-device RL on an undervolted accelerator (BERRY, DAC 2023).
+
+`import berry_edge` registers the Gymnasium env ENV_ID (`berry_edge.nav.env.UavNavEnv`)
+without importing Gymnasium: Gymnasium imports numpy, and the `berry-edge` command must set
+its BLAS thread count before numpy loads (berry_edge.cli). If Gymnasium is already imported
+the env is registered at once, otherwise as soon as Gymnasium finishes importing.
+"""
+
+import importlib.abc
+import importlib.util
+import sys
+from types import ModuleType
 
 __version__ = "0.1.0"
+
+ENV_ID = "berry_edge/UavNav-v0"
+MAX_EPISODE_STEPS = 100
+"""The registered TimeLimit: the bundled worlds' `mission.max_steps`, at which the env
+truncates by itself too (tests hold the two equal)."""
+
+
+def _register_env() -> None:
+    import gymnasium
+
+    if ENV_ID not in gymnasium.registry:
+        gymnasium.register(id=ENV_ID, entry_point="berry_edge.nav.env:UavNavEnv",
+                           max_episode_steps=MAX_EPISODE_STEPS)
+
+
+class _RegisterAfterGymnasium(importlib.abc.MetaPathFinder):
+    """Finds `gymnasium` through the other finders and registers the env once its module has
+    executed; removes itself at the first lookup."""
+
+    def find_spec(self, name: str, path: object = None, target: ModuleType | None = None):
+        if name != "gymnasium":
+            return None
+        sys.meta_path.remove(self)
+        spec = importlib.util.find_spec(name)
+        if spec is not None and spec.loader is not None:
+            execute = spec.loader.exec_module
+
+            def exec_then_register(module: ModuleType) -> None:
+                execute(module)
+                _register_env()
+
+            spec.loader.exec_module = exec_then_register  # type: ignore[method-assign]
+        return spec
+
+
+if "gymnasium" in sys.modules:
+    _register_env()
+elif not any(isinstance(f, _RegisterAfterGymnasium) for f in sys.meta_path):
+    sys.meta_path.insert(0, _RegisterAfterGymnasium())

@@ -41,7 +41,7 @@ def fly_straight(env: UavNavEnv, layout: Layout, action: int = STRAIGHT, seed: i
             return rewards, terminated, truncated, info
 
 
-@pytest.mark.filterwarnings("ignore:.*infinity")  # the goal vector is unbounded by design
+@pytest.mark.filterwarnings("error")
 def test_check_env_and_registration():
     check_env(UavNavEnv("sparse"), skip_render_check=True)
     env = gym.make(berry_edge.nav.ENV_ID, world="dense", uav="tello", vdd=0.77)

@@ -2,7 +2,7 @@
 the flight-energy chain.
 
     import gymnasium as gym
-    import berry_edge.nav                      # registers berry_edge/UavNav-v0
+    import berry_edge                          # registers berry_edge/UavNav-v0
     env = gym.make("berry_edge/UavNav-v0", world="medium", uav="crazyflie", vdd=0.77)
 
     from berry_edge.nav import Airframe, reference_mission
@@ -10,8 +10,7 @@ the flight-energy chain.
     reference_mission(chain, 14.89).energy_J
 """
 
-import gymnasium
-
+from berry_edge import ENV_ID
 from berry_edge.nav.env import UavNavEnv
 from berry_edge.nav.flight import (
     Airframe,
@@ -23,9 +22,6 @@ from berry_edge.nav.flight import (
     reference_mission,
 )
 from berry_edge.nav.world import Layout, World
-
-ENV_ID = "berry_edge/UavNav-v0"
-gymnasium.register(id=ENV_ID, entry_point="berry_edge.nav.env:UavNavEnv")
 
 __all__ = [
     "ENV_ID",

@@ -11,6 +11,7 @@ import numpy as np
 import pymunk
 from gymnasium import spaces
 
+from berry_edge.errors import BerryError
 from berry_edge.hw.chip import parse_vdd
 from berry_edge.nav import actions
 from berry_edge.nav.camera import HEIGHT, WIDTH, DepthCamera
@@ -24,17 +25,43 @@ SUBSTEPS = 5
 """Collision and goal checks per leg (0.08 m apart, well under the UAV's radius)."""
 
 
-def observation_space() -> spaces.Dict:
-    """What every UavNavEnv observes, whatever its world and airframe."""
-    return spaces.Dict({
-        "depth": spaces.Box(0.0, 1.0, (1, HEIGHT, WIDTH), np.float32),
-        "goal": spaces.Box(-np.inf, np.inf, (4,), np.float32),
-    })
+DEPTH_FORMATS = ("float32", "uint8")
+"""`depth_format` of UavNavEnv: float32 in [0, 1] (what the shipped policies see) or uint8 in
+[0, 255], the image convention of other RL libraries (Stable-Baselines3 detects it as one)."""
+RENDER_FPS = 4
+"""Legs per second of rendered frames (a mission flies about 3 legs per second)."""
+
+
+def goal_bounds(world: World) -> tuple[np.ndarray, np.ndarray]:
+    """The bounds of the goal vector in `world`: sin and cos in [-1, 1], the distance up to the
+    arena's diagonal (start, goal and UAV stay inside the walls), the altitude in the world's
+    altitude band. Computed as the observation computes its components."""
+    floor, ceiling = world.altitude_m
+    low = np.array([-1.0, -1.0, 0.0, floor / world.ceiling_m], dtype=np.float32)
+    high = np.array([1.0, 1.0, math.hypot(*world.size_m) / GOAL_DISTANCE_SCALE_M,
+                     ceiling / world.ceiling_m], dtype=np.float32)
+    return low, high
+
+
+def observation_space(world: World, depth_format: str = "float32") -> spaces.Dict:
+    """What a UavNavEnv observes in `world`."""
+    if depth_format not in DEPTH_FORMATS:
+        raise BerryError(f"depth_format must be one of {', '.join(DEPTH_FORMATS)}, "
+                         f"got '{depth_format}'")
+    depth = (spaces.Box(0.0, 1.0, (1, HEIGHT, WIDTH), np.float32) if depth_format == "float32"
+             else spaces.Box(0, 255, (1, HEIGHT, WIDTH), np.uint8))
+    return spaces.Dict({"depth": depth, "goal": spaces.Box(*goal_bounds(world), dtype=np.float32)})
 
 
 def nonnegative_observations() -> tuple[str, ...]:
-    """Observation keys that are >= 0 by definition (their Box's lower bound)."""
-    return tuple(key for key, box in observation_space().items() if np.all(box.low >= 0))
+    """Observation keys that are >= 0 in every world and depth format (their Box's lower
+    bound): the depth image; the goal vector's sin and cos are signed."""
+    return ("depth",)
+
+
+def encode_depth(depth: np.ndarray) -> np.ndarray:
+    """A float depth image in [0, 1] as uint8 codes 0..255 (steps of 1/255 of the range)."""
+    return np.rint(np.clip(depth, 0.0, 1.0) * 255).astype(np.uint8)
 
 
 class UavNavEnv(gym.Env):
@@ -42,33 +69,46 @@ class UavNavEnv(gym.Env):
 
     Observation, a Dict:
       "depth": (1, 48, 48) float32 in [0, 1], the forward depth image / 10 m range
-               (1 = nothing within range; see berry_edge.nav.camera);
+               (1 = nothing within range; see berry_edge.nav.camera); with
+               `depth_format="uint8"` the same image as uint8 in [0, 255] (encode_depth);
       "goal":  (4,) float32 [sin b, cos b, goal distance / 15 m, altitude / ceiling], b the goal
-               bearing relative to the heading (counter-clockwise positive).
+               bearing relative to the heading (counter-clockwise positive); bounded by
+               goal_bounds(world).
     Action, Discrete(25): yaw index a // 5 and climb index a % 5 into the offsets
       {-36, -18, 0, +18, +36} degrees, +-3 degrees uniform noise on both, then one 0.4 m leg
       (berry_edge.nav.actions). Altitude is clipped to the world's altitude band.
     Reward (the world's `reward:` block; defaults): 0.25 x metres gained toward the goal per
       0.4 m, -0.01 per step, +10 on reaching the goal, -10 on a collision.
-    Terminated on goal or collision, truncated after the world's `max_steps`.
+    Terminated on goal or collision, truncated after the world's `max_steps` (gym.make's
+      TimeLimit of berry_edge.MAX_EPISODE_STEPS truncates at the same step in the bundled
+      worlds; for a world with another `max_steps`, pass it as gym.make's max_episode_steps).
     `reset(options={"layout": layout})` flies a given `Layout` instead of a generated one.
-    Info, every step (cumulative over the episode): success, collided, flight_distance_m,
-      flight_time_s, flight_energy_J, the time and energy from the airframe's flight chain at
-      `vdd` (berry_edge.nav.flight). All randomness comes from `reset(seed=...)`.
+    Info, every step (cumulative over the episode): success (and is_success, the same, the
+      key Stable-Baselines3 reads), collided, flight_distance_m, flight_time_s,
+      flight_energy_J, the time and energy from the airframe's flight chain at `vdd`
+      (berry_edge.nav.flight). All randomness comes from `reset(seed=...)`.
+    `render_mode="rgb_array"`: render() returns a top-down uint8 frame (H, W, 3) of the layout,
+      the path flown, the UAV and the goal (berry_edge.nav.picture.frame).
     """
 
-    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012 (Gymnasium convention)
+    metadata: dict[str, Any] = {  # noqa: RUF012 (Gymnasium convention)
+        "render_modes": ["rgb_array"], "render_fps": RENDER_FPS}
 
     def __init__(self, world: str | Path | World = "medium",
                  uav: str | Path | Airframe = "crazyflie", vdd: float | str = "nominal",
-                 velocity_mode: str | None = None):
+                 velocity_mode: str | None = None, depth_format: str = "float32",
+                 render_mode: str | None = None):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise BerryError(f"render_mode must be None or rgb_array, got '{render_mode}'")
+        self.render_mode = render_mode
         self.world = world if isinstance(world, World) else World.load(world)
         self.airframe = uav if isinstance(uav, Airframe) else Airframe.load(uav)
         self.vdd_rel = parse_vdd(vdd)
         self.chain = self.airframe.chain(self.vdd_rel, velocity_mode)
         self.camera = DepthCamera()
         self._space = LayoutSpace(self.world)
-        self.observation_space = observation_space()
+        self.observation_space = observation_space(self.world, depth_format)
+        self.depth_format = depth_format
         self.action_space = spaces.Discrete(actions.N_ACTIONS)
         self.layout: Layout | None = None
 
@@ -87,6 +127,7 @@ class UavNavEnv(gym.Env):
         self.steps = 0
         self.success = self.collided = False
         self.flight_distance_m = self.flight_time_s = 0.0
+        self._path = [self.position]
         return self._observation(), self._info()
 
     def step(self, action: int) -> tuple[dict[str, np.ndarray], float, bool, bool,
@@ -111,6 +152,7 @@ class UavNavEnv(gym.Env):
             if self.collided or self.success:
                 break
         self._fly(f * run, f * rise)
+        self._path.append(self.position)
         self.steps += 1
         r = self.world.reward
         reward = r.progress * (before - self._goal_distance()) / actions.LEG_LENGTH_M + r.step
@@ -118,6 +160,13 @@ class UavNavEnv(gym.Env):
         terminated = self.success or self.collided
         truncated = not terminated and self.steps >= self.world.max_steps
         return self._observation(), float(reward), terminated, truncated, self._info()
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None or self.layout is None:
+            return None
+        from berry_edge.nav.picture import frame  # matplotlib only when rendering
+
+        return frame(self.layout, np.array(self._path), self.altitude, self.heading)
 
     # -- internals ----------------------------------------------------------------------------
     def _fly(self, run: float, rise: float) -> None:
@@ -155,10 +204,12 @@ class UavNavEnv(gym.Env):
                          self.altitude / self.world.ceiling_m], dtype=np.float32)
         depth = self.camera.render(self.space, self.layout, self.position, self.altitude,
                                    self.heading)
+        if self.depth_format == "uint8":
+            depth = encode_depth(depth)
         return {"depth": depth, "goal": goal}
 
     def _info(self) -> dict[str, Any]:
-        return {"success": self.success, "collided": self.collided,
+        return {"success": self.success, "is_success": self.success, "collided": self.collided,
                 "flight_distance_m": self.flight_distance_m, "flight_time_s": self.flight_time_s,
                 "flight_energy_J": mission_energy(self.chain, self.flight_time_s)}
 

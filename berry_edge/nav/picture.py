@@ -1,10 +1,14 @@
-"""`world show --png`: a top-down picture of a layout and the scripted pilot's flight."""
+"""Top-down pictures of a layout and a flight: `world show --png` and the env's rgb_array."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
+import numpy as np
 from matplotlib import colormaps
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.cm import ScalarMappable
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
@@ -15,16 +19,20 @@ from berry_edge.nav.planner import Episode
 from berry_edge.nav.world import CYLINDER, Layout, box_corners
 
 STRIP_FRAMES = 8
+FRAME_PX = 400
+"""Side of an env render frame in pixels."""
 
 
-def draw(layout: Layout, episode: Episode, title: str, path: Path) -> None:
-    """Layout (obstacles shaded by height), start, goal, flown path, and a strip of
-    STRIP_FRAMES depth images taken evenly along the flight."""
+def _height_scale(layout: Layout) -> tuple[object, Normalize]:
+    return colormaps["viridis_r"], Normalize(0.0, layout.world.ceiling_m)
+
+
+def draw_top(ax: Axes, layout: Layout, path_xy: np.ndarray, path_label: str) -> None:
+    """The arena, the obstacles shaded by height, the goal radius, start, goal and the flown
+    path (an (n, 2+) array of positions) on `ax`."""
     world = layout.world
-    fig = Figure(figsize=(10, 8.2))
-    top = fig.add_axes((0.08, 0.3, 0.84, 0.62))
-    cmap, norm = colormaps["viridis_r"], Normalize(0.0, world.ceiling_m)
-    top.add_patch(Rectangle((0, 0), *world.size_m, fill=False, lw=2, color="black"))
+    cmap, norm = _height_scale(layout)
+    ax.add_patch(Rectangle((0, 0), *world.size_m, fill=False, lw=2, color="black"))
     for i in range(len(layout.kind)):
         color = cmap(norm(min(layout.heights[i], world.ceiling_m)))
         if layout.kind[i] == CYLINDER:
@@ -32,17 +40,26 @@ def draw(layout: Layout, episode: Episode, title: str, path: Path) -> None:
         else:
             patch = Polygon(box_corners(tuple(layout.centers[i]), layout.half[i],
                                          layout.angles[i]), color=color)
-        top.add_patch(patch)
-    top.add_patch(Circle(tuple(layout.goal), world.goal_radius_m, fill=False, ls="--",
-                         color="tab:green"))
-    top.plot(*episode.path[:, :2].T, "-", color="tab:red", lw=1.5, label="scripted pilot")
-    top.plot(*layout.start, "o", color="tab:blue", ms=8, label="start")
-    top.plot(*layout.goal, "*", color="tab:green", ms=14, label="goal")
-    top.set_xlim(-0.5, world.size_m[0] + 0.5)
-    top.set_ylim(-0.5, world.size_m[1] + 0.5)
-    top.set_aspect("equal")
+        ax.add_patch(patch)
+    ax.add_patch(Circle(tuple(layout.goal), world.goal_radius_m, fill=False, ls="--",
+                        color="tab:green"))
+    ax.plot(*path_xy[:, :2].T, "-", color="tab:red", lw=1.5, label=path_label)
+    ax.plot(*layout.start, "o", color="tab:blue", ms=8, label="start")
+    ax.plot(*layout.goal, "*", color="tab:green", ms=14, label="goal")
+    ax.set_xlim(-0.5, world.size_m[0] + 0.5)
+    ax.set_ylim(-0.5, world.size_m[1] + 0.5)
+    ax.set_aspect("equal")
+
+
+def draw(layout: Layout, episode: Episode, title: str, path: Path) -> None:
+    """`world show --png`: the top-down view of the scripted pilot's flight and a strip of
+    STRIP_FRAMES depth images taken evenly along it."""
+    fig = Figure(figsize=(10, 8.2))
+    top = fig.add_axes((0.08, 0.3, 0.84, 0.62))
+    draw_top(top, layout, episode.path, "scripted pilot")
     top.legend(loc="upper right", fontsize=8)
     top.set_title(title, fontsize=10)
+    cmap, norm = _height_scale(layout)
     fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=top,
                  label="obstacle height (m; ceiling and above)")
     frames = episode.depth
@@ -56,3 +73,22 @@ def draw(layout: Layout, episode: Episode, title: str, path: Path) -> None:
         fig.savefig(path, dpi=110)
     except OSError as exc:
         raise BerryError(f"cannot write {path}: {exc}") from None
+
+
+def frame(layout: Layout, path: np.ndarray, altitude: float, heading: float) -> np.ndarray:
+    """An (FRAME_PX, FRAME_PX, 3) uint8 top-down frame: the layout, the path flown so far and
+    the UAV (its disc, heading and altitude) at the path's last point."""
+    fig = Figure(figsize=(4, 4), dpi=FRAME_PX / 4)
+    canvas = FigureCanvasAgg(fig)
+    ax = fig.add_axes((0.02, 0.02, 0.96, 0.9))
+    draw_top(ax, layout, path, "path")
+    x, y = path[-1, :2]
+    radius = layout.world.uav_radius_m
+    ax.add_patch(Circle((x, y), radius, color="tab:red"))
+    ax.plot([x, x + 3 * radius * math.cos(heading)], [y, y + 3 * radius * math.sin(heading)],
+            "-", color="black", lw=1.5)
+    ax.set_title(f"altitude {altitude:.2f} m", fontsize=9)
+    ax.set_xticks([])
+    ax.set_yticks([])
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba())[:, :, :3].copy()

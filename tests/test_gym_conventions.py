@@ -1,0 +1,158 @@
+"""Gymnasium conventions and what other RL libraries read: registration on `import
+berry_edge`, bounded spaces, the registered time limit, rgb_array rendering, check_env without
+warnings, the uint8 depth option and info["is_success"]."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from test_nav_env import hand_layout
+
+import berry_edge
+from berry_edge.errors import BerryError
+from berry_edge.nav.env import (
+    UavNavEnv,
+    encode_depth,
+    goal_bounds,
+    nonnegative_observations,
+    observation_space,
+)
+from berry_edge.nav.world import World
+
+BUNDLED_WORLDS = ("sparse", "medium", "dense")
+CIRCLE = 22            # yaw +36 degrees, level: a 1.3 m circle that never ends the episode
+
+
+def run_python(code: str) -> str:
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=False)
+    assert done.returncode == 0, done.stderr
+    return done.stdout
+
+
+@pytest.mark.parametrize("imports", ["import berry_edge; import gymnasium as gym",
+                                     "import gymnasium as gym; import berry_edge",
+                                     "import berry_edge.nav; import gymnasium as gym"])
+def test_the_env_is_registered_once_on_import(imports):
+    out = run_python(f"{imports}\nimport warnings; warnings.simplefilter('error')\n"
+                     "import berry_edge.nav\n"
+                     f"env = gym.make({berry_edge.ENV_ID!r}, world='sparse')\n"
+                     "print(env.spec.max_episode_steps, type(env.unwrapped).__name__)")
+    assert out.split() == [str(berry_edge.MAX_EPISODE_STEPS), "UavNavEnv"]
+
+
+def test_import_berry_edge_loads_neither_gymnasium_nor_numpy():
+    out = run_python("import sys, berry_edge\nprint('gymnasium' in sys.modules, "
+                     "'numpy' in sys.modules)")
+    assert out.split() == ["False", "False"]
+
+
+def test_registered_time_limit_truncates_with_the_env():
+    assert {World.load(w).max_steps for w in BUNDLED_WORLDS} == {berry_edge.MAX_EPISODE_STEPS}
+    ends = []
+    for env in (gym.make(berry_edge.ENV_ID, world="sparse"), UavNavEnv("sparse")):
+        env.reset(seed=0, options={"layout": hand_layout(env.unwrapped.world)})
+        steps, terminated, truncated = 0, False, False
+        while not (terminated or truncated):
+            obs, reward, terminated, truncated, _ = env.step(CIRCLE)
+            steps += 1
+        ends.append((steps, terminated, truncated, obs["goal"].tobytes(), reward))
+    assert ends[0] == ends[1]
+    assert ends[0][:3] == (berry_edge.MAX_EPISODE_STEPS, False, True)
+
+
+@pytest.mark.parametrize("world", BUNDLED_WORLDS)
+def test_goal_bounds_hold_and_are_reached(world):
+    """Random flights (some climbing and some diving all the way) stay inside the bounds, and
+    the altitude component reaches both of its bounds."""
+    env = UavNavEnv(world)
+    low, high = goal_bounds(env.world)
+    rng = np.random.default_rng(7)
+    seen = []
+    for episode in range(40):
+        obs, _ = env.reset(seed=episode)
+        climb = (None, 4, 0)[episode % 3]     # random climb, always up, always down
+        done = False
+        while not done:
+            seen.append(obs["goal"])
+            assert env.observation_space.contains(obs)
+            action = rng.integers(25) if climb is None else 5 * rng.integers(5) + climb
+            obs, _, terminated, truncated, _ = env.step(int(action))
+            done = terminated or truncated
+        seen.append(obs["goal"])
+    seen = np.array(seen)
+    assert (seen >= low).all() and (seen <= high).all()
+    assert seen[:, 3].min() == low[3] and seen[:, 3].max() == high[3]
+    assert low[2] == 0 and high[2] == pytest.approx(np.hypot(*env.world.size_m) / 15)
+
+
+@pytest.mark.parametrize("depth_format", ["float32", "uint8"])
+def test_nonnegative_observations_follow_the_spaces(depth_format):
+    for world in BUNDLED_WORLDS:
+        space = observation_space(World.load(world), depth_format)
+        assert nonnegative_observations() == tuple(
+            key for key, box in space.items() if np.all(box.low >= 0))
+
+
+@pytest.mark.filterwarnings("error")
+@pytest.mark.parametrize("depth_format", ["float32", "uint8"])
+def test_check_env_passes_without_warnings(depth_format):
+    env = gym.make(berry_edge.ENV_ID, world="sparse", depth_format=depth_format)
+    check_env(env.unwrapped)          # with the render check of every declared render mode
+
+
+def test_uint8_depth_is_the_float_depth_encoded():
+    plain, coded = UavNavEnv("medium"), UavNavEnv("medium", depth_format="uint8")
+    box = coded.observation_space["depth"]
+    assert (box.dtype, box.shape, box.low.min(), box.high.max()) == (np.uint8, (1, 48, 48), 0, 255)
+    observations = [plain.reset(seed=4)[0], coded.reset(seed=4)[0]]
+    for action in [12, 7, 17, 12, 11, 13, 12, 12]:
+        assert observations[1]["depth"].dtype == np.uint8
+        np.testing.assert_array_equal(observations[1]["depth"],
+                                      encode_depth(observations[0]["depth"]))
+        np.testing.assert_array_equal(observations[1]["goal"], observations[0]["goal"])
+        observations = [env.step(action)[0] for env in (plain, coded)]
+    assert 0 < encode_depth(observations[0]["depth"]).mean() < 255
+
+
+def test_uint8_depth_is_an_image_to_stable_baselines3():
+    preprocessing = pytest.importorskip("stable_baselines3.common.preprocessing")
+    coded = UavNavEnv("medium", depth_format="uint8").observation_space["depth"]
+    assert preprocessing.is_image_space(coded)
+    assert not preprocessing.is_image_space(UavNavEnv("medium").observation_space["depth"])
+
+
+def test_is_success_is_success():
+    env = UavNavEnv("sparse")
+    _, info = env.reset(seed=0, options={"layout": hand_layout(env.world, goal=(6.3, 10.0))})
+    infos = [info]
+    while not (infos[-1]["success"] or infos[-1]["collided"]):
+        infos.append(env.step(12)[-1])
+    assert infos[-1]["is_success"] is True
+    assert all(i["is_success"] == i["success"] for i in infos)
+
+
+def test_rgb_array_render_draws_the_flight():
+    env = gym.make(berry_edge.ENV_ID, world="medium", render_mode="rgb_array")
+    assert env.metadata["render_fps"] > 0
+    env.reset(seed=2)
+    first = env.render()
+    for _ in range(6):
+        env.step(12)
+    later = env.render()
+    assert first.dtype == np.uint8 and first.ndim == 3 and first.shape[2] == 3
+    assert first.shape == later.shape and len(np.unique(first.reshape(-1, 3), axis=0)) > 5
+    assert (first != later).any()              # the UAV moved and its path grew
+    assert UavNavEnv("medium").render() is None
+
+
+def test_bad_depth_format_and_render_mode():
+    with pytest.raises(BerryError, match="depth_format must be one of float32, uint8"):
+        UavNavEnv("medium", depth_format="float16")
+    with pytest.raises(BerryError, match="render_mode must be None or rgb_array"):
+        UavNavEnv("medium", render_mode="human")
