@@ -6,10 +6,7 @@ its BLAS thread count before numpy loads (berry_edge.cli). If Gymnasium is alrea
 the env is registered at once, otherwise as soon as Gymnasium finishes importing.
 """
 
-import importlib.abc
-import importlib.util
 import sys
-from types import ModuleType
 
 __version__ = "0.1.0"
 
@@ -27,23 +24,27 @@ def _register_env() -> None:
                            max_episode_steps=MAX_EPISODE_STEPS)
 
 
-class _RegisterAfterGymnasium(importlib.abc.MetaPathFinder):
-    """Finds `gymnasium` through the other finders and registers the env once its module has
-    executed; removes itself at the first lookup."""
+class _RegisterAfterGymnasium:
+    """A sys.meta_path finder: finds `gymnasium` through the other finders and has its loader
+    register the env once the module has executed, then leaves sys.meta_path. A lookup
+    without an import (importlib.util.find_spec) changes nothing. Not an importlib.abc
+    subclass nor annotated: importing importlib.abc costs 30 ms and typing 10-20 ms."""
 
-    def find_spec(self, name: str, path: object = None, target: ModuleType | None = None):
+    def find_spec(self, name, path=None, target=None):
         if name != "gymnasium":
             return None
-        sys.meta_path.remove(self)
-        spec = importlib.util.find_spec(name)
+        others = (f for f in sys.meta_path if f is not self and hasattr(f, "find_spec"))
+        spec = next((s for s in (f.find_spec(name, path, target) for f in others) if s), None)
         if spec is not None and spec.loader is not None:
             execute = spec.loader.exec_module
 
-            def exec_then_register(module: ModuleType) -> None:
+            def exec_then_register(module):
                 execute(module)
+                if self in sys.meta_path:
+                    sys.meta_path.remove(self)
                 _register_env()
 
-            spec.loader.exec_module = exec_then_register  # type: ignore[method-assign]
+            spec.loader.exec_module = exec_then_register
         return spec
 
 

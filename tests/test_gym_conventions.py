@@ -35,11 +35,15 @@ def run_python(code: str) -> str:
     return done.stdout
 
 
-@pytest.mark.parametrize("imports", ["import berry_edge; import gymnasium as gym",
-                                     "import gymnasium as gym; import berry_edge",
-                                     "import berry_edge.nav; import gymnasium as gym"])
+@pytest.mark.parametrize("imports", [
+    "import berry_edge; import gymnasium as gym",
+    "import gymnasium as gym; import berry_edge",
+    "import berry_edge.nav; import gymnasium as gym",
+    "import berry_edge, importlib.util; importlib.util.find_spec('gymnasium')\n"
+    "import gymnasium as gym",
+])
 def test_the_env_is_registered_once_on_import(imports):
-    out = run_python(f"{imports}\nimport warnings; warnings.simplefilter('error')\n"
+    out = run_python(f"import warnings; warnings.simplefilter('error')\n{imports}\n"
                      "import berry_edge.nav\n"
                      f"env = gym.make({berry_edge.ENV_ID!r}, world='sparse')\n"
                      "print(env.spec.max_episode_steps, type(env.unwrapped).__name__)")
