@@ -29,7 +29,8 @@ DEPTH_FORMATS = ("float32", "uint8")
 """`depth_format` of UavNavEnv: float32 in [0, 1] (what the shipped policies see) or uint8 in
 [0, 255], the image convention of other RL libraries (Stable-Baselines3 detects it as one)."""
 RENDER_FPS = 4
-"""Legs per second of rendered frames (a mission flies about 3 legs per second)."""
+"""Frames per second of a recorded video, one frame per leg: about the 3-4 legs per second a
+mission flies."""
 
 
 def goal_bounds(world: World) -> tuple[np.ndarray, np.ndarray]:
@@ -98,8 +99,10 @@ class UavNavEnv(gym.Env):
                  uav: str | Path | Airframe = "crazyflie", vdd: float | str = "nominal",
                  velocity_mode: str | None = None, depth_format: str = "float32",
                  render_mode: str | None = None):
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise BerryError(f"render_mode must be None or rgb_array, got '{render_mode}'")
+        modes = self.metadata["render_modes"]
+        if render_mode is not None and render_mode not in modes:
+            raise BerryError(f"render_mode must be None or {' or '.join(modes)}, "
+                             f"got '{render_mode}'")
         self.render_mode = render_mode
         self.world = world if isinstance(world, World) else World.load(world)
         self.airframe = uav if isinstance(uav, Airframe) else Airframe.load(uav)
