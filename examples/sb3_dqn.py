@@ -8,13 +8,17 @@ The recipe is the one `berry-edge train --mode classical` uses (berry_edge/rl/co
 Double DQN, 3-step returns, gamma 0.98, Adam lr 2.5e-4 eps 1e-4, Huber loss, gradient-norm
 clip 10, batch 32, one update per 4 env steps, updates from 5,000 steps, a hard target copy
 every 1,000 updates, epsilon 1 -> 0.05 over 40 % of the steps, the C3F2 network (float32
-here, no int8 and no accelerator), and the checkpoint kept is the best on 100 held-out
-selection maps. Stock SB3 DQN is not Double DQN (its target takes the max of the target
-network); DoubleDQN below changes only that line. SB3's n-step replay takes one Box
-observation, so the Dict observation is flattened and the network splits it again.
+here, no int8 and no accelerator), one environment instead of 8 lock-step ones (the same
+one update per 4 env steps), and the checkpoint kept is the best on 100 held-out selection
+maps, evaluated every 10,000 steps. Stock SB3 DQN is not Double DQN (its target takes the
+max of the target network); DoubleDQN below changes only that line. SB3's n-step replay
+takes one Box observation, so the Dict observation is flattened and the network splits it
+again.
 
-Measured (one run of the command above, 1 torch thread; see the README's "Stable-Baselines3
-baseline"): MEASURED_RESULT
+Measured, `python examples/sb3_dqn.py --steps 60000 --seed 1` (SB3 2.9.2, torch 2.13.0 CPU,
+one torch thread, 17.9 min on a shared 2-core machine; best selection evaluation at step
+40,000): 90.5 % +- 4.1 (95 % CI) on the 200 report missions, successful missions 11.62 s and
+90.74 J on average; the shipped c3f2-classical policy: 91.5 % +- 3.9, 10.83 s, 84.59 J.
 """
 
 from __future__ import annotations
