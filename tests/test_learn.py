@@ -12,13 +12,14 @@ import pytest
 import yaml
 from conftest import EASY_WORLD, TINY_ARCH
 
+from berry_edge.errors import BerryError
+from berry_edge.experiments.ondevice import learn
 from berry_edge.hw.accelerator import Accelerator
 from berry_edge.hw.chip import Chip
 from berry_edge.nn.checkpoint import save_checkpoint
 from berry_edge.nn.network import Network
 from berry_edge.rl.agent import DQNAgent
 from berry_edge.rl.config import LearnConfig
-from berry_edge.rl.ondevice import learn
 
 STEPS = "1200"
 
@@ -174,6 +175,31 @@ def test_existing_run_is_never_overwritten(tiny_policy, uninterrupted):
     again = subprocess.run([sys.executable, "-m", "berry_edge.cli", "learn", "--resume",
                             str(uninterrupted)], capture_output=True, text=True, timeout=120)
     assert again.returncode == 2 and "already finished" in again.stderr
+
+
+def test_resuming_a_finished_run_from_python_refuses_and_keeps_its_report(uninterrupted):
+    cfg = LearnConfig.from_dict(json.loads((uninterrupted / "config.json").read_text()))
+    before = {name: (uninterrupted / name).read_bytes()
+              for name in ("report.json", "metrics.csv", "state.npz")}
+    with pytest.raises(BerryError, match="already finished"):
+        learn(cfg, uninterrupted, resume=True, progress=False)
+    assert all((uninterrupted / name).read_bytes() == data for name, data in before.items())
+
+
+def test_resume_refuses_another_config_or_a_run_without_checkpoint(uninterrupted, tmp_path):
+    import dataclasses
+    import shutil
+
+    cfg = LearnConfig.from_dict(json.loads((uninterrupted / "config.json").read_text()))
+    run = tmp_path / "cut"
+    run.mkdir()
+    shutil.copy(uninterrupted / "config.json", run)
+    with pytest.raises(BerryError, match="no checkpoint yet"):
+        learn(cfg, run, resume=True, progress=False)
+    shutil.copy(uninterrupted / "state.npz", run)
+    with pytest.raises(BerryError, match="started with seed=0, not 1"):
+        learn(dataclasses.replace(cfg, seed=1), run, resume=True, progress=False)
+    assert sorted(p.name for p in run.iterdir()) == ["config.json", "state.npz"]
 
 
 def test_divergence_stops_and_keeps_the_last_good_checkpoint(tiny_policy, tmp_path):

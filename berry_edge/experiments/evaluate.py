@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from berry_edge.blas import one_blas_thread
 from berry_edge.errors import BerryError
 from berry_edge.experiments.backends import run_tasks
 from berry_edge.hw.accelerator import Accelerator
@@ -31,7 +32,7 @@ from berry_edge.hw.hashing import derive_key
 from berry_edge.nav.env import UavNavEnv, nonnegative_observations
 from berry_edge.nav.flight import Airframe
 from berry_edge.nn.summary import load_policy
-from berry_edge.rl.rollout import REPORT_SEED_BASE, fly_missions
+from berry_edge.rl.rollout import REPORT_SEED_BASE, check_policy_fits, fly_missions
 
 RANDOM_MAP_SEED = 0xBE22
 """Root seed of the random bit-error maps (the same for every policy: paired maps)."""
@@ -107,6 +108,7 @@ def mission_seeds(case: Case, map_index: int) -> list[int]:
     return list(range(base, base + case.episodes))
 
 
+@one_blas_thread()
 def run_task(case: Case, map_index: int) -> list[dict[str, Any]]:
     """Flies the case's missions on fault map `map_index`: one row per episode."""
     net = load_policy(case.policy).astype(np.float32)
@@ -159,12 +161,7 @@ def run_all(tasks: Sequence[tuple[Case, int]], workers: int | None = None,
 
 def validate_case(case: Case) -> Case:
     """Loads everything once in the parent so bad input fails fast with one clear line."""
-    net = load_policy(case.policy)
-    space = UavNavEnv(case.world, case.uav).observation_space
-    given = {key: list(box.shape) for key, box in space.items()}
-    if net.arch["obs"] != given:
-        raise BerryError(f"policy {case.policy} expects observations {net.arch['obs']}, "
-                         f"world {case.world} gives {given}")
+    check_policy_fits(case.policy, case.world, case.uav)
     if (case.chip is None) == (case.ber is None):
         raise BerryError("give either --chip with --vdd, or --ber")
     if case.ber is not None and not 0.0 <= case.ber <= 1.0:

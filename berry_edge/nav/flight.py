@@ -27,8 +27,10 @@ import math
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 from berry_edge.errors import BerryError
+from berry_edge.hw.chip import parse_vdd
 from berry_edge.hw.energy import NOMINAL_VOLTS, energy_scale, rel_to_volts
 from berry_edge.nav.actions import LEG_LENGTH_M
 from berry_edge.resources import resolve
@@ -186,6 +188,23 @@ def reference_mission(chain: Chain, distance_m: float) -> Mission:
         legs.append((rest, 0.0))
     time = flight_time(chain, legs)
     return Mission(distance_m, time, mission_energy(chain, time))
+
+
+def flight_report(uav: str | Path, vdd: str | float, success_rate: float,
+                  distance_m: float | None = None, velocity_mode: str | None = None
+                  ) -> dict[str, Any]:
+    """Every link of the chain at `vdd` and the reference mission, as `flight --json` prints."""
+    if not 0.0 <= success_rate <= 1.0:
+        raise BerryError(f"success rate must be a fraction in [0, 1], got {success_rate:g}")
+    if distance_m is not None and distance_m <= 0:
+        raise BerryError(f"mission distance must be positive, got {distance_m:g}")
+    airframe = Airframe.load(uav)
+    chain = airframe.chain(parse_vdd(vdd), velocity_mode)
+    mission = reference_mission(chain, distance_m or airframe.reference_distance_m)
+    return {**chain.as_dict(), "battery_J": airframe.battery_J,
+            "mission_distance_m": mission.distance_m, "mission_time_s": mission.time_s,
+            "mission_energy_J": mission.energy_J, "success_rate": success_rate,
+            "missions": airframe.missions(success_rate, mission.energy_J)}
 
 
 def _parse(path: Path) -> Airframe:

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from berry_edge.blas import one_blas_thread
 from berry_edge.hw.accelerator import Accelerator
 from berry_edge.nn.optim import Adam
 from berry_edge.rl.config import DQNConfig
@@ -60,6 +61,7 @@ class DQNAgent:
         return max(0, (env_step - self.cfg.learning_starts) // self.cfg.train_frequency
                    - self.updates)
 
+    @one_blas_thread()
     def update(self) -> UpdateStats:
         """One update, then the hard target copy when it is due."""
         c = self.cfg

@@ -1,4 +1,4 @@
-"""On-device learning, the main job: `berry-edge learn --chip chip2 --vdd 0.70`.
+"""On-device learning: one UAV keeps learning on its faulty accelerator while it flies.
 
 One UAV carries die `die` of `chip` running at `vdd`. It warm-starts from the shipped offline
 BERRY policy and keeps learning while it flies, on the faulty accelerator itself:
@@ -14,19 +14,21 @@ BERRY policy and keeps learning while it flies, on the faulty accelerator itself
 - after each step the new int8 codes are written back through the fault map, so stuck bits
   stay stuck. No random bit errors are added: the chip's own faults are the perturbation.
 
-The run directory holds config.json, metrics.csv (one row per learning episode),
-state.npz (the resumable checkpoint, written atomically between episodes, on Ctrl-C and on
-SIGTERM), ondevice.npz (the learned policy), report.json, table.txt and learning.png.
+This module is the learning part of the main job (`berry_edge.experiments.ondevice.learn`
+adds the evaluation and the table): it writes config.json, metrics.csv (one row per
+learning episode), state.npz (the resumable checkpoint, written atomically between
+episodes, on Ctrl-C and on SIGTERM) and ondevice.npz (the learned policy).
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import signal
 import time
 from contextlib import contextmanager
-from dataclasses import replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -34,7 +36,6 @@ import numpy as np
 from tqdm import tqdm
 
 from berry_edge.errors import BerryError
-from berry_edge.experiments.evaluate import Case, run_all, summarize, validate_case
 from berry_edge.hw.accelerator import Accelerator
 from berry_edge.hw.chip import Chip
 from berry_edge.nav.env import UavNavEnv, nonnegative_observations
@@ -42,11 +43,14 @@ from berry_edge.nn.checkpoint import save_checkpoint
 from berry_edge.nn.summary import load_policy
 from berry_edge.rl.agent import DQNAgent
 from berry_edge.rl.config import LearnConfig
-from berry_edge.rl.plots import plot_on_device
-from berry_edge.rl.rollout import training_seed
+from berry_edge.rl.loop import Lockstep
+from berry_edge.rl.rollout import check_policy_fits
 from berry_edge.runio import atomic_path
 
+CONFIG_FILE = "config.json"
+METRICS_FILE = "metrics.csv"
 STATE_FILE = "state.npz"
+POLICY_FILE = "ondevice.npz"
 MAX_BER = 0.5
 FIELDS = ["episode", "env_step", "update", "success", "collided", "length", "return",
           "flight_energy_J", "learning_energy_J", "processing_energy_J", "loss"]
@@ -60,8 +64,8 @@ class Diverged(Exception):
     """An update produced NaN or infinity; the last good checkpoint is kept."""
 
 
-def check_inputs(cfg: LearnConfig) -> Chip:
-    """Every bad-input check, before anything is written."""
+def check_learning_inputs(cfg: LearnConfig) -> Chip:
+    """Every bad-input check of the learning, before anything is written."""
     cfg.validate()
     chip = Chip.load(cfg.chip)
     chip.check_vdd(cfg.vdd_rel)
@@ -69,10 +73,29 @@ def check_inputs(cfg: LearnConfig) -> Chip:
     if ber >= MAX_BER:
         raise BerryError(f"at {cfg.vdd_rel:g} Vmin chip {chip.name}'s BER is {ber:.0%}: "
                          f"every other cell fails (give a vdd where the BER is below 50%)")
-    for policy in (cfg.init_from, cfg.baseline):
-        validate_case(Case(policy=policy, chip=cfg.chip, vdd_rel=cfg.vdd_rel, world=cfg.world,
-                           uav=cfg.uav))
+    check_policy_fits(cfg.init_from, cfg.world, cfg.uav)
     return chip
+
+
+def load_run_config(out_dir: Path) -> LearnConfig:
+    """The config a learning run directory was started with (its config.json)."""
+    try:
+        return LearnConfig.from_dict(json.loads((out_dir / CONFIG_FILE).read_text()))
+    except (OSError, ValueError) as exc:
+        raise BerryError(f"{out_dir}: not a learning run directory ({exc})") from None
+
+
+def check_resumable(cfg: LearnConfig, out_dir: Path) -> None:
+    """A run continues only with the config it was started with and from a checkpoint."""
+    saved = load_run_config(out_dir)
+    if saved != cfg:
+        field = next(f.name for f in dataclasses.fields(cfg)
+                     if getattr(cfg, f.name) != getattr(saved, f.name))
+        raise BerryError(f"{out_dir} was started with {field}={getattr(saved, field)!r}, not "
+                         f"{getattr(cfg, field)!r}: resume it with the config in its "
+                         f"{CONFIG_FILE}")
+    if not (out_dir / STATE_FILE).is_file():
+        raise BerryError(f"{out_dir} has no checkpoint yet: start it again with --force")
 
 
 def update_energy_j(acc: Accelerator, batch: int, vdd_volts: float) -> tuple[float, float]:
@@ -117,90 +140,6 @@ def _load_state(path: Path) -> dict[str, Any]:
         raise BerryError(f"{path}: not a readable learning checkpoint ({exc})") from None
 
 
-def learn(cfg: LearnConfig, out_dir: Path, resume: bool = False,
-          progress: bool = True) -> dict[str, Any]:
-    """Learns on the device for cfg.steps steps (continuing a saved run with `resume`), then
-    evaluates the on-device, offline-BERRY and nominal classical policies on the same die and
-    missions. Returns the report."""
-    chip = check_inputs(cfg)
-    vdd_volts = chip.to_volts(cfg.vdd_rel)
-    net = load_policy(cfg.init_from).astype(np.float32)
-    acc = Accelerator(chip, cfg.vdd_rel, die=cfg.die, activation_faults=cfg.activation_faults,
-                      unsigned_activations=cfg.unsigned_activations,
-                      nonnegative_inputs=nonnegative_observations())
-    acc.load(net)
-    agent = DQNAgent(acc, cfg, cfg.seed)
-    env = UavNavEnv(cfg.world, cfg.uav, vdd=cfg.vdd_rel)
-    e_inference, e_update = update_energy_j(acc, cfg.batch_size, vdd_volts)
-
-    counters = {"env_step": 0, "episode": 0, "flight_J": 0.0, "processing_J": 0.0}
-    state_path = out_dir / STATE_FILE
-    if resume:
-        state = _load_state(state_path)
-        agent.restore(state)
-        counters = json.loads(str(state["progress"]))
-        _truncate_metrics(out_dir / "metrics.csv", counters["episode"])
-    else:
-        cfg.save(out_dir / "config.json")
-        with (out_dir / "metrics.csv").open("w", newline="") as fh:
-            csv.DictWriter(fh, FIELDS).writeheader()
-
-    started = time.perf_counter()
-    bar = tqdm(total=cfg.steps, initial=counters["env_step"], disable=not progress,
-               unit="step", desc=f"learn {chip.name} {cfg.vdd_rel:g} Vmin die {cfg.die}")
-    loss = float("nan")
-    with stop_requests() as stop, (out_dir / "metrics.csv").open("a", newline="") as fh:
-        writer = csv.DictWriter(fh, FIELDS)
-        try:
-            while counters["env_step"] < cfg.steps:
-                obs, _ = env.reset(seed=training_seed(cfg.seed, 0, counters["episode"]))
-                ret, length, done = 0.0, 0, False
-                while not done and counters["env_step"] < cfg.steps:
-                    eps = cfg.epsilon_at(counters["env_step"], cfg.steps)
-                    action = int(agent.act([obs], eps)[0])
-                    next_obs, reward, terminated, truncated, info = env.step(action)
-                    agent.observe(0, obs, action, reward, next_obs, terminated, truncated)
-                    counters["env_step"] += 1
-                    counters["processing_J"] += e_inference
-                    for _ in range(agent.due_updates(counters["env_step"])):
-                        try:
-                            loss = agent.update().loss
-                        except FloatingPointError as exc:
-                            raise Diverged(f"{exc}; the last good checkpoint is {state_path}"
-                                           ) from None
-                        counters["processing_J"] += e_update
-                    obs, ret, length = next_obs, ret + reward, length + 1
-                    done = terminated or truncated
-                    bar.update()
-                counters["flight_J"] += info["flight_energy_J"]
-                writer.writerow({
-                    "episode": counters["episode"], "env_step": counters["env_step"],
-                    "update": agent.updates, "success": int(info["success"]),
-                    "collided": int(info["collided"]), "length": length,
-                    "return": round(ret, 4), "flight_energy_J": round(info["flight_energy_J"], 4),
-                    "learning_energy_J": round(counters["flight_J"] + counters["processing_J"],
-                                               4),
-                    "processing_energy_J": counters["processing_J"], "loss": loss})
-                fh.flush()
-                counters["episode"] += 1
-                if (counters["episode"] % cfg.checkpoint_every_episodes == 0 or stop["stop"]
-                        or counters["env_step"] >= cfg.steps):
-                    _save_state(state_path, agent, counters)
-                if stop["stop"]:
-                    raise Interrupted(str(out_dir))
-        finally:
-            bar.close()
-    learn_time = time.perf_counter() - started
-    policy_path = save_checkpoint(out_dir / "ondevice.npz", net, quant=acc.quant_config.to_dict(),
-                                  train_config={"learn": cfg.to_dict()})
-    report = final_report(cfg, chip, policy_path, counters)
-    report["learning_wall_time_s"] = round(learn_time, 1)
-    (out_dir / "report.json").write_text(json.dumps(report, indent=2) + "\n")
-    (out_dir / "table.txt").write_text(format_table(report["rows"]) + "\n")
-    plot_on_device(out_dir)
-    return report
-
-
 def _truncate_metrics(path: Path, episodes: int) -> None:
     """Keeps the header and the first `episodes` rows (those the checkpoint covers)."""
     with path.open() as fh:
@@ -208,49 +147,117 @@ def _truncate_metrics(path: Path, episodes: int) -> None:
     path.write_text("".join(lines[: 1 + episodes]))
 
 
-def final_report(cfg: LearnConfig, chip: Chip, policy_path: Path,
-                 counters: dict[str, float]) -> dict[str, Any]:
-    """The paper's on-device table on this die: on-device vs offline BERRY at vdd, and the
-    classical policy at nominal, all on the same die and the same missions."""
-    base = Case(policy=str(policy_path), chip=cfg.chip, vdd_rel=cfg.vdd_rel, world=cfg.world,
-                uav=cfg.uav, episodes=cfg.eval_episodes,
-                activation_faults=cfg.activation_faults,
-                unsigned_activations=cfg.unsigned_activations)
-    cases = {"on_device_berry": base,
-             "offline_berry": replace(base, policy=cfg.init_from),
-             "baseline": replace(base, policy=cfg.baseline, vdd_rel=chip.nominal_rel)}
-    results = run_all([(c, cfg.die) for c in cases.values()])
-    rows = []
-    for (mode, case), per_map in zip(cases.items(), results, strict=True):
-        s = summarize(case, [per_map])
-        rows.append({
-            "mode": mode,
-            "learning_steps": int(counters["env_step"]) if mode == "on_device_berry" else 0,
-            "vdd_rel": "nominal_1V" if mode == "baseline" else round(cfg.vdd_rel, 4),
-            "learning_energy_J": (round(counters["flight_J"] + counters["processing_J"], 1)
-                                  if mode == "on_device_berry" else None),
-            "processing_energy_savings_x": round(s["energy_savings_vs_nominal"], 2),
-            "success_rate_percent": round(100 * s["success_rate"], 1),
-            "flight_energy_J": round(s["flight_energy_J"], 2),
-            "missions": round(s["missions"], 2),
-            "ber": s["ber"],
-        })
-    return {"chip": chip.name, "die": cfg.die, "vdd_rel": cfg.vdd_rel, "uav": cfg.uav,
-            "world": cfg.world, "eval_missions": cfg.eval_episodes,
-            "unsigned_activations": cfg.unsigned_activations,
-            "learning_flight_energy_J": counters["flight_J"],
-            "learning_processing_energy_J": counters["processing_J"],
-            "rows": rows}
+@dataclass
+class OnDeviceRun:
+    """A learning run set up on its die: the agent, its environment, the energy of one
+    inference and of one update, and the progress counters a checkpoint saves."""
+
+    cfg: LearnConfig
+    out_dir: Path
+    chip: Chip
+    acc: Accelerator
+    agent: DQNAgent
+    env: UavNavEnv
+    inference_J: float
+    update_J: float
+    counters: dict[str, float]
 
 
-def format_table(rows: list[dict[str, Any]]) -> str:
-    cols = ["mode", "learning_steps", "vdd_rel", "learning_energy_J",
-            "processing_energy_savings_x", "success_rate_percent", "flight_energy_J", "missions"]
-    heads = ["mode", "steps", "vdd (Vmin)", "learning J", "savings x", "success %",
-             "flight J", "missions"]
-    cells = [[("" if r[c] is None else str(r[c])) for c in cols] for r in rows]
-    widths = [max(len(h), *(len(row[i]) for row in cells)) for i, h in enumerate(heads)]
-    line = "  ".join(h.ljust(w) for h, w in zip(heads, widths, strict=True))
-    out = [line, "-" * len(line)]
-    out += ["  ".join(v.ljust(w) for v, w in zip(row, widths, strict=True)) for row in cells]
-    return "\n".join(out)
+def setup_learning(cfg: LearnConfig, out_dir: Path, resume: bool = False) -> OnDeviceRun:
+    """Loads the warm start onto the die, then writes config.json and the metrics header of
+    a new run, or restores the checkpoint of an interrupted one (`resume`)."""
+    if resume:
+        check_resumable(cfg, out_dir)
+    chip = check_learning_inputs(cfg)
+    acc = Accelerator(chip, cfg.vdd_rel, die=cfg.die, activation_faults=cfg.activation_faults,
+                      unsigned_activations=cfg.unsigned_activations,
+                      nonnegative_inputs=nonnegative_observations())
+    acc.load(load_policy(cfg.init_from).astype(np.float32))
+    agent = DQNAgent(acc, cfg, cfg.seed)
+    env = UavNavEnv(cfg.world, cfg.uav, vdd=cfg.vdd_rel)
+    inference_J, update_J = update_energy_j(acc, cfg.batch_size, chip.to_volts(cfg.vdd_rel))
+    counters = {"env_step": 0, "episode": 0, "flight_J": 0.0, "processing_J": 0.0}
+    if resume:
+        state = _load_state(out_dir / STATE_FILE)
+        agent.restore(state)
+        counters = json.loads(str(state["progress"]))
+        _truncate_metrics(out_dir / METRICS_FILE, counters["episode"])
+    else:
+        cfg.save(out_dir / CONFIG_FILE)
+        with (out_dir / METRICS_FILE).open("w", newline="") as fh:
+            csv.DictWriter(fh, FIELDS).writeheader()
+    return OnDeviceRun(cfg, out_dir, chip, acc, agent, env, inference_J, update_J, counters)
+
+
+def learning_loop(run: OnDeviceRun, progress: bool = True) -> None:
+    """Flies and learns until cfg.steps steps are done: one metrics row per episode (the
+    last one may be cut short by the step budget), a checkpoint every
+    checkpoint_every_episodes episodes, at the end and when a stop is requested (then it
+    raises `Interrupted`)."""
+    cfg, agent, counters = run.cfg, run.agent, run.counters
+    state_path = run.out_dir / STATE_FILE
+    loop = Lockstep(agent, [run.env], cfg.seed, counters["env_step"], counters["episode"])
+    bar = tqdm(total=cfg.steps, initial=counters["env_step"], disable=not progress,
+               unit="step", desc=f"learn {run.chip.name} {cfg.vdd_rel:g} Vmin die {cfg.die}")
+    loss = float("nan")
+    with (stop_requests() as stop, (run.out_dir / METRICS_FILE).open("a", newline="") as fh,
+          bar):
+        writer = csv.DictWriter(fh, FIELDS)
+        while loop.env_step < cfg.steps:
+            ended = loop.step(cfg.epsilon_at(loop.env_step, cfg.steps))
+            counters["processing_J"] += run.inference_J
+            try:
+                for update in loop.updates():
+                    loss = update.stats.loss
+                    counters["processing_J"] += run.update_J
+            except FloatingPointError as exc:
+                raise Diverged(f"{exc}; the last good checkpoint is {state_path}") from None
+            bar.update()
+            if loop.env_step >= cfg.steps:
+                ended += loop.cut_episodes()
+            for episode in ended:
+                counters["flight_J"] += episode.info["flight_energy_J"]
+                writer.writerow({
+                    "episode": episode.number, "env_step": loop.env_step,
+                    "update": agent.updates, "success": int(episode.info["success"]),
+                    "collided": int(episode.info["collided"]), "length": episode.length,
+                    "return": round(episode.episode_return, 4),
+                    "flight_energy_J": round(episode.info["flight_energy_J"], 4),
+                    "learning_energy_J": round(counters["flight_J"] + counters["processing_J"],
+                                               4),
+                    "processing_energy_J": counters["processing_J"], "loss": loss})
+                fh.flush()
+                counters["env_step"], counters["episode"] = loop.env_step, loop.episodes
+                if (loop.episodes % cfg.checkpoint_every_episodes == 0 or stop["stop"]
+                        or loop.env_step >= cfg.steps):
+                    _save_state(state_path, agent, counters)
+                if stop["stop"]:
+                    raise Interrupted(str(run.out_dir))
+
+
+def save_learned_policy(run: OnDeviceRun) -> Path:
+    """The learned master weights as ondevice.npz (loadable as a policy)."""
+    return save_checkpoint(run.out_dir / POLICY_FILE, run.acc.nets["q"],
+                           quant=run.acc.quant_config.to_dict(),
+                           train_config={"learn": run.cfg.to_dict()})
+
+
+@dataclass(frozen=True)
+class LearnedPolicy:
+    """What on-device learning produced: the policy file, the progress counters (steps,
+    episodes, flight and processing energy) and the wall time of the learning."""
+
+    path: Path
+    counters: dict[str, float]
+    wall_time_s: float
+
+
+def learn_on_device(cfg: LearnConfig, out_dir: Path, resume: bool = False,
+                    progress: bool = True) -> LearnedPolicy:
+    """Sets up, learns for cfg.steps steps (continuing a saved run with `resume`) and saves
+    the learned policy."""
+    run = setup_learning(cfg, out_dir, resume)
+    started = time.perf_counter()
+    learning_loop(run, progress)
+    wall_time = time.perf_counter() - started
+    return LearnedPolicy(save_learned_policy(run), run.counters, wall_time)

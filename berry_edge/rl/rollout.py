@@ -15,7 +15,11 @@ from typing import Any
 
 import numpy as np
 
+from berry_edge.errors import BerryError
 from berry_edge.hw.hashing import derive_key
+from berry_edge.nav.env import UavNavEnv
+from berry_edge.nn.network import Network
+from berry_edge.nn.summary import load_policy
 
 SELECTION_SEED_BASE = 1_000_000_000
 REPORT_SEED_BASE = 2_000_000_000
@@ -27,6 +31,18 @@ QFunction = Callable[[Obs], np.ndarray]
 def training_seed(run_seed: int, env_index: int, episode: int) -> int:
     """The map seed of one training episode (always below SELECTION_SEED_BASE)."""
     return derive_key(run_seed, env_index, episode, 0x7EA1) % SELECTION_SEED_BASE
+
+
+def check_policy_fits(policy: str, world: str, uav: str) -> Network:
+    """Loads `policy` and checks that it reads the observations `world` gives (loading the
+    world and the airframe on the way): one clear line if not."""
+    net = load_policy(policy)
+    space = UavNavEnv(world, uav).observation_space
+    given = {key: list(box.shape) for key, box in space.items()}
+    if net.arch["obs"] != given:
+        raise BerryError(f"policy {policy} expects observations {net.arch['obs']}, "
+                         f"world {world} gives {given}")
+    return net
 
 
 def stack(observations: Sequence[Obs]) -> Obs:

@@ -29,8 +29,9 @@ from berry_edge.nn.policies import ARCHITECTURES
 from berry_edge.nn.summary import load_policy
 from berry_edge.rl.agent import DQNAgent
 from berry_edge.rl.config import TrainConfig
+from berry_edge.rl.loop import Lockstep
 from berry_edge.rl.plots import plot_learning_curve
-from berry_edge.rl.rollout import SELECTION_SEED_BASE, fly_missions, training_seed
+from berry_edge.rl.rollout import SELECTION_SEED_BASE, fly_missions
 
 EPISODE_FIELDS = ["episode", "env_step", "update", "return", "success", "collided", "length",
                   "epsilon", "loss", "update_ms"]
@@ -74,10 +75,8 @@ def train(cfg: TrainConfig, out_dir: Path, progress: bool = True) -> dict[str, A
                      berry_from_update=cfg.berry_warmup_updates)
     meta = policy_metadata(cfg, acc)
 
-    envs = [UavNavEnv(cfg.world, cfg.uav) for _ in range(cfg.num_envs)]
-    episode_of = list(range(cfg.num_envs))  # env i runs episodes i, i + n, i + 2n, ...
-    obs = [env.reset(seed=training_seed(cfg.seed, i, 0))[0] for i, env in enumerate(envs)]
-    returns, lengths = [0.0] * cfg.num_envs, [0] * cfg.num_envs
+    loop = Lockstep(agent, [UavNavEnv(cfg.world, cfg.uav) for _ in range(cfg.num_envs)],
+                    cfg.seed)
     episodes_csv = (out_dir / "metrics.csv").open("w", newline="")
     eval_csv = (out_dir / "eval.csv").open("w", newline="")
     ep_writer = csv.DictWriter(episodes_csv, EPISODE_FIELDS)
@@ -85,41 +84,27 @@ def train(cfg: TrainConfig, out_dir: Path, progress: bool = True) -> dict[str, A
     ep_writer.writeheader()
     ev_writer.writeheader()
 
-    env_step, episodes, best = 0, 0, -1.0
+    best = -1.0
     last_loss, last_ms = float("nan"), float("nan")
     bar = tqdm(total=cfg.steps, disable=not progress, unit="step", desc=f"train {cfg.mode}")
     started = time.perf_counter()
     try:
-        while env_step < cfg.steps:
+        while loop.env_step < cfg.steps:
             # -- act: epsilon-greedy over the batch of lock-step environments --------------
-            eps = cfg.epsilon_at(env_step, cfg.steps)
-            actions = agent.act(obs, eps)
-            for i, env in enumerate(envs):
-                next_obs, reward, terminated, truncated, info = env.step(int(actions[i]))
-                agent.observe(i, obs[i], int(actions[i]), reward, next_obs, terminated,
-                              truncated)
-                returns[i] += reward
-                lengths[i] += 1
-                if terminated or truncated:
-                    ep_writer.writerow({
-                        "episode": episodes, "env_step": env_step, "update": agent.updates,
-                        "return": round(returns[i], 4), "success": int(info["success"]),
-                        "collided": int(info["collided"]), "length": lengths[i],
-                        "epsilon": round(eps, 4), "loss": last_loss, "update_ms": last_ms})
-                    episodes += 1
-                    episode_of[i] += cfg.num_envs
-                    next_obs = env.reset(seed=training_seed(cfg.seed, i, episode_of[i]))[0]
-                    returns[i], lengths[i] = 0.0, 0
-                obs[i] = next_obs
-            env_step += cfg.num_envs
+            env_step, eps = loop.env_step, cfg.epsilon_at(loop.env_step, cfg.steps)
+            for episode in loop.step(eps):
+                ep_writer.writerow({
+                    "episode": episode.number, "env_step": env_step, "update": agent.updates,
+                    "return": round(episode.episode_return, 4),
+                    "success": int(episode.info["success"]),
+                    "collided": int(episode.info["collided"]), "length": episode.length,
+                    "epsilon": round(eps, 4), "loss": last_loss, "update_ms": last_ms})
             bar.update(cfg.num_envs)
 
             # -- learn: one update per train_frequency env steps after learning_starts -----
-            for _ in range(agent.due_updates(env_step)):
-                t0 = time.perf_counter()
-                stats = agent.update()
-                last_loss = round(stats.loss, 5)
-                last_ms = round(1e3 * (time.perf_counter() - t0), 2)
+            for update in loop.updates():
+                last_loss = round(update.stats.loss, 5)
+                last_ms = round(update.ms, 2)
                 if agent.updates % cfg.checkpoint_every == 0:
                     save_checkpoint(out_dir / "last.npz", net, **meta)
                 if agent.updates % cfg.eval_every == 0:
@@ -128,7 +113,7 @@ def train(cfg: TrainConfig, out_dir: Path, progress: bool = True) -> dict[str, A
                     if is_best:
                         best = rate
                         save_checkpoint(out_dir / "best.npz", net, **meta)
-                    ev_writer.writerow({"update": agent.updates, "env_step": env_step,
+                    ev_writer.writerow({"update": agent.updates, "env_step": loop.env_step,
                                         "success_rate": rate, "mean_return": mean_return,
                                         "best": int(is_best)})
                     eval_csv.flush()
@@ -143,6 +128,6 @@ def train(cfg: TrainConfig, out_dir: Path, progress: bool = True) -> dict[str, A
     if best < 0:  # no evaluation happened during the run: the final weights are the best
         save_checkpoint(out_dir / "best.npz", net, **meta)
     plot_learning_curve(out_dir)
-    return {"out_dir": str(out_dir), "env_steps": env_step, "updates": agent.updates,
-            "episodes": episodes, "best_selection_success": best if best >= 0 else None,
+    return {"out_dir": str(out_dir), "env_steps": loop.env_step, "updates": agent.updates,
+            "episodes": loop.episodes, "best_selection_success": best if best >= 0 else None,
             "wall_time_s": round(time.perf_counter() - started, 1)}

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from berry_edge.cliutil import add_group, add_vdd_argument, emit
+from berry_edge.cli.util import add_group, add_vdd_argument, emit
 from berry_edge.errors import BerryError
 from berry_edge.hw.systolic import ArrayConfig
 from berry_edge.nn.summary import policy_summary

@@ -4,13 +4,10 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
 
-from berry_edge.cliutil import add_group, add_vdd_argument, emit
-from berry_edge.errors import BerryError
-from berry_edge.hw.chip import parse_vdd
+from berry_edge.cli.util import add_group, add_vdd_argument, emit
 from berry_edge.nav.env import UavNavEnv
-from berry_edge.nav.flight import VELOCITY_MODES, Airframe, reference_mission
+from berry_edge.nav.flight import VELOCITY_MODES, flight_report
 from berry_edge.nav.planner import fly
 
 
@@ -44,23 +41,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     show.add_argument("--png", type=Path, metavar="FILE.png", help="write the picture here")
     show.add_argument("--json", action="store_true", help="print one JSON object")
     show.set_defaults(func=_world_show)
-
-
-def flight_report(uav: str | Path, vdd: str | float, success_rate: float,
-                  distance_m: float | None = None, velocity_mode: str | None = None
-                  ) -> dict[str, Any]:
-    """Every link of the chain at `vdd` and the reference mission, as `flight --json` prints."""
-    if not 0.0 <= success_rate <= 1.0:
-        raise BerryError(f"success rate must be a fraction in [0, 1], got {success_rate:g}")
-    if distance_m is not None and distance_m <= 0:
-        raise BerryError(f"mission distance must be positive, got {distance_m:g}")
-    airframe = Airframe.load(uav)
-    chain = airframe.chain(parse_vdd(vdd), velocity_mode)
-    mission = reference_mission(chain, distance_m or airframe.reference_distance_m)
-    return {**chain.as_dict(), "battery_J": airframe.battery_J,
-            "mission_distance_m": mission.distance_m, "mission_time_s": mission.time_s,
-            "mission_energy_J": mission.energy_J, "success_rate": success_rate,
-            "missions": airframe.missions(success_rate, mission.energy_J)}
 
 
 def _flight(args: argparse.Namespace) -> int:

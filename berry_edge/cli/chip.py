@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from berry_edge.cliutil import add_group, add_vdd_argument, emit
+from berry_edge.cli.util import add_group, add_vdd_argument, emit
 from berry_edge.hw.chip import Chip
 from berry_edge.hw.report import chip_report, plot_chip
 from berry_edge.reference import sweep_points

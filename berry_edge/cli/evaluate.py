@@ -6,7 +6,7 @@ import argparse
 import os
 from pathlib import Path
 
-from berry_edge.cliutil import add_unsigned_argument, add_vdd_argument, emit
+from berry_edge.cli.util import add_unsigned_argument, add_vdd_argument, emit
 from berry_edge.errors import BerryError
 from berry_edge.experiments.evaluate import Case, evaluate
 from berry_edge.hw.chip import Chip

@@ -1,4 +1,4 @@
-"""Small helpers shared by the subcommands: JSON output and key/value tables."""
+"""Helpers shared by the subcommands: JSON output, key/value tables, shared options."""
 
 from __future__ import annotations
 

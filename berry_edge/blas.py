@@ -1,0 +1,36 @@
+"""One BLAS thread on the hot paths (DQN updates, evaluation tasks), for every caller.
+
+Beside numba's threads a second OpenBLAS thread makes the float GEMMs of an update slower on
+a 2-core machine: 68 ms per C3F2 update with one BLAS thread against 82 ms with two (same
+run), and parallel evaluation already uses processes for the cores. Setting
+OPENBLAS_NUM_THREADS before numpy loads would only help the command line, so the limit is
+taken here with threadpoolctl, around the calls that need it. An explicit BLAS thread
+setting in the environment (OPENBLAS_NUM_THREADS, MKL_NUM_THREADS) wins.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from functools import cache
+
+from threadpoolctl import ThreadpoolController
+
+USER_SETTINGS = ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@cache
+def _controller() -> ThreadpoolController:
+    return ThreadpoolController()  # looks the loaded BLAS libraries up once (about 0.3 ms)
+
+
+@contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """BLAS limited to one thread inside the block (or the decorated function), unless the
+    user set the thread count in the environment."""
+    if any(name in os.environ for name in USER_SETTINGS):
+        yield
+        return
+    with _controller().limit(limits=1, user_api="blas"):
+        yield

@@ -1,0 +1,7 @@
+"""`python -m berry_edge.cli ...`, the same as the `berry-edge` command."""
+
+import sys
+
+from berry_edge.cli import main
+
+sys.exit(main())

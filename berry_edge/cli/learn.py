@@ -1,0 +1,90 @@
+"""`berry-edge learn --chip CHIP --vdd V ...` and `berry-edge learn --resume RUN_DIR`."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from berry_edge.cli.util import add_unsigned_argument, add_vdd_argument
+from berry_edge.experiments.ondevice import check_inputs, format_table, learn
+from berry_edge.hw.chip import Chip
+from berry_edge.rl.config import LearnConfig
+from berry_edge.rl.ondevice import STATE_FILE, Diverged, Interrupted, load_run_config
+from berry_edge.runio import prepare_run_dir
+
+LEARN_HELP = """\
+On-device learning on a faulty chip. The UAV carries die --die of --chip at --vdd and starts
+from the shipped offline BERRY policy (--from). While it flies, every inference reads the Q
+and target weights through the die's persistent fault map and passes activations through the
+faulty activation SRAM; every update is one Double-DQN TD pass on that same hardware, with
+gradients taken straight-through the weights the faulty cells returned and applied to the
+float master weights (kept, with Adam's state, in the protected nominal-voltage domain); the
+new int8 codes are written back through the fault map, so stuck bits stay stuck. No random
+bit errors are added: the chip's own faults are the perturbation.
+
+At the end it evaluates, on the same die and the same missions, the on-device policy, the
+offline BERRY policy at --vdd and the classical policy at nominal 1 V, and prints the paper's
+on-device table. Ctrl-C saves a checkpoint; continue with --resume RUN_DIR.
+"""
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    d = LearnConfig()
+    p = sub.add_parser("learn", help="on-device learning on a faulty chip (the main job)",
+                       description=LEARN_HELP,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--chip", default=d.chip, help=f"chip name or profile YAML (default {d.chip})")
+    add_vdd_argument(p)
+    p.add_argument("--die", type=int, default=d.die, help="the die / fault map (default 0)")
+    p.add_argument("--steps", type=int, default=d.steps,
+                   help=f"on-device learning steps (default {d.steps})")
+    p.add_argument("--episodes", type=int, default=d.eval_episodes,
+                   help=f"evaluation missions per policy (default {d.eval_episodes})")
+    p.add_argument("--from", dest="init_from", default=d.init_from,
+                   help=f"warm start policy name or FILE.npz (default {d.init_from})")
+    p.add_argument("--baseline", default=d.baseline,
+                   help=f"policy of the nominal-voltage baseline row (default {d.baseline})")
+    p.add_argument("--world", default=d.world, help=f"world name or YAML (default {d.world})")
+    p.add_argument("--uav", default=d.uav, help=f"airframe name or YAML (default {d.uav})")
+    p.add_argument("--seed", type=int, default=d.seed,
+                   help="seeds exploration, replay sampling and the learning missions")
+    p.add_argument("--out", help="run directory (default runs/learn-CHIP-VDD-dieD)")
+    p.add_argument("--force", action="store_true", help="replace an existing run directory")
+    p.add_argument("--resume", metavar="RUN_DIR",
+                   help="continue an interrupted run with its saved config (other options "
+                        "are ignored)")
+    add_unsigned_argument(p)
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_learn)
+
+
+def _learn(args: argparse.Namespace) -> int:
+    if args.resume:
+        out = Path(args.resume)
+        cfg = load_run_config(out)
+    else:
+        vdd = Chip.load(args.chip).parse_vdd(args.vdd)
+        cfg = LearnConfig(chip=args.chip, vdd_rel=vdd, die=args.die, steps=args.steps,
+                          eval_episodes=args.episodes, init_from=args.init_from,
+                          baseline=args.baseline, world=args.world, uav=args.uav, seed=args.seed,
+                          unsigned_activations=args.unsigned_activations)
+        check_inputs(cfg)
+        out = prepare_run_dir(args.out or f"runs/learn-{Path(args.chip).stem}-{vdd:.2f}-die"
+                              f"{args.die}", args.force)
+    try:
+        report = learn(cfg, out, resume=bool(args.resume), progress=not args.no_progress)
+    except Interrupted:
+        print(f"berry-edge: interrupted; state saved in {out / STATE_FILE}\n"
+              f"resume with: berry-edge learn --resume {out}", file=sys.stderr)
+        return 130
+    except Diverged as exc:
+        print(f"berry-edge: training diverged: {exc}", file=sys.stderr)
+        return 3
+    decoding = ", unsigned activation decoding" if cfg.unsigned_activations else ""
+    print(f"on-device learning: {report['chip']} die {report['die']} at {cfg.vdd_rel:g} Vmin, "
+          f"{report['uav']}{decoding}, {report['eval_missions']} missions per row (same die and "
+          "missions)")
+    print(format_table(report["rows"]))
+    print(f"\nrun directory: {out} (report.json, table.txt, metrics.csv, learning.png)")
+    return 0

@@ -1,0 +1,82 @@
+"""`berry-edge train --mode classical|berry ... --out DIR`."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+
+from berry_edge.cli.util import add_unsigned_argument, print_json
+from berry_edge.errors import BerryError
+from berry_edge.rl.config import TrainConfig
+from berry_edge.rl.train import train
+from berry_edge.runio import prepare_run_dir
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    defaults = TrainConfig()
+    p = sub.add_parser(
+        "train", help="offline DQN training, classical or BERRY, on error-free hardware",
+        description="Train a policy offline on the emulated accelerator without chip faults. "
+                    "--mode berry is the paper's Algorithm 1: each update averages the "
+                    "gradient of a clean pass and of a pass in which the int8 weights of the "
+                    "Q and target networks carry fresh random bit errors at rate --ber. "
+                    "Every hyperparameter is in the resolved config.json of the run.")
+    p.add_argument("--mode", choices=("classical", "berry"), default=defaults.mode)
+    p.add_argument("--ber", type=float, default=defaults.ber,
+                   help=f"BErr_p of the perturbed pass (default {defaults.ber})")
+    p.add_argument("--perturb-activations", action="store_true",
+                   help="berry mode: also flip activation bits in the perturbed pass")
+    add_unsigned_argument(p)
+    p.add_argument("--warmup-updates", type=int, default=defaults.berry_warmup_updates,
+                   metavar="N", help="berry mode: N classical updates before BERRY starts, "
+                                     "in the same run (default 0)")
+    p.add_argument("--policy", default=defaults.policy, help="c3f2 or c5f4 (fresh network)")
+    p.add_argument("--from", dest="init_from", metavar="NAME|FILE.npz",
+                   help="warm start from a policy (e.g. fine-tune the classical policy)")
+    p.add_argument("--clip-std", type=float, default=None, metavar="K",
+                   help="clip each layer's master weights to +-K std after every step "
+                        "(default: 3 in berry mode, off in classical mode; 0 turns it off)")
+    p.add_argument("--world", default=defaults.world)
+    p.add_argument("--uav", default=defaults.uav)
+    p.add_argument("--steps", type=int, default=defaults.steps, help="total env steps")
+    p.add_argument("--seed", type=int, default=defaults.seed)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override any other config field, e.g. --set lr=1e-4 (repeatable)")
+    p.add_argument("--out", required=True, help="run directory (must not exist, or --force)")
+    p.add_argument("--force", action="store_true", help="replace an existing run directory")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_train)
+
+
+def _train(args: argparse.Namespace) -> int:
+    clip = args.clip_std if args.clip_std is not None else (3.0 if args.mode == "berry" else 0)
+    cfg = TrainConfig(mode=args.mode, ber=args.ber, perturb_activations=args.perturb_activations,
+                      unsigned_activations=args.unsigned_activations,
+                      berry_warmup_updates=args.warmup_updates, policy=args.policy,
+                      init_from=args.init_from, world=args.world, uav=args.uav,
+                      steps=args.steps, seed=args.seed, weight_clip_std=clip or None)
+    cfg = apply_overrides(cfg, args.set).validate()
+    out = prepare_run_dir(args.out, args.force)
+    print_json(train(cfg, out, progress=not args.no_progress))
+    return 0
+
+
+def apply_overrides(cfg: TrainConfig, items: list[str]) -> TrainConfig:
+    """KEY=VALUE strings -> a config with those fields replaced, typed by the field."""
+    fields = {f.name: str(f.type) for f in dataclasses.fields(cfg)}
+    parsers = {"bool": lambda t: t.lower() in ("1", "true", "yes"), "int": int, "float": float,
+               "str": str}
+    changes = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or key not in fields:
+            raise BerryError(f"--set {item!r}: unknown field (fields: {', '.join(fields)})")
+        kind = fields[key].split("|")[0].strip()
+        if "None" in fields[key] and text.lower() in ("none", "null"):
+            changes[key] = None
+            continue
+        try:
+            changes[key] = parsers[kind](text)
+        except ValueError:
+            raise BerryError(f"--set {item!r}: cannot read {text!r} as {kind}") from None
+    return dataclasses.replace(cfg, **changes)

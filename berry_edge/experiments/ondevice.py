@@ -1,0 +1,106 @@
+"""The main job, `berry-edge learn --chip chip2 --vdd 0.70`: learn on the device, then the
+paper's on-device table.
+
+`learn` composes the on-device learning (`berry_edge.rl.ondevice`: setup, loop, checkpoint
+and resume) with the evaluation of three policies on the same die and the same missions:
+the on-device policy and the offline BERRY policy at vdd, and the classical policy at
+nominal 1 V. It adds report.json, table.txt and learning.png to the run directory.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from berry_edge.errors import BerryError
+from berry_edge.experiments.evaluate import Case, run_all, summarize, validate_case
+from berry_edge.hw.chip import Chip
+from berry_edge.rl.config import LearnConfig
+from berry_edge.rl.ondevice import check_learning_inputs, learn_on_device
+from berry_edge.rl.plots import plot_on_device
+
+REPORT_FILE = "report.json"
+TABLE_FILE = "table.txt"
+
+
+def check_inputs(cfg: LearnConfig) -> Chip:
+    """Every bad-input check of the job, before anything is written."""
+    chip = check_learning_inputs(cfg)
+    validate_case(Case(policy=cfg.baseline, chip=cfg.chip, vdd_rel=cfg.vdd_rel,
+                       world=cfg.world, uav=cfg.uav))
+    return chip
+
+
+def learn(cfg: LearnConfig, out_dir: Path, resume: bool = False,
+          progress: bool = True) -> dict[str, Any]:
+    """Learns on the device for cfg.steps steps, then evaluates the on-device, offline-BERRY
+    and nominal classical policies on the same die and missions and writes the report.
+
+    `resume` continues an interrupted run in `out_dir`, which must have been started with
+    `cfg`, hold a checkpoint and not be finished yet (a BerryError otherwise: a finished
+    run's report is never overwritten)."""
+    if resume and (out_dir / REPORT_FILE).is_file():
+        raise BerryError(f"{out_dir} has already finished ({REPORT_FILE} is there)")
+    chip = check_inputs(cfg)
+    learned = learn_on_device(cfg, out_dir, resume, progress)
+    report = on_device_table(cfg, chip, learned.path, learned.counters)
+    report["learning_wall_time_s"] = round(learned.wall_time_s, 1)
+    write_report(out_dir, report)
+    return report
+
+
+def on_device_table(cfg: LearnConfig, chip: Chip, policy_path: Path,
+                    counters: dict[str, float]) -> dict[str, Any]:
+    """The paper's on-device table on this die: on-device vs offline BERRY at vdd, and the
+    classical policy at nominal, all on the same die and the same missions."""
+    base = Case(policy=str(policy_path), chip=cfg.chip, vdd_rel=cfg.vdd_rel, world=cfg.world,
+                uav=cfg.uav, episodes=cfg.eval_episodes,
+                activation_faults=cfg.activation_faults,
+                unsigned_activations=cfg.unsigned_activations)
+    cases = {"on_device_berry": base,
+             "offline_berry": replace(base, policy=cfg.init_from),
+             "baseline": replace(base, policy=cfg.baseline, vdd_rel=chip.nominal_rel)}
+    results = run_all([(c, cfg.die) for c in cases.values()])
+    rows = []
+    for (mode, case), per_map in zip(cases.items(), results, strict=True):
+        s = summarize(case, [per_map])
+        rows.append({
+            "mode": mode,
+            "learning_steps": int(counters["env_step"]) if mode == "on_device_berry" else 0,
+            "vdd_rel": "nominal_1V" if mode == "baseline" else round(cfg.vdd_rel, 4),
+            "learning_energy_J": (round(counters["flight_J"] + counters["processing_J"], 1)
+                                  if mode == "on_device_berry" else None),
+            "processing_energy_savings_x": round(s["energy_savings_vs_nominal"], 2),
+            "success_rate_percent": round(100 * s["success_rate"], 1),
+            "flight_energy_J": round(s["flight_energy_J"], 2),
+            "missions": round(s["missions"], 2),
+            "ber": s["ber"],
+        })
+    return {"chip": chip.name, "die": cfg.die, "vdd_rel": cfg.vdd_rel, "uav": cfg.uav,
+            "world": cfg.world, "eval_missions": cfg.eval_episodes,
+            "unsigned_activations": cfg.unsigned_activations,
+            "learning_flight_energy_J": counters["flight_J"],
+            "learning_processing_energy_J": counters["processing_J"],
+            "rows": rows}
+
+
+def write_report(out_dir: Path, report: dict[str, Any]) -> None:
+    """report.json, table.txt and the learning curve (learning.png)."""
+    (out_dir / REPORT_FILE).write_text(json.dumps(report, indent=2) + "\n")
+    (out_dir / TABLE_FILE).write_text(format_table(report["rows"]) + "\n")
+    plot_on_device(out_dir)
+
+
+def format_table(rows: list[dict[str, Any]]) -> str:
+    cols = ["mode", "learning_steps", "vdd_rel", "learning_energy_J",
+            "processing_energy_savings_x", "success_rate_percent", "flight_energy_J", "missions"]
+    heads = ["mode", "steps", "vdd (Vmin)", "learning J", "savings x", "success %",
+             "flight J", "missions"]
+    cells = [[("" if r[c] is None else str(r[c])) for c in cols] for r in rows]
+    widths = [max(len(h), *(len(row[i]) for row in cells)) for i, h in enumerate(heads)]
+    line = "  ".join(h.ljust(w) for h, w in zip(heads, widths, strict=True))
+    out = [line, "-" * len(line)]
+    out += ["  ".join(v.ljust(w) for v, w in zip(row, widths, strict=True)) for row in cells]
+    return "\n".join(out)
