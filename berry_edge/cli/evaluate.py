@@ -1,4 +1,5 @@
-"""`berry-edge evaluate --policy P (--chip C --vdd V | --ber P) [--maps K] [--episodes E]`."""
+"""`berry-edge evaluate --policy P (--chip C --vdd V | --ber P) [--maps K] [--episodes E]`
+and `berry-edge sweep robustness|chips|voltage --policies P... --out DIR`."""
 
 from __future__ import annotations
 

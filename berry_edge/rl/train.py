@@ -4,7 +4,8 @@ The loop reads as the algorithm (CleanRL's dqn.py is the model): act epsilon-gre
 lock-step environments, store n-step transitions, and every `train_frequency` env steps take
 one update (`berry_edge.rl.update.dqn_update`: clean pass, plus BERRY's perturbed pass);
 copy the Q network into the target every `target_update` updates; evaluate on held-out
-selection maps every `eval_every` updates and keep the best checkpoint.
+selection maps every `eval_every` updates and keep the best checkpoint. Acting, storing and
+the update schedule are `berry_edge.rl.loop.Lockstep`, shared with on-device learning.
 
 The run directory holds config.json (resolved), metrics.csv (one row per episode), eval.csv,
 learning_curve.png, last.npz and best.npz.
