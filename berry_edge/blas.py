@@ -1,8 +1,9 @@
 """One BLAS thread on the hot paths (DQN updates, evaluation tasks), for every caller.
 
 Beside numba's threads a second OpenBLAS thread makes the float GEMMs of an update slower on
-a 2-core machine: 68 ms per C3F2 update with one BLAS thread against 82 ms with two (same
-run), and parallel evaluation already uses processes for the cores. Setting
+a 2-core machine: `DQNAgent.update` of the C3F2 policy on chip 2 at 0.70 Vmin took 24 ms with
+one BLAS thread against 70 ms with two on an idle 2-core VM (170 against 330 ms while other
+jobs loaded it), and parallel evaluation already uses processes for the cores. Setting
 OPENBLAS_NUM_THREADS before numpy loads would only help the command line, so the limit is
 taken here with threadpoolctl, around the calls that need it. An explicit BLAS thread
 setting in the environment (OPENBLAS_NUM_THREADS, MKL_NUM_THREADS) wins.
