@@ -1,9 +1,9 @@
 """The Lockstep skeleton of train and learn: map seeds, episode bookkeeping, update schedule."""
 
 import numpy as np
-from berry_edge.accelerator import Accelerator
 from conftest import TINY_ARCH
 
+from berry_edge.accelerator import Accelerator
 from berry_edge.nn.network import Network
 from berry_edge.rl.agent import DQNAgent
 from berry_edge.rl.config import DQNConfig

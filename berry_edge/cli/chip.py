@@ -27,6 +27,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     show.add_argument("--plot", type=Path, metavar="FILE.png",
                       help="draw the BER curve and a section of the fault map")
     show.set_defaults(func=_show)
+    ecc = chip_sub.add_parser(
+        "ecc", help="where SECDED ECC holds on the chip: measured vs the binomial model",
+        description="Write random words into ECC SRAMs on dies 0..K-1 at each voltage and "
+                    "count the words the decoder corrected, flagged, or returned wrong, "
+                    "against the independent-bit binomial prediction.")
+    ecc.add_argument("chip", help="bundled name (chip1, chip2) or path to a profile YAML")
+    ecc.add_argument("--vdd", nargs="+", default=["0.77", "0.73", "0.70", "0.68", "0.66"],
+                     help="voltages (default 0.77 0.73 0.70 0.68 0.66)")
+    ecc.add_argument("--dies", type=int, default=5, help="dies per voltage (default 5)")
+    ecc.add_argument("--words", type=int, default=20_000,
+                     help="64-bit words per die (default 20000)")
+    ecc.add_argument("--json", action="store_true", help="print one JSON object")
+    ecc.set_defaults(func=_ecc)
 
 
 def _list(args: argparse.Namespace) -> int:
@@ -45,4 +58,19 @@ def _show(args: argparse.Namespace) -> int:
         plot_chip(chip, vdd, args.plot, die=args.die, reference=sweep_points())
         report["plot"] = str(args.plot)
     emit(report, args.json, f"chip {chip.name}: {chip.description}")
+    return 0
+
+
+def _ecc(args: argparse.Namespace) -> int:
+    from berry_edge.errors import BerryError
+    from berry_edge.experiments.ecc_range import ecc_range, ecc_range_markdown
+
+    chip = Chip.load(args.chip)
+    if args.dies < 1 or args.words < 1:
+        raise BerryError(f"--dies and --words must be >= 1, got {args.dies} and {args.words}")
+    rows = ecc_range(chip, [chip.parse_vdd(v) for v in args.vdd], args.dies, args.words)
+    if args.json:
+        emit({"chip": chip.name, "rows": rows}, True, "")
+    else:
+        print(ecc_range_markdown(chip, rows), end="")
     return 0

@@ -1,5 +1,6 @@
-"""`berry-edge evaluate --policy P (--chip C --vdd V | --ber P) [--maps K] [--episodes E]`
-and `berry-edge sweep robustness|chips|voltage --policies P... --out DIR`."""
+"""`berry-edge evaluate --policy P (--chip C --vdd V | --ber P) [--maps K] [--episodes E]`,
+`berry-edge sweep robustness|chips|voltage|protection --policies P... --out DIR` and
+`berry-edge tune-vdd --chip C --policy P [--die D | --dies K]`."""
 
 from __future__ import annotations
 
@@ -7,7 +8,13 @@ import argparse
 import os
 from pathlib import Path
 
-from berry_edge.cli.util import add_unsigned_argument, add_vdd_argument, emit
+from berry_edge.cli.util import (
+    add_protection_arguments,
+    add_unsigned_argument,
+    add_vdd_argument,
+    emit,
+    protection_from,
+)
 from berry_edge.errors import BerryError
 from berry_edge.experiments.evaluate import Case, evaluate
 from berry_edge.hw.chip import Chip
@@ -17,6 +24,7 @@ from berry_edge.runio import write_csv
 def register(sub: argparse._SubParsersAction) -> None:
     register_evaluate(sub)
     register_sweep(sub)
+    register_tune(sub)
 
 
 def _add_deployment_arguments(p: argparse.ArgumentParser) -> None:
@@ -47,6 +55,7 @@ def register_evaluate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--weights-only", action="store_true",
                    help="fault the weights only (default: weights and activations)")
     _add_deployment_arguments(p)
+    add_protection_arguments(p)
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--out", type=Path, metavar="FILE.csv", help="write the per-episode rows")
     p.set_defaults(func=_evaluate)
@@ -66,7 +75,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         raise BerryError(f"{args.out} already exists: not overwriting it")
     case = Case(policy=args.policy, chip=args.chip, vdd_rel=vdd, ber=args.ber, world=args.world,
                 uav=args.uav, episodes=args.episodes, activation_faults=not args.weights_only,
-                unsigned_activations=args.unsigned_activations)
+                unsigned_activations=args.unsigned_activations, protection=protection_from(args))
     rows, summary = evaluate(case, args.maps, workers=args.workers, scheduler=args.scheduler,
                              progress=not args.json)
     if args.out is not None:
@@ -91,8 +100,12 @@ def register_sweep(sub: argparse._SubParsersAction) -> None:
         "sweep", help="the paper's tables as grids of evaluation tasks (resumable)",
         description="robustness: success rate at random BER p in {0 .. 10%}, weights + "
                     "activations and weights only; chips: both profiled chips at the paper's "
-                    "two voltages; voltage: both chips across voltage. One file per (case, map) "
-                    "task in DIR/tasks: re-running the same command resumes.")
+                    "two voltages; voltage: both chips across voltage; protection: both chips "
+                    "from 0.77 down to 0.64 Vmin with each protection scheme (none, unsigned "
+                    "decoding, ECC on weights / on weights and activations, write-verify, "
+                    "combinations), the lowest robust voltage of each and the energy there. "
+                    "One file per (case, map) task in DIR/tasks: re-running the same command "
+                    "resumes.")
     p.add_argument("grid", choices=sorted(GRIDS))
     p.add_argument("--policies", nargs="+", required=True, help="policy names or files")
     p.add_argument("--maps", type=int, default=100, help="fault maps per point (default 100)")
@@ -109,7 +122,98 @@ def _sweep(args: argparse.Namespace) -> int:
                 episodes=args.episodes, unsigned_activations=args.unsigned_activations)
     cases = GRIDS[args.grid](args.policies, base)
     summaries = run_sweep(cases, args.maps, args.out, args.workers, args.scheduler)
-    table = markdown(args.grid, summaries)
+    table = markdown(args.grid, summaries, cases)
     (args.out / "table.md").write_text(table)
     print(table)
     return 0
+
+
+TUNE_HELP = """\
+The lowest supply at which a policy still meets its target on one die (or each of K dies).
+The target is a fraction of the policy's success rate on the same die at nominal supply
+(--target, default 0.85) or the paper's criterion, at most --within-points percentage points
+below it. Each voltage is decided with --confidence: missions are flown in batches (the same
+missions at every voltage) until the Wilson interval of the success rate lies above or below
+the target, or --max-missions is reached (then the point estimate decides and the result
+says "undecided"). A bisection over a 0.01 Vmin grid from the chip's lowest profiled
+voltage to --high finds the voltage in about six decided steps, because a die's faulty cells
+at a lower voltage include those at a higher one. Prints the voltage, its success rate with
+the interval, the processing energy savings (protection overheads included), the mission
+energy and the missions per battery there.
+"""
+
+
+def register_tune(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("tune-vdd", help="the lowest voltage at which a policy meets a target "
+                       "on a die", description=TUNE_HELP,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--chip", required=True, help="bundled chip name or profile YAML")
+    p.add_argument("--policy", required=True, help="bundled policy name or FILE.npz")
+    dies = p.add_mutually_exclusive_group()
+    dies.add_argument("--die", type=int, default=0, help="the die (default 0)")
+    dies.add_argument("--dies", type=int, metavar="K", help="dies 0..K-1, each on its own")
+    p.add_argument("--target", type=float, default=None,
+                   help="fraction of the nominal success rate to keep (default 0.85)")
+    p.add_argument("--within-points", type=float, default=None, metavar="X",
+                   help="instead: at most X points below the nominal rate (the paper: 1)")
+    p.add_argument("--confidence", type=float, default=0.95,
+                   help="confidence of each decision (default 0.95)")
+    p.add_argument("--max-missions", type=int, default=400,
+                   help="mission budget per voltage (default 400)")
+    p.add_argument("--batch", type=int, default=50, help="missions per batch (default 50)")
+    p.add_argument("--high", default="1.0", help="top of the search grid in Vmin (default 1.0)")
+    _add_deployment_arguments(p)
+    add_protection_arguments(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_tune)
+
+
+def _tune(args: argparse.Namespace) -> int:
+    from berry_edge.experiments.tune import Target, tune_vdd
+
+    if args.target is not None and args.within_points is not None:
+        raise BerryError("give --target or --within-points, not both")
+    target = (Target(fraction=None, within_points=args.within_points)
+              if args.within_points is not None
+              else Target(fraction=0.85 if args.target is None else args.target))
+    chip = Chip.load(args.chip)
+    case = Case(policy=args.policy, chip=args.chip, world=args.world, uav=args.uav,
+                unsigned_activations=args.unsigned_activations,
+                protection=protection_from(args))
+    if args.dies is not None and args.dies < 1:
+        raise BerryError(f"--dies must be >= 1, got {args.dies}")
+    dies = range(args.dies) if args.dies is not None else [args.die]
+    reports = [tune_vdd(case, die, target, high=chip.parse_vdd(args.high),
+                        confidence=args.confidence, batch=args.batch,
+                        max_missions=args.max_missions, workers=args.workers,
+                        scheduler=args.scheduler) for die in dies]
+    if args.json:
+        emit({"dies": reports} if len(reports) > 1 else reports[0], True, "")
+        return 0
+    for r in reports:
+        print(format_tune(r))
+    if len(reports) > 1:
+        found = [r["lowest_vdd_rel"] for r in reports if r["lowest_vdd_rel"] is not None]
+        print(f"over {len(reports)} dies: lowest voltage {min(found, default=float('nan')):g} "
+              f"to {max(found, default=float('nan')):g} Vmin "
+              f"({len(reports) - len(found)} dies meet the target nowhere on the grid)")
+    return 0
+
+
+def format_tune(r: dict) -> str:
+    head = (f"{r['policy']} on {r['chip']} die {r['die']}: target {r['target']} "
+            f"({100 * r['threshold']:.1f} %; nominal {100 * r['reference_success_rate']:.1f} %, "
+            f"95 % CI {100 * r['reference_ci'][0]:.1f}-{100 * r['reference_ci'][1]:.1f})")
+    if r["lowest_vdd_rel"] is None:
+        return head + "\n  meets the target at no voltage of the grid"
+    lo, hi = r["success_ci"]
+    below = r["next_lower_vdd_rel"]
+    return "\n".join([
+        head,
+        f"  lowest voltage {r['lowest_vdd_rel']:g} Vmin ({r['verdict']}; success "
+        f"{100 * r['success_rate']:.1f} %, {100 * r['confidence']:.0f} % CI {100 * lo:.1f}-"
+        f"{100 * hi:.1f}; faulty cells {100 * r['ber']:.3g} %)"
+        + (f"; {below:g} Vmin misses" if below is not None else ""),
+        f"  processing energy savings {r['energy_savings_vs_nominal']:.2f}x, mission "
+        f"{r['flight_energy_J']:.2f} J, {r['missions_per_battery']:.1f} missions per battery",
+        f"  {r['evaluations']} voltages decided, {r['missions_flown']} missions flown"])

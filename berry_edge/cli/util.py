@@ -69,3 +69,33 @@ def add_group(sub: Any, name: str, help: str) -> Any:
     parser = sub.add_parser(name, help=help)
     return parser.add_subparsers(dest=f"{name}_command", required=True,
                                  parser_class=type(parser))
+
+
+ECC_TARGETS = ("weights", "all")
+
+
+def add_protection_arguments(parser: Any) -> None:
+    """--ecc, --uncorrectable and --write-verify: the chip SRAM's protection."""
+    parser.add_argument("--ecc", choices=ECC_TARGETS,
+                        help="SECDED (72, 64) ECC on the weight SRAM, or on the weight and "
+                             "activation SRAM (check bits in cells of the same die; default: "
+                             "none, as in the paper)")
+    parser.add_argument("--uncorrectable", choices=("raw", "zero"), default="raw",
+                        help="what an ECC read returns for a detected uncorrectable word: the "
+                             "raw data bits or zeros (default raw)")
+    parser.add_argument("--write-verify", action="store_true",
+                        help="stuck-aware write-verify of the weights: read back every write "
+                             "and store the nearest code the faulty cells hold")
+
+
+def protection_from(args: Any) -> Any:
+    """The `Protection` the protection arguments ask for (bad combinations: one line)."""
+    from berry_edge.errors import BerryError
+    from berry_edge.hw.protection import Protection
+
+    ecc = args.ecc or ""
+    try:
+        return Protection(weight_ecc=ecc in ECC_TARGETS, activation_ecc=ecc == "all",
+                          uncorrectable=args.uncorrectable, write_verify=args.write_verify)
+    except ValueError as exc:
+        raise BerryError(str(exc)) from None
