@@ -102,3 +102,37 @@ def test_protection_rules_and_energy_overhead():
     w = Protection(weight_ecc=True).energy_overhead_j(net_cost)
     wa = Protection(weight_ecc=True, activation_ecc=True).energy_overhead_j(net_cost)
     assert 0 < w < wa < 0.5 * base
+
+
+def test_march_test_finds_every_stuck_cell(chip):
+    from berry_edge.hw.sram import SRAM
+
+    sram = SRAM(5000, chip, vdd=0.70, die=2)
+    mask, values = sram.march_test(0, 5000)
+    np.testing.assert_array_equal(mask, sram.faulty_mask(0, 5000))
+    np.testing.assert_array_equal(values, sram.stuck_values(0, 5000))
+
+
+def test_activation_remap_stores_the_nearest_holdable_codes(chip):
+    from berry_edge.hw.writeverify import nearest_codes
+
+    net = Network(ARCH, seed=6)
+    acc = Accelerator(chip, 0.70, die=2, protection=Protection(activation_remap=True))
+    acc.load(net)
+    plain = Accelerator(chip, 0.70, die=2)
+    plain.load(net)
+    codes = np.random.default_rng(3).integers(-60, 60, (4, 144)).astype(np.int8)
+    got = acc.through_activation_sram(codes)
+    mask, stuck = acc.act_sram.faulty_mask(0, 144), acc.act_sram.stuck_values(0, 144)
+    want = nearest_codes(codes.reshape(-1), np.tile(mask, 4), np.tile(stuck, 4)).reshape(4, 144)
+    np.testing.assert_array_equal(got, want)  # the remapped codes survive the buffer
+    err = np.abs(got.astype(int) - codes).sum()
+    assert err < 0.5 * np.abs(plain.through_activation_sram(codes).astype(int) - codes).sum()
+    # bits the unsigned decoder ignores do not constrain the code
+    ignore7 = np.full(144, 0x7F, np.uint8)
+    nonneg = np.abs(codes)
+    loose = acc.through_activation_sram(nonneg, ignore7).view(np.uint8) & 0x7F
+    free7 = nearest_codes(nonneg.reshape(-1), np.tile(mask & 0x7F, 4), np.tile(stuck, 4))
+    np.testing.assert_array_equal(loose, free7.view(np.uint8).reshape(4, 144) & 0x7F)
+    with pytest.raises(ValueError):
+        Protection(activation_remap=True, activation_ecc=True)

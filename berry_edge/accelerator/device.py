@@ -66,7 +66,7 @@ from berry_edge.hw.chip import Chip
 from berry_edge.hw.protection import NO_PROTECTION, Protection
 from berry_edge.hw.sram import SRAM
 from berry_edge.hw.systolic import DEFAULT_ARRAY, ArrayConfig, NetworkCost, network_cost
-from berry_edge.hw.writeverify import WriteVerifyStats, write_verify
+from berry_edge.hw.writeverify import WriteVerifyStats, nearest_codes, write_verify
 from berry_edge.nn.network import Network, Obs
 
 NETWORKS = ("q", "target")
@@ -131,6 +131,7 @@ class Accelerator:
         self.nonnegative_inputs = tuple(nonnegative_inputs)
         self.protection = protection
         self.write_verify_stats = WriteVerifyStats()
+        self._act_stuck: tuple[np.ndarray, np.ndarray] | None = None
         self.decode_masks: dict[int, np.ndarray] = {}
         self.gemm_number: dict[int, int] = {}
         self._vdd = vdd if vdd is not None else (chip.nominal_rel if chip else None)
@@ -181,6 +182,8 @@ class Accelerator:
                                  origin=self.weight_sram.cell_bytes)
         else:
             self.act_sram = SRAM(act_bytes, ecc=act_ecc)
+        self._act_stuck = (self.act_sram.march_test(0, act_bytes)
+                           if self.protection.activation_remap and self.act_sram.chip else None)
         self.decode_masks = (unsigned_decode_masks(qnet, self.nonnegative_inputs)
                              if self.unsigned_activations else {})
         self.scales = {}
@@ -215,13 +218,24 @@ class Accelerator:
         addr, shape = self.layout[which][index]
         return self.weight_sram.read(addr, int(np.prod(shape))).view(np.int8).reshape(shape)
 
-    def through_activation_sram(self, codes: np.ndarray) -> np.ndarray:
+    def through_activation_sram(self, codes: np.ndarray, decode_mask: np.ndarray | None = None
+                                ) -> np.ndarray:
         """Each sample of a batch of int8 codes written to and read back from the activation
-        buffer at address 0 (`SRAM.round_trip`)."""
+        buffer at address 0 (`SRAM.round_trip`). With the activation remap, each code is
+        first replaced by the nearest one the buffer's cells hold (bits the decoder ignores,
+        `decode_mask`, do not count)."""
         sram = self.act_sram
         if sram is None or sram.chip is None:
             return codes
         flat = codes.reshape(codes.shape[0], -1).view(np.uint8)
+        if self._act_stuck is not None:
+            n = flat.shape[1]
+            mask, value = self._act_stuck[0][:n], self._act_stuck[1][:n]
+            if decode_mask is not None:
+                mask = mask & decode_mask.reshape(-1)
+            rows = flat.shape[0]
+            flat = nearest_codes(flat.view(np.int8), np.tile(mask, rows),
+                                 np.tile(value, rows)).view(np.uint8).reshape(rows, n)
         return sram.round_trip(flat).view(np.int8).reshape(codes.shape)
 
     def _check_loaded(self, which: str) -> None:

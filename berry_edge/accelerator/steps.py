@@ -149,10 +149,10 @@ class PassContext:
         """Layer i's input as the GEMM reads it: per-sample int8 codes through the
         activation SRAM, then the bit errors, then the decoder; and the per-sample scales."""
         codes, scales = quantize_per_sample(x)
-        codes = self.acc.through_activation_sram(codes)
+        mask = self.acc.decode_masks.get(i)
+        codes = self.acc.through_activation_sram(codes, mask)
         if self.errors is not None:
             codes = self.errors(codes, self.site(i, ACTIVATIONS))
-        mask = self.acc.decode_masks.get(i)
         if mask is not None:
             codes = (codes.view(np.uint8) & mask).view(np.int8)
         return codes, scales

@@ -86,6 +86,10 @@ def add_protection_arguments(parser: Any) -> None:
     parser.add_argument("--write-verify", action="store_true",
                         help="stuck-aware write-verify of the weights: read back every write "
                              "and store the nearest code the faulty cells hold")
+    parser.add_argument("--remap-activations", action="store_true",
+                        help="stuck-aware activation buffer: a march test at load finds its "
+                             "stuck cells; each activation is stored as the nearest code they "
+                             "hold (not with --ecc all)")
 
 
 def protection_from(args: Any) -> Any:
@@ -96,6 +100,7 @@ def protection_from(args: Any) -> Any:
     ecc = args.ecc or ""
     try:
         return Protection(weight_ecc=ecc in ECC_TARGETS, activation_ecc=ecc == "all",
-                          uncorrectable=args.uncorrectable, write_verify=args.write_verify)
+                          uncorrectable=args.uncorrectable, write_verify=args.write_verify,
+                          activation_remap=args.remap_activations)
     except ValueError as exc:
         raise BerryError(str(exc)) from None

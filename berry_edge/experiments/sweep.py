@@ -79,6 +79,8 @@ SCHEMES: dict[str, tuple[bool, Protection]] = {
     "unsigned+ecc-all": (True, Protection(weight_ecc=True, activation_ecc=True)),
     "unsigned+write-verify+ecc-activations": (True, Protection(activation_ecc=True,
                                                                write_verify=True)),
+    "unsigned+write-verify+remap-activations": (True, Protection(write_verify=True,
+                                                                 activation_remap=True)),
 }
 """The protection schemes compared: (unsigned activation decoding, SRAM protection)."""
 

@@ -8,6 +8,10 @@ Three mechanisms, each off by default (the paper's device has none):
 - stuck-aware write-verify of the weights (`berry_edge.hw.writeverify`): every weight
   write-back is read back and settled on the nearest code the cells hold; its extra reads
   and writes are counted where it runs;
+- a stuck-aware activation buffer: the activation buffer is small and its faults are
+  persistent, so a march test at load time finds every stuck cell, and each activation is
+  stored as the nearest int8 code those cells hold (`berry_edge.hw.writeverify.nearest_codes`);
+  every activation write pays a lookup of its byte's stuck mask and values;
 - the unsigned decoding of non-negative activations is a decoder setting of the accelerator
   (`Accelerator(unsigned_activations=True)`), free in this energy model.
 
@@ -24,6 +28,10 @@ from berry_edge.hw.ecc import UNCORRECTABLE, WORD_BYTES
 from berry_edge.hw.energy import ECC_ENERGY_PJ, OP_ENERGY_PJ
 from berry_edge.hw.systolic import NetworkCost
 
+REMAP_LOOKUP_BYTES = 2
+"""The activation remap reads, per activation byte it writes, that byte's stuck mask and
+stuck values (one byte each) from a protected table the size of twice the buffer."""
+
 
 @dataclass(frozen=True)
 class Protection:
@@ -37,6 +45,10 @@ class Protection:
     """What an ECC read returns for a detected uncorrectable word: "raw" data bits or "zero"."""
     write_verify: bool = False
     """Stuck-aware write-verify of every weight write (not with weight ECC)."""
+    activation_remap: bool = False
+    """Stuck-aware activation buffer (not with activation ECC): a march test at load time
+    (write all 0s, read, write all 1s, read) finds every stuck cell of the buffer, and each
+    activation is then stored as the nearest code its cells can hold."""
 
     def __post_init__(self) -> None:
         if self.uncorrectable not in UNCORRECTABLE:
@@ -45,10 +57,14 @@ class Protection:
         if self.write_verify and self.weight_ecc:
             raise ValueError("write-verify reads the raw cells: it does not combine with "
                              "weight ECC")
+        if self.activation_remap and self.activation_ecc:
+            raise ValueError("the activation remap stores raw codes: it does not combine "
+                             "with activation ECC")
 
     @property
     def any(self) -> bool:
-        return self.weight_ecc or self.activation_ecc or self.write_verify
+        return (self.weight_ecc or self.activation_ecc or self.write_verify
+                or self.activation_remap)
 
     def energy_overhead_j(self, cost: NetworkCost) -> float:
         """Extra energy of one forward pass at the nominal supply: the check bytes read and
@@ -59,16 +75,19 @@ class Protection:
         if self.weight_ecc:
             weight_bytes = cost.total("weight_reads")
             pj += weight_bytes / WORD_BYTES * (read + ECC_ENERGY_PJ["decode_word"])
+        writes = sum(g.m * g.n for g in cost.layers)
         if self.activation_ecc:
             reads = cost.total("input_reads")
-            writes = sum(g.m * g.n for g in cost.layers)
             pj += reads / WORD_BYTES * (read + ECC_ENERGY_PJ["decode_word"])
             pj += writes / WORD_BYTES * (write + ECC_ENERGY_PJ["encode_word"])
+        if self.activation_remap:  # the stored stuck mask and values of each byte written
+            pj += writes * REMAP_LOOKUP_BYTES * read
         return pj * 1e-12
 
     def to_dict(self) -> dict[str, object]:
         return {"weight_ecc": self.weight_ecc, "activation_ecc": self.activation_ecc,
-                "uncorrectable": self.uncorrectable, "write_verify": self.write_verify}
+                "uncorrectable": self.uncorrectable, "write_verify": self.write_verify,
+                "activation_remap": self.activation_remap}
 
 
 NO_PROTECTION = Protection()
@@ -78,7 +97,8 @@ def protection_label(protection: Protection) -> str:
     """A short name: "none", or the parts joined by "+" ("ecc-weights+ecc-activations")."""
     parts = [name for name, on in (("ecc-weights", protection.weight_ecc),
                                    ("ecc-activations", protection.activation_ecc),
-                                   ("write-verify", protection.write_verify)) if on]
+                                   ("write-verify", protection.write_verify),
+                                   ("remap-activations", protection.activation_remap)) if on]
     if parts and protection.uncorrectable != "raw" and (protection.weight_ecc
                                                         or protection.activation_ecc):
         parts.append(f"uncorrectable-{protection.uncorrectable}")

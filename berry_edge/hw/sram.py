@@ -185,6 +185,18 @@ class SRAM:
         self._data[cells] = stored[-1]
         return self._decode(stored, count=True).reshape(rows.shape[0], -1)[:, :n]
 
+    def march_test(self, addr: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Finds every stuck cell of bytes addr .. addr+n-1 from the outside, as a device can:
+        write all 0s and read, write all 1s and read. Returns (stuck mask, stuck values);
+        the bytes are left all 1s. Without ECC only (ECC would hide the raw cells)."""
+        if self.ecc:
+            raise ValueError("a march test reads raw cells: use it on an SRAM without ECC")
+        self.write(addr, np.zeros(n, np.uint8))
+        ones_stuck = self.read(addr, n)
+        self.write(addr, np.full(n, 0xFF, np.uint8))
+        zeros_stuck = ~self.read(addr, n)
+        return ones_stuck | zeros_stuck, ones_stuck
+
     def _data_cells(self, addr: int, n: int) -> slice | np.ndarray:
         """The cells holding data bytes addr .. addr+n-1."""
         if not self.ecc:
