@@ -87,3 +87,13 @@ def test_protection_table_reads_each_scheme_against_the_nominal_reference():
     assert "| 90.0 | 85.0 | 85.0 | 85.0 | 70.0 | 70.0 | 70.0 |" in lines["write-verify"]
     assert lines["write-verify"].endswith("| 0.7 | 2.04 | 60.00 | 40.00 |")
     assert "| - |" in lines["none"]
+
+
+def test_task_ids_of_the_first_protection_sweep_are_kept():
+    """Options added to Protection later are left out of the id at their defaults."""
+    case = Case(policy="c3f2-berry", chip="chip2", vdd_rel=0.7, episodes=2,
+                protection=Protection(weight_ecc=True, activation_ecc=True))
+    assert task_id(case, 3) == "084043cd6bf66b618a2f"  # written by that sweep
+    remap = replace(case, protection=Protection(write_verify=True, activation_remap=True))
+    assert task_id(remap, 3) != task_id(replace(remap, protection=Protection(
+        write_verify=True)), 3)

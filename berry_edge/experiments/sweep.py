@@ -34,6 +34,11 @@ ROBUST_FRACTION = 0.85
 """A policy keeps its ground at p while its success rate is >= 85 % of its error-free rate."""
 
 
+ADDED_PROTECTION_FIELDS = ("activation_remap",)
+"""Protection options added after the first protection sweep: left out of task ids at
+their defaults."""
+
+
 def task_id(case: Case, map_index: int) -> str:
     fields = asdict(case)
     # fields added later are left out at their defaults: sweeps made before keep their ids
@@ -41,6 +46,11 @@ def task_id(case: Case, map_index: int) -> str:
         del fields["unsigned_activations"]
     if not case.protection.any:
         del fields["protection"]
+    else:  # likewise protection options added later
+        defaults = asdict(NO_PROTECTION)
+        for name in ADDED_PROTECTION_FIELDS:
+            if fields["protection"][name] == defaults[name]:
+                del fields["protection"][name]
     blob = json.dumps({"case": fields, "map": map_index}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
