@@ -25,7 +25,7 @@ from berry_edge.hw.protection import NO_PROTECTION, Protection
 from berry_edge.runio import atomic_path, write_csv
 
 ROBUSTNESS_BERS = (0.0, 1e-4, 5e-4, 1e-3, 5e-3, 1e-2, 2e-2, 5e-2, 1e-1)
-"""The paper's grid (0 to 1 %) extended to 2, 5 and 10 % (TRAINING-NOTES)."""
+"""The paper's grid (0 to 1 %) extended to 2, 5 and 10 % (docs/training-notes.md, Bit errors)."""
 PROFILED_BERS = {"chip1": (0.0016, 0.0074), "chip2": (0.00067, 0.0032)}
 """The paper's profiled-chip table: both chips at the two voltages where chip 1 shows these."""
 VOLTAGE_GRID = (0.86, 0.83, 0.80, 0.77, 0.75, 0.73, 0.71, 0.70, 0.68, 0.66, 0.64)

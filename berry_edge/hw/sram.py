@@ -1,6 +1,6 @@
 """A bit-level SRAM on a (possibly) faulty die, at a supply voltage that can change.
 
-The fault semantics (ARCHITECTURE §3), cell by cell:
+The fault semantics (docs/architecture.md §3), cell by cell:
 
 - a cell faulty at the current vdd reads as its stuck value, and a write to it is lost;
 - lowering vdd makes the newly faulty cells take their stuck values at once;

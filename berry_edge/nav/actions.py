@@ -19,7 +19,7 @@ CELL_DEG = 18.0
 OFFSETS_DEG = np.array([-36.0, -18.0, 0.0, 18.0, 36.0])
 NOISE_CELLS = 1.0 / 6.0
 LEG_LENGTH_M = 0.4
-"""Length of the leg one action flies (TRAINING-NOTES: 0.4 m, about 36 legs per mission)."""
+"""Length of one action's leg (docs/training-notes.md, World and task: about 36 legs a mission)."""
 
 
 def nominal_angles(action: int) -> tuple[float, float]:

@@ -3,7 +3,7 @@
 Both the float layers (`berry_edge.nn.layers`) and the accelerator's int8 forward
 (`berry_edge.accelerator`) use these, so the backward pass that trains on the device is
 the very code the gradient checks cover. Tensors are NCHW; a convolution is an im2col GEMM
-with M = batch x output pixels, K = C x R x S and N = output channels (ARCHITECTURE §2).
+with M = batch x output pixels, K = C x R x S and N = output channels (docs/architecture.md §2).
 
 The data movers (im2col, col2im, max-pool forward and backward) are numba loops, each next to
 its plain-numpy twin (`*_reference`) that a test holds bit-equal: numpy's strided reshapes of

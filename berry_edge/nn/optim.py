@@ -1,7 +1,7 @@
 """Optimizers over flat parameter dicts ({name: array}), updating the arrays in place.
 
 The state (Adam moments, step count) is keyed by parameter name; on the accelerator it lives
-with the float master weights in the protected nominal-voltage domain (ARCHITECTURE §3).
+with the float master weights in the protected nominal-voltage domain (docs/architecture.md §3).
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ class SGD:
 
 class Adam:
     """Adam (Kingma & Ba) with bias correction, in PyTorch's form (eps added to sqrt(v_hat));
-    eps as in TRAINING-NOTES (1e-4)."""
+    eps as in docs/training-notes.md, Network and DQN (1e-4)."""
 
     def __init__(self, lr: float = 2.5e-4, betas: tuple[float, float] = (0.9, 0.999),
                  eps: float = 1e-4) -> None:

@@ -3,9 +3,9 @@
 Observation (shared with the navigation world): a 1 x 48 x 48 depth image in [0, 1] and a
 4-vector (sin/cos of the goal bearing, distance/15, altitude/5) fed to the first FC layer.
 
-- C3F2 (TRAINING-NOTES, 1.10 M parameters, the paper's 1.1 MB of int8): conv 5x5/2 16 ch ->
-  pool 2 -> conv 3x3 32 ch -> pool 2 -> conv 3x3 pad 1 64 ch -> 1024 + goal -> FC 1024 ->
-  FC 25. About 95% of the parameters are in the first FC layer, as in PEDRA's network.
+- C3F2 (docs/training-notes.md, Network and DQN: 1.10 M parameters, the paper's 1.1 MB of int8):
+  conv 5x5/2 16 ch -> pool 2 -> conv 3x3 32 ch -> pool 2 -> conv 3x3 pad 1 64 ch -> 1024 + goal ->
+  FC 1024 -> FC 25. About 95% of the parameters are in the first FC layer, as in PEDRA's network.
 - C5F4: the same stem with two more 3x3 convolutions (one before the second pool, one after
   the 64-channel conv) and two more FC layers (1024 -> 1024 -> 64), 2.24 M parameters:
   2.03x the C3F2 (the paper: about 1.98x).

@@ -1,4 +1,4 @@
-# Dense (indoor) world: the medium task of TRAINING-NOTES with 40 obstacles.
+# Dense (indoor) world: the medium task (docs/training-notes.md, World and task), 40 obstacles.
 # Each episode seed draws a new layout from these distributions (berry_edge/nav/world.py).
 schema: 1
 name: dense

@@ -1,4 +1,5 @@
-# Medium (indoor) world: the task of TRAINING-NOTES that a C3F2 DQN learned to 91-95% success.
+# Medium (indoor) world: the task of docs/training-notes.md (World and task) that a C3F2 DQN
+# learned to 91-95% success in the feasibility study.
 # Each episode seed draws a new layout from these distributions (berry_edge/nav/world.py).
 schema: 1
 name: medium

@@ -1,4 +1,5 @@
-# Sparse (outdoor) world: the medium task of TRAINING-NOTES with 12 obstacles and no roof.
+# Sparse (outdoor) world: the medium task (docs/training-notes.md, World and task) with 12
+# obstacles and no roof.
 # Each episode seed draws a new layout from these distributions (berry_edge/nav/world.py).
 schema: 1
 name: sparse
