@@ -9,8 +9,15 @@ V_nom = 1.00 V and V_min = 0.70 V reproduces its processing-energy-savings colum
 (10 of its 13 rows exactly). A leakage term is available and off by default, because the
 paper's column has none.
 
-Frequency follows the alpha-power law f(V) = K * (V - V_th)^alpha / V. Its constants are
-placeholders (not calibrated to any paper number): they set latency, not energy per op.
+Frequency follows the alpha-power law f(V) = K * (V - V_th)^alpha / V. V_th and alpha are
+textbook values, not fitted; K (the clock at 1 V) is fitted by `python -m
+berry_edge.nav.calibrate` so that the command latency of the flown missions (the C3F2 forward
+pass, cycles / f(V)) gives the paper's flight times at 1 V and 0.77 Vmin. The law sets
+latency and step time, not energy per op.
+
+On-device learning's processor energy, the paper's way: the processor draws its power
+P_c(V) = P_c,nom (V / V_nom)^2 for a step time stretched by the lower clock, f(V_nom) / f(V)
+(`learning_compute_energy_J`).
 """
 
 from __future__ import annotations
@@ -21,11 +28,20 @@ NOMINAL_VOLTS = 1.00
 """The paper's nominal supply, the baseline of every energy comparison."""
 
 ALPHA_POWER_VTH_VOLTS = 0.30
-"""Placeholder threshold voltage of the alpha-power law (typical of a 28-65 nm process)."""
+"""Threshold voltage of the alpha-power law, a textbook value (typical of a 28-65 nm process),
+not fitted."""
 ALPHA_POWER_ALPHA = 1.3
-"""Placeholder velocity-saturation exponent of the alpha-power law (1 < alpha < 2)."""
-NOMINAL_FREQUENCY_HZ = 200e6
-"""Placeholder accelerator clock at the nominal supply."""
+"""Velocity-saturation exponent of the alpha-power law (1 < alpha < 2), a textbook value, not
+fitted."""
+NOMINAL_FREQUENCY_HZ = 17.033e6
+"""Effective accelerator clock at the nominal supply, calibrated (berry_edge.nav.calibrate):
+with the C3F2 forward pass's systolic cycles it gives the per-leg command latency that, with
+the turns, takes the paper's 6.81 s at 1 V and 6.35 s at 0.77 Vmin. It lumps everything of the
+decision loop that scales with the clock, so it is lower than a bare array's clock."""
+LEARNING_STEP_ENERGY_NOMINAL_J = 0.71748
+"""Processor energy of one on-device learning step at 1 V, calibrated (berry_edge.nav.calibrate)
+as the one constant, least squares in log, for the paper's four learning energies (on-device
+table; 1,807-2,775 J on the Tello)."""
 
 OP_ENERGY_PJ = {
     "mac_int8": 0.23,
@@ -85,3 +101,18 @@ def frequency_hz(vdd_volts: float) -> float:
 def rel_to_volts(vdd_rel: float, vmin_volts: float = VMIN_VOLTS) -> float:
     """A voltage in multiples of V_min -> volts."""
     return vdd_rel * vmin_volts
+
+
+def learning_compute_energy_J(steps: int, vdd_volts: float,
+                              step_energy_nominal_J: float = LEARNING_STEP_ENERGY_NOMINAL_J
+                              ) -> float:
+    """Processor energy of `steps` on-device learning steps at `vdd_volts`.
+
+    Each step draws the compute power at V, (V / V_nom)^2 of nominal, for the step time at V,
+    f(V_nom) / f(V) of nominal (the lower clock stretches it), so relative to one step at 1 V
+    it costs energy_scale(V) * f(V_nom) / f(V).
+    """
+    if steps < 0:
+        raise ValueError(f"learning steps must be >= 0, got {steps}")
+    stretch = frequency_hz(NOMINAL_VOLTS) / frequency_hz(vdd_volts)
+    return steps * step_energy_nominal_J * energy_scale(vdd_volts) * stretch

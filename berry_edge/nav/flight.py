@@ -9,16 +9,19 @@ ARCHITECTURE §5, one function per link:
     acceleration   a_max = F_max / m - g
     safe velocity  paper_fit:          v = v_ref * (a_max / a_ref)^beta
                    stopping_distance:  v = sqrt(2 * a_max * d_stop)  (stop within d_stop)
-    flight time    from the flown legs (`fly_leg`): per leg a fixed command overhead, slowing
-                   for the corner, then accelerating at a_max up to v_safe
+    flight time    from the flown legs (`fly_leg`): per leg the command latency (the policy's
+                   forward pass on the accelerator at V, cycles / f(V)), braking into the
+                   corner to the speed its arc allows at the turn acceleration, then
+                   accelerating at a_max up to v_safe
     flight energy  E = (P_rotor(m) + P_c) * T,  P_rotor(m) = P_ref * (m / m_ref)^k
     missions       N = SR * E_battery / E_mission
 
-The constants in `sim/uavs/*.yaml` are calibrated to the paper, each at the voltage where the
-paper states its number (the heatsink/acceleration/velocity pairs at 1.28 and 0.79 Vmin, the
-baseline mission at nominal 1 V); each is marked there with the number it reproduces. The
-rotor exponent k is fitted to the paper's 0.77 Vmin row (44.88 J in 6.35 s): k ~ 0.54, well
-below momentum theory's 1.5 (which would overshoot that row's savings about threefold).
+The heatsink / acceleration / velocity constants of `sim/uavs/*.yaml` reproduce the paper's
+pairs at 1.28 and 0.79 Vmin exactly. The time and energy constants (the turn acceleration, the
+accelerator's clock, the powers and the rotor exponent) are fitted together by
+`python -m berry_edge.nav.calibrate` on the scripted planner's missions over the medium
+world's report maps, to the paper's 1 V and 0.77 Vmin rows; each is marked in the YAML with
+the number it reproduces.
 """
 
 from __future__ import annotations
@@ -28,8 +31,10 @@ from collections.abc import Iterable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import numpy as np
+
 from berry_edge.errors import BerryError
-from berry_edge.hw.energy import NOMINAL_VOLTS, energy_scale, rel_to_volts
+from berry_edge.hw.energy import NOMINAL_VOLTS, energy_scale, frequency_hz, rel_to_volts
 from berry_edge.nav.actions import LEG_LENGTH_M
 from berry_edge.resources import resolve
 from berry_edge.schema import Section, read_yaml
@@ -37,6 +42,7 @@ from berry_edge.schema import Section, read_yaml
 GRAVITY = 9.81
 VELOCITY_MODES = ("paper_fit", "stopping_distance")
 SCHEMA_VERSION = 1
+Real = float | np.ndarray
 
 
 @dataclass(frozen=True)
@@ -55,7 +61,8 @@ class Chain:
     velocity_mode: str
     rotor_power_W: float
     total_power_W: float
-    leg_overhead_s: float
+    turn_acceleration_mps2: float
+    command_latency_s: float
 
     @property
     def compute_share(self) -> float:
@@ -93,7 +100,8 @@ class Airframe:
     rotor_ref_W: float
     rotor_ref_mass_g: float
     rotor_exponent: float
-    leg_overhead_s: float
+    turn_acceleration_fraction: float
+    decision_cycles: int
     reference_distance_m: float
 
     @classmethod
@@ -123,46 +131,58 @@ class Airframe:
             v_safe = math.sqrt(2.0 * a_max * self.stopping_distance_m)
         rotor = self.rotor_ref_W * (mass / self.rotor_ref_mass_g) ** self.rotor_exponent
         return Chain(self.name, vdd_rel, volts, compute, tdp, heatsink, mass, a_max, v_safe,
-                     mode, rotor, rotor + compute, self.leg_overhead_s)
+                     mode, rotor, rotor + compute, self.turn_acceleration_fraction * a_max,
+                     self.decision_cycles / frequency_hz(volts))
 
     def missions(self, success_rate: float, mission_energy_J: float) -> float:
         return missions(success_rate, mission_energy_J, self.battery_J)
 
 
-def fly_leg(chain: Chain, speed_in: float, turn_rad: float, length_m: float) -> tuple[float, float]:
+def fly_leg(chain: Chain, speed_in: Real, turn_rad: Real, length_m: Real) -> tuple[Real, Real]:
     """(time, speed at the end) of one straight leg entered at `speed_in` after a `turn_rad` turn.
 
-    The corner is flown on the widest arc that fits the leg geometry (tangent at mid-leg,
-    radius R = (L/2) / tan(turn/2)), so the UAV slows to at most sqrt(a_max R) and pays the
-    time that braking to it costs over cruising; along the leg it accelerates at a_max up to
-    v_safe. Each leg also costs the fixed command overhead (sense, infer, command, settle),
-    calibrated so the reference mission takes the paper's baseline time.
+    The leg starts when its command is out (the command latency). The corner is flown on the
+    widest arc that fits the leg geometry (tangent at mid-leg, radius R = (L/2) / tan(turn/2)),
+    so the UAV brakes at a_max to at most sqrt(a_turn R) and pays the time that braking costs
+    over cruising; along the leg it re-accelerates at a_max up to v_safe. A sharper turn is a
+    tighter arc and a slower corner, so time grows with how much the path turns. Floats give
+    floats; arrays (many missions' legs at once) give arrays.
     """
     a, v = chain.a_max_mps2, chain.v_safe_mps
-    s = min(speed_in, v)
-    half_turn = min(abs(turn_rad), math.pi) / 2
-    corner = s
-    if half_turn > 0.0:
-        radius = 0.5 * length_m / math.tan(half_turn) if half_turn < math.pi / 2 else 0.0
-        corner = min(s, math.sqrt(a * radius))
-    braking = (s - corner) ** 2 / (2.0 * a * s) if s > 0.0 else 0.0
+    s = np.minimum(speed_in, v)
+    half_turn = np.minimum(np.abs(turn_rad), math.pi) / 2
+    with np.errstate(divide="ignore"):
+        radius = np.where(half_turn < math.pi / 2, 0.5 * length_m / np.tan(half_turn), 0.0)
+    corner = np.minimum(s, np.sqrt(chain.turn_acceleration_mps2 * radius))
+    braking = (s - corner) ** 2 / (2.0 * a * np.maximum(s, 1e-300))
     ramp = (v * v - corner * corner) / (2.0 * a)
-    if ramp >= length_m:
-        end = math.sqrt(corner * corner + 2.0 * a * length_m)
-        cruise = (end - corner) / a
-    else:
-        end = v
-        cruise = (v - corner) / a + (length_m - ramp) / v
-    return chain.leg_overhead_s + braking + cruise, end
+    short = ramp >= length_m
+    end = np.where(short, np.sqrt(corner * corner + 2.0 * a * length_m), v)
+    moving = np.where(short, (end - corner) / a,
+                      (v - corner) / a + (length_m - np.minimum(ramp, length_m)) / v)
+    time = chain.command_latency_s + braking + moving
+    if np.ndim(time) == 0:
+        return float(time), float(end)
+    return time, end
+
+
+def flight_times(chain: Chain, lengths: np.ndarray, turns: np.ndarray) -> np.ndarray:
+    """Times of missions flown in lock-step, each from hover: row i holds mission i's legs in
+    order (lengths in m, turns in rad), NaN after its last leg."""
+    lengths, turns = np.atleast_2d(lengths), np.atleast_2d(turns)
+    total, speed = np.zeros(len(lengths)), np.zeros(len(lengths))
+    for length, turn in zip(lengths.T, turns.T, strict=True):
+        flown = ~np.isnan(length)
+        dt, end = fly_leg(chain, speed, np.where(flown, turn, 0.0), np.where(flown, length, 1.0))
+        total += np.where(flown, dt, 0.0)
+        speed = np.where(flown, end, speed)
+    return total
 
 
 def flight_time(chain: Chain, legs: Iterable[tuple[float, float]]) -> float:
     """Time to fly (length_m, turn_rad) legs in order, starting from hover."""
-    total, speed = 0.0, 0.0
-    for length, turn in legs:
-        dt, speed = fly_leg(chain, speed, turn, length)
-        total += dt
-    return total
+    table = np.asarray(list(legs), dtype=float).reshape(-1, 2)
+    return float(flight_times(chain, table[None, :, 0], table[None, :, 1])[0])
 
 
 def mission_energy(chain: Chain, time_s: float) -> float:
@@ -201,7 +221,7 @@ def _parse(path: Path) -> Airframe:
     velocity = top.section("safe_velocity", {"mode", "v_ref_mps", "a_ref_mps2", "exponent",
                                              "stopping_distance_m"})
     rotor = top.section("rotor_power", {"ref_W", "ref_mass_g", "exponent"})
-    autonomy = top.section("autonomy", {"leg_overhead_s"})
+    autonomy = top.section("autonomy", {"turn_acceleration_fraction", "decision_cycles"})
     reference = top.section("reference_mission", {"distance_m"})
     airframe = Airframe(
         name=top.text("name"),
@@ -221,7 +241,8 @@ def _parse(path: Path) -> Airframe:
         rotor_ref_W=rotor.number("ref_W", positive=True),
         rotor_ref_mass_g=rotor.number("ref_mass_g", positive=True),
         rotor_exponent=rotor.number("exponent", lo=0.0),
-        leg_overhead_s=autonomy.number("leg_overhead_s", lo=0.0),
+        turn_acceleration_fraction=autonomy.number("turn_acceleration_fraction", positive=True),
+        decision_cycles=autonomy.integer("decision_cycles", lo=0),
         reference_distance_m=reference.number("distance_m", positive=True),
     )
     if airframe.max_thrust_N <= airframe.frame_mass_g * 1e-3 * GRAVITY:

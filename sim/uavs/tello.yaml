@@ -1,7 +1,10 @@
 # DJI Tello micro UAV, the paper's second platform. Same accelerator and C3F2 policy as the
 # Crazyflie, so the compute power, heatsink law, safe-velocity law and rotor exponent are the
-# Crazyflie's (sim/uavs/crazyflie.yaml); the constants marked "calibrated:" are fitted to the
-# paper's Tello numbers with the chain of berry_edge/nav/flight.py.
+# Crazyflie's (sim/uavs/crazyflie.yaml), and so are the turn law and the command latency; the
+# constants marked "fitted:" come from `python -m berry_edge.nav.calibrate` (the Crazyflie's
+# planner missions, timed with this chain) and reproduce the paper's Tello numbers named next
+# to them. Held out: the paper's 9.91% lower flight energy at 0.77 Vmin (UAVs table); this
+# chain gives 16.4% (its thrust margin is thin, so the lighter heatsink speeds it up a lot).
 schema: 1
 name: tello
 description: DJI Tello micro UAV (80 g takeoff, 1100 mAh, 13 min)
@@ -10,8 +13,9 @@ battery:
   capacity_mAh: 1100
 mass:
   frame_g: 80.0           # paper setup: 80 g takeoff weight (the heatsink comes on top)
-  max_thrust_N: 0.94691   # calibrated: 9.91% lower flight energy at 0.77 Vmin than at 1 V
-                          #   (paper, UAVs table); thrust-to-weight only 1.15 at 1 V
+  max_thrust_N: 0.90778   # fitted: the 1 V planner missions take 294.7 J (on-device table,
+                          #   baseline row: 43.50 missions at SR 85.2%); thrust-to-weight
+                          #   only 1.10 at 1 V
 compute:
   nominal_power_W: 0.50769  # the Crazyflie's accelerator (same chip and policy)
 heatsink:
@@ -24,11 +28,11 @@ safe_velocity:
   exponent: 0.58775
   stopping_distance_m: 1.8923
 rotor_power:
-  ref_W: 17.624           # calibrated: compute = 2.8% of total power at 1 V (paper, UAVs table)
+  ref_W: 17.624           # fitted: compute = 2.8% of total power at 1 V (paper, UAVs table)
   ref_mass_g: 84.069      # the chain's mass at 1 V (frame + 4.07 g heatsink)
   exponent: 0.53794       # the Crazyflie's fit
 autonomy:
-  leg_overhead_s: 0.21887   # calibrated: the 1 V reference mission takes 294.7 J (paper,
-                            #   on-device table, baseline row: 43.50 missions at SR 85.2%)
+  turn_acceleration_fraction: 0.76157  # the Crazyflie's fit
+  decision_cycles: 106793   # the Crazyflie's accelerator and policy
 reference_mission:
   distance_m: 14.89       # the Crazyflie's baseline distance (the paper gives none for the Tello)
