@@ -1,6 +1,6 @@
 """Airframes and the cyber-physical chain from supply voltage to missions per battery.
 
-ARCHITECTURE §5, one function per link:
+One function per link (docs/architecture.md, §5):
 
     compute power  P_c(V) = P_c,nom * (V / V_nom)^2          (berry_edge.hw.energy.energy_scale)
     TDP            = P_c(V)   (the accelerator runs at a fixed decision rate: its sustained power)

@@ -15,7 +15,7 @@ battery:
 mass:
   frame_g: 26.517         # calibrated: with max_thrust_N, a_max 6.37 m/s^2 (3.26 g heatsink)
                           #   and 7.56 m/s^2 (1.22 g heatsink); close to the 27 g takeoff mass
-  max_thrust_N: 0.48179   # calibrated: (same pair); ARCHITECTURE expects about 0.49 N
+  max_thrust_N: 0.48179   # calibrated: (same pair); the design notes expected about 0.49 N
 compute:
   nominal_power_W: 0.50769  # fitted: compute = 6.5% of the power of the 1 V planner
                             #   missions (53.19 J / 6.81 s = 7.811 W; UAVs table)
