@@ -13,6 +13,7 @@ from berry_edge.experiments.sweep import (
     PROTECTION_GRID,
     SCHEMES,
     lowest_robust_vdd,
+    markdown,
     protection_cases,
     scheme_of,
     task_id,
@@ -22,11 +23,13 @@ from berry_edge.hw.protection import Protection
 
 def test_grid_has_every_scheme_chip_and_voltage_with_a_nominal_reference():
     cases = protection_cases(["a", "b"], Case(policy="x"))
-    assert len(cases) == 2 * len(SCHEMES) * 2 * (1 + len(PROTECTION_GRID))
+    assert len(cases) == 2 * 2 * (1 + len(SCHEMES) * len(PROTECTION_GRID))
     assert {scheme_of(c) for c in cases} == set(SCHEMES)
-    for c in cases[: 1 + len(PROTECTION_GRID)]:
-        assert c.policy == "a" and c.chip == "chip1" and scheme_of(c) == "none"
-    assert cases[0].vdd_rel > 1  # nominal first
+    nominal = [c for c in cases if c.vdd_rel > 1]
+    assert [(c.policy, c.chip, scheme_of(c)) for c in nominal] == [
+        ("a", "chip1", "none"), ("a", "chip2", "none"), ("b", "chip1", "none"),
+        ("b", "chip2", "none")]
+    assert cases[0] is nominal[0]  # each (policy, chip) block starts with its reference
     ids = {task_id(c, 0) for c in cases}
     assert len(ids) == len(cases), "every scheme is its own task"
 
@@ -42,10 +45,9 @@ def _row(v: float, sr: float) -> dict:
 
 
 def test_lowest_robust_vdd_stops_at_the_first_drop():
-    rows = [_row(1.43, 0.9), _row(0.77, 0.88), _row(0.70, 0.80), _row(0.68, 0.70),
-            _row(0.66, 0.85)]
-    assert lowest_robust_vdd(rows)["vdd_rel"] == 0.70  # 0.80 >= 0.85 * 0.9; 0.70 is not
-    assert lowest_robust_vdd([_row(1.43, 0.9), _row(0.77, 0.5)]) is None
+    rows = [_row(0.77, 0.88), _row(0.70, 0.80), _row(0.68, 0.70), _row(0.66, 0.85)]
+    assert lowest_robust_vdd(rows, 0.9)["vdd_rel"] == 0.70  # 0.80 >= 0.85 x 0.9; 0.70 is not
+    assert lowest_robust_vdd([_row(0.77, 0.5)], 0.9) is None
 
 
 def test_protected_evaluation_charges_its_overhead(tiny_policy):
@@ -62,3 +64,26 @@ def test_protection_needs_a_chip(tiny_policy):
     with pytest.raises(BerryError, match="chip"):
         evaluate(Case(policy=tiny_policy, ber=0.01, world=EASY_WORLD, episodes=1,
                       protection=Protection(write_verify=True)), maps=1, workers=1)
+
+
+def test_protection_table_reads_each_scheme_against_the_nominal_reference():
+    cases = [c for c in protection_cases(["p"], Case(policy="p")) if c.chip == "chip1"]
+    rates = {"none": (0.6, 0.2), "write-verify": (0.85, 0.7)}
+    summaries = []
+    for c in cases:
+        scheme = scheme_of(c)
+        if c.vdd_rel > 1:
+            sr = 0.9
+        else:
+            high, low = rates.get(scheme, (0.5, 0.4))
+            sr = high if c.vdd_rel >= 0.70 else low
+        summaries.append({"policy": "p", "chip": "chip1", "vdd_rel": c.vdd_rel,
+                          "success_rate": sr, "energy_savings_vs_nominal": 1 / c.vdd_rel ** 2,
+                          "flight_energy_J": 60.0, "missions": 40.0})
+    table = markdown("protection", summaries, cases)
+    lines = {line.split(" | ")[2]: line for line in table.splitlines() if line.startswith("| p |")}
+    assert set(lines) == set(SCHEMES)
+    # threshold 0.85 x 0.9 = 0.765: write-verify holds down to 0.70 Vmin, none nowhere
+    assert "| 90.0 | 85.0 | 85.0 | 85.0 | 70.0 | 70.0 | 70.0 |" in lines["write-verify"]
+    assert lines["write-verify"].endswith("| 0.7 | 2.04 | 60.00 | 40.00 |")
+    assert "| - |" in lines["none"]

@@ -1,7 +1,7 @@
 """Forward and backward math of the layers, as plain functions over numpy arrays.
 
 Both the float layers (`berry_edge.nn.layers`) and the accelerator's int8 forward
-(`berry_edge.hw.accelerator`) use these, so the backward pass that trains on the device is
+(`berry_edge.accelerator`) use these, so the backward pass that trains on the device is
 the very code the gradient checks cover. Tensors are NCHW; a convolution is an im2col GEMM
 with M = batch x output pixels, K = C x R x S and N = output channels (ARCHITECTURE §2).
 
