@@ -266,6 +266,19 @@ def test_flight_cli_json(capsys):
     assert out["missions"] == pytest.approx(PAPER_SR * 3330 / out["mission_energy_J"])
 
 
+def test_flight_cli_states_which_success_rate_its_missions_use(capsys):
+    assert main(["flight"]) == 0
+    out = capsys.readouterr().out
+    assert "missions per battery at the paper's 1 V success rate, 88.4 %" in out
+    assert re.search(r"success_rate_source +paper, 1 V baseline\n", out)
+    assert main(["flight", "--success-rate", "0.8", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["success_rate_source"] == "given" and report["success_rate"] == 0.8
+    assert report["missions"] == pytest.approx(0.8 * 3330 / report["mission_energy_J"])
+    assert main(["flight", "--success-rate", "0.8"]) == 0
+    assert "at the given success rate, 80 %" in capsys.readouterr().out
+
+
 def test_flight_cli_table_and_options(capsys):
     assert main(["flight", "--uav", "tello", "--vdd", "0.77", "--success-rate", "0.5",
                  "--distance", "10", "--velocity-mode", "stopping_distance"]) == 0

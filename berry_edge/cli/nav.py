@@ -15,13 +15,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     flight = sub.add_parser(
         "flight", help="the flight-energy chain of a UAV at a voltage",
         description="Compute power -> TDP -> heatsink -> mass -> a_max -> safe velocity -> "
-                    "reference mission (straight, flown in 0.4 m legs) -> energy -> missions.")
+                    "reference mission (straight, flown in 0.4 m legs; flown missions turn "
+                    "and take longer) -> energy -> missions per battery, at the paper's "
+                    "88.4 % success rate unless --success-rate gives a measured one.")
     flight.add_argument("--uav", default="crazyflie",
                         help="bundled airframe (crazyflie, tello) or path to a UAV YAML")
     add_vdd_argument(flight, default="nominal")
-    flight.add_argument("--success-rate", type=float, default=0.884,
-                        help="success rate, a fraction, for the missions per battery "
-                             "(default 0.884, the paper's baseline)")
+    flight.add_argument("--success-rate", type=float, default=None,
+                        help="measured success rate, a fraction, for the missions per battery "
+                             "(default: the paper's 1 V baseline, 0.884)")
     flight.add_argument("--distance", type=float, default=None, metavar="M",
                         help="reference mission length (default: the airframe's, 14.89 m)")
     flight.add_argument("--velocity-mode", choices=VELOCITY_MODES, default=None,
@@ -46,8 +48,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _flight(args: argparse.Namespace) -> int:
     report = flight_report(args.uav, args.vdd, args.success_rate, args.distance,
                            args.velocity_mode)
+    rate = f"{100 * report['success_rate']:.4g} %"
+    source = ("the paper's 1 V success rate, " + rate if args.success_rate is None
+              else "the given success rate, " + rate)
     emit(report, args.json, f"flight chain of {report['uav']} at {report['vdd_rel']:.4g} Vmin "
-                            f"({report['vdd_volts']:.3g} V)")
+                            f"({report['vdd_volts']:.3g} V); missions per battery at {source}")
     return 0
 
 

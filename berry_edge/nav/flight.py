@@ -44,6 +44,9 @@ from berry_edge.schema import Section, read_yaml
 GRAVITY = 9.81
 VELOCITY_MODES = ("paper_fit", "stopping_distance")
 SCHEMA_VERSION = 1
+PAPER_SUCCESS_RATE = 0.884
+"""The paper's success rate at nominal 1 V (voltage sweep table, 1 V row): the missions per
+battery of `flight_report` use it unless given a measured one."""
 Real = float | np.ndarray
 
 
@@ -210,12 +213,18 @@ def reference_mission(chain: Chain, distance_m: float) -> Mission:
     return Mission(distance_m, time, mission_energy(chain, time))
 
 
-def flight_report(uav: str | Path, vdd: str | float, success_rate: float,
+def flight_report(uav: str | Path, vdd: str | float, success_rate: float | None = None,
                   distance_m: float | None = None, velocity_mode: str | None = None
                   ) -> dict[str, Any]:
-    """Every link of the chain at `vdd` and the reference mission, as `flight --json` prints."""
-    if not 0.0 <= success_rate <= 1.0:
-        raise BerryError(f"success rate must be a fraction in [0, 1], got {success_rate:g}")
+    """Every link of the chain at `vdd` and the reference mission, as `flight --json` prints.
+
+    The missions per battery use `success_rate` (a measured one) or, if None, the paper's
+    PAPER_SUCCESS_RATE; `success_rate_source` says which.
+    """
+    given = success_rate is not None
+    rate = success_rate if given else PAPER_SUCCESS_RATE
+    if not 0.0 <= rate <= 1.0:
+        raise BerryError(f"success rate must be a fraction in [0, 1], got {rate:g}")
     if distance_m is not None and distance_m <= 0:
         raise BerryError(f"mission distance must be positive, got {distance_m:g}")
     airframe = Airframe.load(uav)
@@ -223,8 +232,9 @@ def flight_report(uav: str | Path, vdd: str | float, success_rate: float,
     mission = reference_mission(chain, distance_m or airframe.reference_distance_m)
     return {**chain.as_dict(), "battery_J": airframe.battery_J,
             "mission_distance_m": mission.distance_m, "mission_time_s": mission.time_s,
-            "mission_energy_J": mission.energy_J, "success_rate": success_rate,
-            "missions": airframe.missions(success_rate, mission.energy_J)}
+            "mission_energy_J": mission.energy_J, "success_rate": rate,
+            "success_rate_source": "given" if given else "paper, 1 V baseline",
+            "missions": airframe.missions(rate, mission.energy_J)}
 
 
 def _parse(path: Path) -> Airframe:
