@@ -168,6 +168,26 @@ def test_learning_compute_energy_scales_with_steps_and_the_clock():
         e(-1, 0.5)
 
 
+def test_on_device_table_has_both_learning_energies():
+    """The on-device table's two columns: the processor's energy for the learning steps (the
+    paper's learning energy: 6,000 steps at 0.77 Vmin within 2 % of its 2,775 J) and the
+    flight of the learning episodes."""
+    from berry_edge.experiments.ondevice import LEARNING_NOTE, format_table, learning_energies
+
+    counters = {"env_step": 6000, "flight_J": 9876.54, "processing_J": 0.03}
+    learned = learning_energies(counters, energy.rel_to_volts(0.77), learned=True)
+    assert learned["learning_compute_J"] == pytest.approx(2775, rel=0.02)
+    assert learned["learning_flight_J"] == 9876.5
+    assert set(learning_energies(counters, 0.539, learned=False).values()) == {None}
+    row = {"mode": "on_device_berry", "learning_steps": 6000, "vdd_rel": 0.77, **learned,
+           "processing_energy_savings_x": 3.44, "success_rate_percent": 95.0,
+           "flight_energy_J": 55.1, "missions": 53.4}
+    table = format_table([row, {**row, "mode": "baseline", "learning_compute_J": None,
+                                "learning_flight_J": None}])
+    assert "learning compute J" in table and "learning flight J" in table
+    assert str(learned["learning_compute_J"]) in table and table.endswith(LEARNING_NOTE)
+
+
 def test_decision_cycles_are_the_c3f2_forward_pass():
     for uav in ("crazyflie", "tello"):
         assert Airframe.load(uav).decision_cycles == policy_summary("c3f2")["cycles"]

@@ -5,6 +5,13 @@ paper's on-device table.
 and resume) with the evaluation of three policies on the same die and the same missions:
 the on-device policy and the offline BERRY policy at vdd, and the classical policy at
 nominal 1 V. It adds report.json, table.txt and learning.png to the run directory.
+
+Learning energy two ways: `learning_compute_J`, the processor's energy for the learning steps
+at vdd with the step time stretched by the lower clock (berry_edge.hw.energy.
+learning_compute_energy_J), which is what the paper's on-device table reports (one constant
+fits its four numbers within 1.8 %), and `learning_flight_J`, the flight energy of the learning
+episodes. `learning_energy_J` stays their measured predecessor: flight plus the emulated
+accelerator's own processing energy.
 """
 
 from __future__ import annotations
@@ -17,12 +24,15 @@ from typing import Any
 from berry_edge.errors import BerryError
 from berry_edge.experiments.evaluate import Case, run_all, summarize, validate_case
 from berry_edge.hw.chip import Chip
+from berry_edge.hw.energy import learning_compute_energy_J
 from berry_edge.rl.config import LearnConfig
 from berry_edge.rl.ondevice import check_learning_inputs, learn_on_device
 from berry_edge.rl.plots import plot_on_device
 
 REPORT_FILE = "report.json"
 TABLE_FILE = "table.txt"
+LEARNING_NOTE = ("learning compute J: the processor's energy for the learning steps at vdd (the "
+                 "paper's learning energy); learning flight J: flying the learning episodes")
 
 
 def check_inputs(cfg: LearnConfig) -> Chip:
@@ -72,6 +82,7 @@ def on_device_table(cfg: LearnConfig, chip: Chip, policy_path: Path,
             "vdd_rel": "nominal_1V" if mode == "baseline" else round(cfg.vdd_rel, 4),
             "learning_energy_J": (round(counters["flight_J"] + counters["processing_J"], 1)
                                   if mode == "on_device_berry" else None),
+            **learning_energies(counters, chip.to_volts(cfg.vdd_rel), mode == "on_device_berry"),
             "processing_energy_savings_x": round(s["energy_savings_vs_nominal"], 2),
             "success_rate_percent": round(100 * s["success_rate"], 1),
             "flight_energy_J": round(s["flight_energy_J"], 2),
@@ -86,6 +97,16 @@ def on_device_table(cfg: LearnConfig, chip: Chip, policy_path: Path,
             "rows": rows}
 
 
+def learning_energies(counters: dict[str, float], vdd_volts: float, learned: bool
+                      ) -> dict[str, float | None]:
+    """The two learning-energy columns of a row (None for a row that did not learn)."""
+    if not learned:
+        return {"learning_compute_J": None, "learning_flight_J": None}
+    return {"learning_compute_J": round(learning_compute_energy_J(int(counters["env_step"]),
+                                                                   vdd_volts), 1),
+            "learning_flight_J": round(counters["flight_J"], 1)}
+
+
 def write_report(out_dir: Path, report: dict[str, Any]) -> None:
     """report.json, table.txt and the learning curve (learning.png)."""
     (out_dir / REPORT_FILE).write_text(json.dumps(report, indent=2) + "\n")
@@ -94,13 +115,14 @@ def write_report(out_dir: Path, report: dict[str, Any]) -> None:
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:
-    cols = ["mode", "learning_steps", "vdd_rel", "learning_energy_J",
+    cols = ["mode", "learning_steps", "vdd_rel", "learning_compute_J", "learning_flight_J",
             "processing_energy_savings_x", "success_rate_percent", "flight_energy_J", "missions"]
-    heads = ["mode", "steps", "vdd (Vmin)", "learning J", "savings x", "success %",
-             "flight J", "missions"]
+    heads = ["mode", "steps", "vdd (Vmin)", "learning compute J", "learning flight J",
+             "savings x", "success %", "flight J", "missions"]
     cells = [[("" if r[c] is None else str(r[c])) for c in cols] for r in rows]
     widths = [max(len(h), *(len(row[i]) for row in cells)) for i, h in enumerate(heads)]
     line = "  ".join(h.ljust(w) for h, w in zip(heads, widths, strict=True))
     out = [line, "-" * len(line)]
     out += ["  ".join(v.ljust(w) for v, w in zip(row, widths, strict=True)) for row in cells]
+    out.append(LEARNING_NOTE)
     return "\n".join(out)
