@@ -25,13 +25,18 @@ from berry_edge.hw.protection import NO_PROTECTION, Protection
 from berry_edge.runio import atomic_path, write_csv
 
 ROBUSTNESS_BERS = (0.0, 1e-4, 5e-4, 1e-3, 5e-3, 1e-2, 2e-2, 5e-2, 1e-1)
-"""The paper's grid (0 to 1 %) extended to 2, 5 and 10 % (TRAINING-NOTES)."""
+"""The paper's grid (0 to 1 %) extended to 2, 5 and 10 % (docs/training-notes.md, Bit errors)."""
 PROFILED_BERS = {"chip1": (0.0016, 0.0074), "chip2": (0.00067, 0.0032)}
 """The paper's profiled-chip table: both chips at the two voltages where chip 1 shows these."""
 VOLTAGE_GRID = (0.86, 0.83, 0.80, 0.77, 0.75, 0.73, 0.71, 0.70, 0.68, 0.66, 0.64)
 UNSIGNED_LABEL = "decoded unsigned (bit 7 ignored)"
 ROBUST_FRACTION = 0.85
 """A policy keeps its ground at p while its success rate is >= 85 % of its error-free rate."""
+
+
+ADDED_PROTECTION_FIELDS = ("activation_remap",)
+"""Protection options added after the first protection sweep: left out of task ids at
+their defaults."""
 
 
 def task_id(case: Case, map_index: int) -> str:
@@ -41,6 +46,11 @@ def task_id(case: Case, map_index: int) -> str:
         del fields["unsigned_activations"]
     if not case.protection.any:
         del fields["protection"]
+    else:  # likewise protection options added later
+        defaults = asdict(NO_PROTECTION)
+        for name in ADDED_PROTECTION_FIELDS:
+            if fields["protection"][name] == defaults[name]:
+                del fields["protection"][name]
     blob = json.dumps({"case": fields, "map": map_index}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
@@ -79,6 +89,8 @@ SCHEMES: dict[str, tuple[bool, Protection]] = {
     "unsigned+ecc-all": (True, Protection(weight_ecc=True, activation_ecc=True)),
     "unsigned+write-verify+ecc-activations": (True, Protection(activation_ecc=True,
                                                                write_verify=True)),
+    "unsigned+write-verify+remap-activations": (True, Protection(write_verify=True,
+                                                                 activation_remap=True)),
 }
 """The protection schemes compared: (unsigned activation decoding, SRAM protection)."""
 
