@@ -11,10 +11,11 @@ from berry_edge.cli import main
 from berry_edge.experiments.evaluate import Case, evaluate
 from berry_edge.hw.biterrors import FreshBitErrors, Site
 from berry_edge.hw.quant import quantize
+from berry_edge.nav.env import decode_depth, encode_depth
 from berry_edge.nn.network import Network
 from berry_edge.nn.optim import Adam
 from berry_edge.rl.config import TrainConfig
-from berry_edge.rl.replay import NStep, ReplayBuffer, decode_depth, encode_depth
+from berry_edge.rl.replay import NStep, ReplayBuffer
 from berry_edge.rl.train import train
 from berry_edge.rl.update import dqn_update, td_pass
 

@@ -61,8 +61,14 @@ def nonnegative_observations() -> tuple[str, ...]:
 
 
 def encode_depth(depth: np.ndarray) -> np.ndarray:
-    """A float depth image in [0, 1] as uint8 codes 0..255 (steps of 1/255 of the range)."""
+    """A float depth image in [0, 1] as uint8 codes 0..255 (steps of 1/255 of the range):
+    the uint8 observation option, and how the replay buffer stores depth images."""
     return np.rint(np.clip(depth, 0.0, 1.0) * 255).astype(np.uint8)
+
+
+def decode_depth(codes: np.ndarray) -> np.ndarray:
+    """uint8 depth codes back to float32 in [0, 1]."""
+    return codes.astype(np.float32) * np.float32(1 / 255)
 
 
 class UavNavEnv(gym.Env):

@@ -11,15 +11,9 @@ from collections import deque
 
 import numpy as np
 
+from berry_edge.nav.env import decode_depth, encode_depth
+
 Obs = dict[str, np.ndarray]
-
-
-def encode_depth(depth: np.ndarray) -> np.ndarray:
-    return np.rint(np.clip(depth, 0.0, 1.0) * 255).astype(np.uint8)
-
-
-def decode_depth(codes: np.ndarray) -> np.ndarray:
-    return codes.astype(np.float32) * np.float32(1 / 255)
 
 
 class ReplayBuffer:
