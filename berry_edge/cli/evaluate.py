@@ -116,7 +116,7 @@ def register_sweep(sub: argparse._SubParsersAction) -> None:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from berry_edge.experiments.sweep import GRIDS, markdown, run_sweep
+    from berry_edge.experiments.sweep import GRIDS, markdown, plot_protection, run_sweep
 
     base = Case(policy=args.policies[0], world=args.world, uav=args.uav,
                 episodes=args.episodes, unsigned_activations=args.unsigned_activations)
@@ -124,6 +124,8 @@ def _sweep(args: argparse.Namespace) -> int:
     summaries = run_sweep(cases, args.maps, args.out, args.workers, args.scheduler)
     table = markdown(args.grid, summaries, cases)
     (args.out / "table.md").write_text(table)
+    if args.grid == "protection":
+        plot_protection(summaries, cases, args.out / "success_vs_voltage.png")
     print(table)
     return 0
 

@@ -247,6 +247,37 @@ def protection_markdown(summaries: Sequence[dict[str, Any]], cases: Sequence[Cas
     return "\n".join(lines) + "\n"
 
 
+def plot_protection(summaries: Sequence[dict[str, Any]], cases: Sequence[Case],
+                    path: Path) -> Path:
+    """Success rate vs voltage per scheme: one panel per (policy, chip), the 85 % threshold
+    of the nominal rate dashed."""
+    from matplotlib.figure import Figure
+
+    panels: dict[tuple[str, str], dict[str, list[tuple[float, float]]]] = {}
+    nominal: dict[tuple[str, str], float] = {}
+    for s, case in zip(summaries, cases, strict=True):
+        key = (Path(s["policy"]).stem, s["chip"])
+        if s["vdd_rel"] > 1:
+            nominal[key] = s["success_rate"]
+        else:
+            panels.setdefault(key, {}).setdefault(scheme_of(case), []).append(
+                (s["vdd_rel"], 100 * s["success_rate"]))
+    fig = Figure(figsize=(11, 8), layout="constrained")
+    axes = fig.subplots(2, 2, sharex=True, sharey=True).ravel()
+    for ax, (key, schemes) in zip(axes, sorted(panels.items()), strict=False):
+        for scheme, points in schemes.items():
+            v, sr = zip(*sorted(points), strict=True)
+            ax.plot(v, sr, marker="o", ms=3, label=scheme)
+        ax.axhline(100 * ROBUST_FRACTION * nominal[key], ls="--", c="k", lw=0.8)
+        ax.set_title(f"{key[0]} on {key[1]} (dashed: {ROBUST_FRACTION:.0%} of nominal)")
+        ax.set_xlabel("vdd (x Vmin)")
+        ax.set_ylabel("success %")
+        ax.invert_xaxis()
+    axes[0].legend(fontsize=7)
+    fig.savefig(path, dpi=110)
+    return path
+
+
 def markdown(grid: str, summaries: Sequence[dict[str, Any]],
              cases: Sequence[Case] = ()) -> str:
     if grid == "protection":
