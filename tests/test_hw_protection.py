@@ -128,11 +128,17 @@ def test_activation_remap_stores_the_nearest_holdable_codes(chip):
     np.testing.assert_array_equal(got, want)  # the remapped codes survive the buffer
     err = np.abs(got.astype(int) - codes).sum()
     assert err < 0.5 * np.abs(plain.through_activation_sram(codes).astype(int) - codes).sum()
-    # bits the unsigned decoder ignores do not constrain the code
+    # where the unsigned decoder ignores bit 7, the decoded value is the nearest among 0..127
+    # the other cells allow, whatever bit 7's cell holds
     ignore7 = np.full(144, 0x7F, np.uint8)
     nonneg = np.abs(codes)
-    loose = acc.through_activation_sram(nonneg, ignore7).view(np.uint8) & 0x7F
-    free7 = nearest_codes(nonneg.reshape(-1), np.tile(mask & 0x7F, 4), np.tile(stuck, 4))
-    np.testing.assert_array_equal(loose, free7.view(np.uint8).reshape(4, 144) & 0x7F)
+    decoded = acc.through_activation_sram(nonneg, ignore7).view(np.uint8) & 0x7F
+    m7, s7 = np.tile((mask & 0x7F) | 0x80, 4), np.tile(stuck & 0x7F, 4)
+    best = nearest_codes(nonneg.reshape(-1), m7, s7).reshape(4, 144)
+    assert best.min() >= 0
+    np.testing.assert_array_equal(decoded, best.view(np.uint8))
+    plain_decoded = plain.through_activation_sram(nonneg).view(np.uint8) & 0x7F
+    assert np.abs(decoded.astype(int) - nonneg).sum() < 0.5 * np.abs(
+        plain_decoded.astype(int) - nonneg).sum()
     with pytest.raises(ValueError):
         Protection(activation_remap=True, activation_ecc=True)

@@ -222,8 +222,8 @@ class Accelerator:
                                 ) -> np.ndarray:
         """Each sample of a batch of int8 codes written to and read back from the activation
         buffer at address 0 (`SRAM.round_trip`). With the activation remap, each code is
-        first replaced by the nearest one the buffer's cells hold (bits the decoder ignores,
-        `decode_mask`, do not count)."""
+        first replaced by the nearest one the buffer's cells hold; where the decoder ignores
+        bit 7 (`decode_mask`), the nearest among 0..127, whatever the cell holds in bit 7."""
         sram = self.act_sram
         if sram is None or sram.chip is None:
             return codes
@@ -231,8 +231,9 @@ class Accelerator:
         if self._act_stuck is not None:
             n = flat.shape[1]
             mask, value = self._act_stuck[0][:n], self._act_stuck[1][:n]
-            if decode_mask is not None:
-                mask = mask & decode_mask.reshape(-1)
+            if decode_mask is not None:  # the decoder reads c & 0x7f there: pick among
+                ignored = ~decode_mask.reshape(-1)  # 0..127, as if bit 7 were stuck at 0
+                mask, value = mask | ignored, value & ~ignored
             rows = flat.shape[0]
             flat = nearest_codes(flat.view(np.int8), np.tile(mask, rows),
                                  np.tile(value, rows)).view(np.uint8).reshape(rows, n)
