@@ -53,7 +53,7 @@ uses `FreshBitErrors`, random bit-error maps `PersistentBitErrors`.
 from __future__ import annotations
 
 from collections.abc import Collection, Mapping
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -292,7 +292,7 @@ class Accelerator:
         """Where things are: SRAM sizes, faulty cells and the vdd."""
         return {"chip": self.chip.name if self.chip else None, "die": self.die,
                 "vdd": self._vdd, "unsigned_activations": self.unsigned_activations,
-                "protection": self.protection.to_dict(),
+                "protection": asdict(self.protection),
                 "weight_sram_bytes": self.weight_sram.size if self.weight_sram else 0,
                 "activation_sram_bytes": self.act_sram.size if self.act_sram else 0,
                 "weight_faulty_cells": self.weight_sram.faulty_cells if self.weight_sram else 0}

@@ -80,7 +80,9 @@ def add_protection_arguments(parser: Any) -> None:
                         help="SECDED (72, 64) ECC on the weight SRAM, or on the weight and "
                              "activation SRAM (check bits in cells of the same die; default: "
                              "none, as in the paper)")
-    parser.add_argument("--uncorrectable", choices=("raw", "zero"), default="raw",
+    from berry_edge.hw.ecc import UNCORRECTABLE
+
+    parser.add_argument("--uncorrectable", choices=UNCORRECTABLE, default="raw",
                         help="what an ECC read returns for a detected uncorrectable word: the "
                              "raw data bits or zeros (default raw)")
     parser.add_argument("--write-verify", action="store_true",

@@ -59,7 +59,8 @@ class Case:
     seed_offset: int = 0
     """Shifts the mission seeds (0: the report maps)."""
     protection: Protection = NO_PROTECTION
-    """ECC and write-verify of the chip's SRAM (`berry_edge.hw.protection`); chip cases only."""
+    """ECC, write-verify and the activation remap of the chip's SRAM
+    (`berry_edge.hw.protection`); chip cases only."""
 
 
 def case_vdd(case: Case) -> float:
@@ -138,7 +139,8 @@ def validate_case(case: Case) -> Case:
         chip = Chip.load(case.chip)
         chip.check_vdd(case.vdd_rel)
     elif case.protection.any:
-        raise BerryError("ECC and write-verify protect a chip's SRAM: give --chip with --vdd")
+        raise BerryError("SRAM protection (ECC, write-verify, remap) acts on a chip's SRAM: "
+                         "give --chip with --vdd")
     if case.episodes < 1:
         raise BerryError(f"--episodes must be >= 1, got {case.episodes}")
     return case

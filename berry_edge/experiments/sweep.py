@@ -216,9 +216,11 @@ def lowest_robust_vdd(rows: Sequence[dict[str, Any]], clean: float) -> dict[str,
     return best
 
 
-def protection_markdown(summaries: Sequence[dict[str, Any]], cases: Sequence[Case]) -> str:
-    """Per policy, chip and scheme: success across the grid, the lowest robust voltage, and
-    there the processing energy savings (overheads charged), mission energy and missions."""
+def _protection_groups(summaries: Sequence[dict[str, Any]], cases: Sequence[Case]
+                       ) -> tuple[dict[tuple[str, str], float],
+                                  dict[tuple[str, str, str], list[dict[str, Any]]]]:
+    """The nominal success rate per (policy, chip), and the summaries per (policy, chip,
+    scheme) across the grid."""
     nominal: dict[tuple[str, str], float] = {}
     groups: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
     for s, case in zip(summaries, cases, strict=True):
@@ -227,6 +229,13 @@ def protection_markdown(summaries: Sequence[dict[str, Any]], cases: Sequence[Cas
             nominal[key] = s["success_rate"]
         else:
             groups.setdefault((*key, scheme_of(case)), []).append(s)
+    return nominal, groups
+
+
+def protection_markdown(summaries: Sequence[dict[str, Any]], cases: Sequence[Case]) -> str:
+    """Per policy, chip and scheme: success across the grid, the lowest robust voltage, and
+    there the processing energy savings (overheads charged), mission energy and missions."""
+    nominal, groups = _protection_groups(summaries, cases)
     grid = sorted({s["vdd_rel"] for rows in groups.values() for s in rows}, reverse=True)
     lines = [f"Success rate % over dies (mean); robust vdd = lowest voltage keeping >= "
              f"{ROBUST_FRACTION:.0%} of the rate at nominal supply (unprotected, same dies and "
@@ -253,20 +262,16 @@ def plot_protection(summaries: Sequence[dict[str, Any]], cases: Sequence[Case],
     of the nominal rate dashed."""
     from matplotlib.figure import Figure
 
-    panels: dict[tuple[str, str], dict[str, list[tuple[float, float]]]] = {}
-    nominal: dict[tuple[str, str], float] = {}
-    for s, case in zip(summaries, cases, strict=True):
-        key = (Path(s["policy"]).stem, s["chip"])
-        if s["vdd_rel"] > 1:
-            nominal[key] = s["success_rate"]
-        else:
-            panels.setdefault(key, {}).setdefault(scheme_of(case), []).append(
-                (s["vdd_rel"], 100 * s["success_rate"]))
+    nominal, groups = _protection_groups(summaries, cases)
+    panels: dict[tuple[str, str], dict[str, list[dict[str, Any]]]] = {}
+    for (policy, chip, scheme), rows in groups.items():
+        panels.setdefault((policy, chip), {})[scheme] = rows
     fig = Figure(figsize=(11, 8), layout="constrained")
     axes = fig.subplots(2, 2, sharex=True, sharey=True).ravel()
     for ax, (key, schemes) in zip(axes, sorted(panels.items()), strict=False):
-        for scheme, points in schemes.items():
-            v, sr = zip(*sorted(points), strict=True)
+        for scheme, rows in schemes.items():
+            points = sorted((r["vdd_rel"], 100 * r["success_rate"]) for r in rows)
+            v, sr = zip(*points, strict=True)
             ax.plot(v, sr, marker="o", ms=3, label=scheme)
         ax.axhline(100 * ROBUST_FRACTION * nominal[key], ls="--", c="k", lw=0.8)
         ax.set_title(f"{key[0]} on {key[1]} (dashed: {ROBUST_FRACTION:.0%} of nominal)")

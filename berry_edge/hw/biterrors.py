@@ -181,7 +181,6 @@ def flip_random_bits_reference(data: np.ndarray, p: float, seed: int,
 
 
 WEIGHTS, ACTIVATIONS = "weights", "activations"
-BUFFERS = (WEIGHTS, ACTIVATIONS)
 
 
 @dataclass(frozen=True)

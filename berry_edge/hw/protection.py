@@ -8,12 +8,14 @@ Three mechanisms, each off by default (the paper's device has none):
 - stuck-aware write-verify of the weights (`berry_edge.hw.writeverify`): every weight
   write-back is read back and settled on the nearest code the cells hold; its extra reads
   and writes are counted where it runs;
-- a stuck-aware activation buffer: the activation buffer is small and its faults are
-  persistent, so a march test at load time finds every stuck cell, and each activation is
-  stored as the nearest int8 code those cells hold (`berry_edge.hw.writeverify.nearest_codes`);
-  every activation write pays a lookup of its byte's stuck mask and values;
-- the unsigned decoding of non-negative activations is a decoder setting of the accelerator
-  (`Accelerator(unsigned_activations=True)`), free in this energy model.
+- a stuck-aware activation buffer (`activation_remap`): the activation buffer is small and
+  its faults are persistent, so a march test at load time finds every stuck cell, and each
+  activation is stored as the nearest int8 code those cells hold
+  (`berry_edge.hw.writeverify.nearest_codes`); every activation write pays a lookup of its
+  byte's stuck mask and values.
+
+Beside them, the unsigned decoding of non-negative activations is a decoder setting of the
+accelerator (`Accelerator(unsigned_activations=True)`), free in this energy model.
 
 `Protection.energy_overhead_j(cost)` is the extra energy of one forward pass at the nominal
 supply, from the systolic counts; processing-energy savings with protection are
@@ -68,8 +70,9 @@ class Protection:
 
     def energy_overhead_j(self, cost: NetworkCost) -> float:
         """Extra energy of one forward pass at the nominal supply: the check bytes read and
-        written and the ECC encoder/decoder runs. Write-verify costs nothing per inference
-        (its reads and writes happen at write-back, `write_verify_energy_j`)."""
+        written, the ECC encoder/decoder runs and the activation remap's lookups.
+        Write-verify costs nothing per inference: its extra reads and writes happen at
+        write-back and are counted in `Accelerator.write_verify_stats`."""
         read, write = OP_ENERGY_PJ["sram_read_byte"], OP_ENERGY_PJ["sram_write_byte"]
         pj = 0.0
         if self.weight_ecc:
@@ -83,11 +86,6 @@ class Protection:
         if self.activation_remap:  # the stored stuck mask and values of each byte written
             pj += writes * REMAP_LOOKUP_BYTES * read
         return pj * 1e-12
-
-    def to_dict(self) -> dict[str, object]:
-        return {"weight_ecc": self.weight_ecc, "activation_ecc": self.activation_ecc,
-                "uncorrectable": self.uncorrectable, "write_verify": self.write_verify,
-                "activation_remap": self.activation_remap}
 
 
 NO_PROTECTION = Protection()
@@ -103,9 +101,3 @@ def protection_label(protection: Protection) -> str:
                                                         or protection.activation_ecc):
         parts.append(f"uncorrectable-{protection.uncorrectable}")
     return "+".join(parts) or "none"
-
-
-def write_verify_energy_j(extra_reads: int, extra_writes: int) -> float:
-    """Nominal-supply energy of write-verify's extra read-backs and rewrites (bytes)."""
-    return (extra_reads * OP_ENERGY_PJ["sram_read_byte"]
-            + extra_writes * OP_ENERGY_PJ["sram_write_byte"]) * 1e-12
