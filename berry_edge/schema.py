@@ -6,6 +6,7 @@ out of range) is a `BerryError` that names the file and the dotted field.
 
 from __future__ import annotations
 
+import copy
 import math
 from pathlib import Path
 from typing import Any
@@ -13,18 +14,30 @@ from typing import Any
 import yaml
 
 from berry_edge.errors import BerryError
+from berry_edge.filecache import cached_load
 
 
 def read_yaml(path: Path) -> Any:
-    """`yaml.safe_load` of a file, with read and syntax errors as one-line `BerryError`s."""
+    """`yaml.safe_load` of a file, with read and syntax errors as one-line `BerryError`s.
+
+    Parsed once per file version and process (`berry_edge.filecache`: evaluation tasks
+    build their world and airframe per fault map); each call returns its own copy."""
     try:
-        return yaml.safe_load(path.read_text())
+        return copy.deepcopy(cached_load(_parse_yaml, path))
     except (OSError, UnicodeDecodeError) as exc:
         raise BerryError(f"{path}: cannot read: {exc}") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark else ""
         raise BerryError(f"{path}: malformed YAML{where}") from None
+
+
+def _parse_yaml(path: Path) -> Any:
+    return yaml.load(path.read_text(), Loader=_LOADER)
+
+
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+"""libyaml's safe loader where PyYAML was built with it (the same documents, 10x faster)."""
 
 
 class Section:

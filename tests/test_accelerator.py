@@ -252,3 +252,41 @@ def test_unsigned_decoding_changes_nothing_fault_free_and_ignores_sign_flips(chi
     fc1_codes = gemms[7].a_codes
     assert fc1_codes[:, :-4].min() >= 0  # post-ReLU features: bit 7 ignored
     assert fc1_codes[:, -4:].min() < 0  # the signed goal keeps its sign bit
+
+
+@pytest.mark.parametrize("protection", [
+    {}, {"weight_ecc": True}, {"weight_ecc": True, "activation_ecc": True},
+    {"write_verify": True, "activation_remap": True}])
+@pytest.mark.parametrize("offset", [0, 3, 4])  # TINY: Q ends mid-word at 0 and 3
+def test_inference_load_reads_what_a_full_load_reads(protection, offset):
+    from berry_edge.hw.protection import Protection
+
+    net = Network(TINY, seed=4)
+    obs = _obs(3, seed=2)
+    accs = []
+    for inference in (False, True):
+        acc = Accelerator(Chip.load("chip2"), 0.64, die=1, weight_offset=offset,
+                          protection=Protection(**protection))
+        acc.load(net, inference=inference)
+        accs.append(acc)
+    full, deployed = accs
+    q_end = offset + sum(full.nets["q"].layers[i].params["W"].size for i in full.gemm_number)
+    assert np.array_equal(full.q_values(obs), deployed.q_values(obs))
+    assert np.array_equal(full.weight_sram.read(0, q_end), deployed.weight_sram.read(0, q_end))
+    assert deployed.act_sram.origin == full.act_sram.origin
+    q_only = not protection.get("weight_ecc") or q_end % 8 == 0
+    assert set(deployed.nets) == ({"q"} if q_only else {"q", "target"})
+    if q_only:
+        assert deployed.weight_sram.size == q_end < full.weight_sram.size
+        with pytest.raises(RuntimeError, match="not on the device"):
+            deployed.q_values(obs, "target")
+
+
+def test_network_without_seed_is_zero_and_clone_is_independent():
+    blank = Network(TINY, seed=None)
+    assert all(not v.any() for v in blank.params().values())
+    net = Network(TINY, seed=1)
+    twin = net.clone()
+    assert all(np.array_equal(net.params()[k], v) for k, v in twin.params().items())
+    twin.params()["0.W"][...] = 0
+    assert net.params()["0.W"].any()

@@ -114,3 +114,20 @@ def test_policy_show_cli(tmp_path, capsys):
     assert main(["policy", "show", "nope"]) == 2
     assert "unknown policy" in capsys.readouterr().err
     assert main(["policy", "show", str(tmp_path / "x.npz")]) == 2
+
+
+def test_load_policy_hands_out_independent_copies_and_sees_a_new_file(tmp_path):
+    from berry_edge.nn.checkpoint import save_checkpoint
+    from berry_edge.nn.network import Network
+    from berry_edge.nn.policies import ARCHITECTURES
+    from berry_edge.nn.summary import load_policy
+
+    path = tmp_path / "p.npz"
+    save_checkpoint(path, Network(ARCHITECTURES["c3f2"](), seed=1))
+    first = load_policy(path)
+    first.params()["0.W"][...] = 0
+    second = load_policy(path)
+    assert second.params()["0.W"].any()
+    save_checkpoint(path, Network(ARCHITECTURES["c3f2"](), seed=2))
+    third = load_policy(path)
+    assert not np.array_equal(third.params()["0.W"], second.params()["0.W"])

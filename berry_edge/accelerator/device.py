@@ -64,7 +64,7 @@ from berry_edge.hw import quant
 from berry_edge.hw.biterrors import Corruptor
 from berry_edge.hw.chip import Chip
 from berry_edge.hw.protection import NO_PROTECTION, Protection
-from berry_edge.hw.sram import SRAM
+from berry_edge.hw.sram import SRAM, cell_bytes
 from berry_edge.hw.systolic import DEFAULT_ARRAY, ArrayConfig, NetworkCost, network_cost
 from berry_edge.hw.writeverify import WriteVerifyStats, nearest_codes, write_verify
 from berry_edge.nn.network import Network, Obs
@@ -154,32 +154,43 @@ class Accelerator:
             if sram is not None:
                 sram.vdd = value
 
-    def load(self, qnet: Network, target: Network | None = None) -> None:
+    def load(self, qnet: Network, target: Network | None = None, *,
+             inference: bool = False) -> None:
         """Takes `qnet` (and `target`, default a copy) as the master weights and writes the
         int8 codes of both into the weight SRAM. The networks are used, not copied: an
-        optimizer step on `qnet.params()` followed by `write_back()` updates the device."""
-        target = target if target is not None else qnet.clone()
-        if target.arch["layers"] != qnet.arch["layers"] or target.arch["obs"] != qnet.arch["obs"]:
+        optimizer step on `qnet.params()` followed by `write_back()` updates the device.
+
+        `inference=True` deploys the Q network alone (evaluation): the target's region of
+        the weight SRAM and the activation buffer keep their addresses and cells, but the
+        target is neither copied, generated nor written, so the Q network reads exactly what
+        it reads after a full load, for half the fault map. (With ECC on the weights and a Q
+        region ending inside a code word, that word's check bits depend on the target's
+        bytes, so the full load is made.)"""
+        if target is not None and (target.arch["layers"] != qnet.arch["layers"]
+                                   or target.arch["obs"] != qnet.arch["obs"]):
             raise BerryError("Q and target networks must have the same architecture")
-        self.nets = {"q": qnet, "target": target}
         self.gemm_number = {i: k for k, i in enumerate(qnet.gemm_layers())}
-        addr = self.weight_offset
+        sizes = [int(qnet.layers[i].params["W"].size) for i in self.gemm_number]
+        weight_ecc = "secded72" if self.protection.weight_ecc else None
+        q_end = self.weight_offset + sum(sizes)
+        q_only = inference and (weight_ecc is None or q_end % 8 == 0)
+        self.nets = {"q": qnet} if q_only else {
+            "q": qnet, "target": target if target is not None else qnet.clone()}
         self.layout = {}
-        for which in NETWORKS:
+        addr = self.weight_offset
+        for which in self.nets:
             self.layout[which] = {}
-            for i in self.gemm_number:
-                w = self.nets[which].layers[i].params["W"]
-                self.layout[which][i] = (addr, w.shape)
-                addr += w.size
-        act_bytes = max(int(np.prod(qnet.shapes[i])) for i in self.layout["q"])
+            for i, size in zip(self.gemm_number, sizes, strict=True):
+                self.layout[which][i] = (addr, qnet.layers[i].params["W"].shape)
+                addr += size
+        full_cells = cell_bytes(self.weight_offset + len(NETWORKS) * sum(sizes), weight_ecc)
+        act_bytes = max(int(np.prod(qnet.shapes[i])) for i in self.gemm_number)
         die_args = {"chip": self.chip, "vdd": self._vdd, "die": self.die,
                     "uncorrectable": self.protection.uncorrectable}
-        self.weight_sram = SRAM(addr, **die_args,
-                                ecc="secded72" if self.protection.weight_ecc else None)
+        self.weight_sram = SRAM(addr, **die_args, ecc=weight_ecc)
         act_ecc = "secded72" if self.protection.activation_ecc else None
         if self.activation_faults:  # the activation buffer's cells follow the weights'
-            self.act_sram = SRAM(act_bytes, **die_args, ecc=act_ecc,
-                                 origin=self.weight_sram.cell_bytes)
+            self.act_sram = SRAM(act_bytes, **die_args, ecc=act_ecc, origin=full_cells)
         else:
             self.act_sram = SRAM(act_bytes, ecc=act_ecc)
         self._act_stuck = (self.act_sram.march_test(0, act_bytes)
@@ -187,7 +198,7 @@ class Accelerator:
         self.decode_masks = (unsigned_decode_masks(qnet, self.nonnegative_inputs)
                              if self.unsigned_activations else {})
         self.scales = {}
-        for which in NETWORKS:
+        for which in self.nets:
             self.write_back(which)
 
     def write_back(self, which: str = "q") -> None:
@@ -244,6 +255,9 @@ class Accelerator:
             raise ValueError(f"which must be 'q' or 'target', got {which!r}")
         if not self.nets:
             raise RuntimeError("no network loaded: call Accelerator.load(qnet) first")
+        if which not in self.nets:
+            raise RuntimeError(f"the {which} network is not on the device "
+                               "(loaded with inference=True)")
 
     # -- compute ---------------------------------------------------------------------------
     def forward(self, obs: Obs, which: str = "q", errors: Corruptor | None = None

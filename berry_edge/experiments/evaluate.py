@@ -93,12 +93,12 @@ def run_task(case: Case, map_index: int) -> list[dict[str, Any]]:
         chip = Chip.load(case.chip)
         acc = Accelerator(chip, vdd, die=map_index, activation_faults=case.activation_faults,
                           protection=case.protection, **decoding)
-        acc.load(net)
+        acc.load(net, inference=True)
         ber = chip.ber(vdd)
         q_function = acc.q_values
     else:
         acc = Accelerator(None, **decoding)
-        acc.load(net)
+        acc.load(net, inference=True)
         ber = float(case.ber or 0.0)
         flips = PersistentBitErrors(ber, RANDOM_MAP_SEED, map_index,
                                     activations=case.activation_faults)

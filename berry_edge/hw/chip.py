@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from berry_edge.errors import BerryError
+from berry_edge.filecache import cached_load
 from berry_edge.hw import energy
 from berry_edge.hw.curve import BerCurve
 from berry_edge.resources import resolve
@@ -74,8 +75,7 @@ class Chip:
     @classmethod
     def load(cls, name_or_path: str | Path) -> Chip:
         """A bundled chip ('chip1', 'chip2') or a path to a profile YAML file."""
-        path = resolve("chips", name_or_path, ".yaml", "chip")
-        return _parse_profile(path)
+        return cached_load(_parse_profile, resolve("chips", name_or_path, ".yaml", "chip"))
 
     # -- voltages ------------------------------------------------------------------------
     @property
@@ -178,6 +178,8 @@ def _parse_frozen_map(path: Path, top: Section) -> FrozenMap | None:
         top.fail("frozen_map", "arrays cell, critical_vdd_rel and stuck must be 1-D, same length")
     if np.any(stuck > 1):
         top.fail("frozen_map", "stuck values must be 0 or 1")
+    for array in (cell, crit, stuck):
+        array.flags.writeable = False  # loaded profiles are shared (`Chip.load` caches them)
     return FrozenMap(cell, crit, stuck)
 
 

@@ -16,17 +16,20 @@ come from `berry_edge.hw.faultmap` for the bytes origin .. origin+size-1 of the 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from berry_edge.hw import ecc as ecc_code
 from berry_edge.hw.chip import Chip
 from berry_edge.hw.faultmap import fault_map
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def apply_stuck_nb(dst, src, mask, stuck):  # pragma: no cover - numba
-    """dst[i] = (src[i] & ~mask[i]) | (stuck[i] & mask[i]), in place (all uint8, same size)."""
-    for i in prange(dst.size):
+    """dst[i] = (src[i] & ~mask[i]) | (stuck[i] & mask[i]), in place (all uint8, same size).
+
+    One thread: it runs at memory speed (0.15 ms per MB), and with `parallel=True` a write
+    took 7 ms whenever the other core was busy (the thread hand-over)."""
+    for i in range(dst.size):
         m = mask[i]
         dst[i] = (src[i] & ~m) | (stuck[i] & m)
 
@@ -48,6 +51,11 @@ def as_bytes(data: np.ndarray | bytes | bytearray) -> np.ndarray:
 
 ECC_SCHEMES = ("secded72",)
 """`SRAM(ecc=...)`: None, or a (72, 64) SECDED code (`berry_edge.hw.ecc`)."""
+
+
+def cell_bytes(size: int, ecc: str | None) -> int:
+    """Bytes of cells an SRAM of `size` data bytes occupies (with ECC: 9 per 8, whole words)."""
+    return -(-size // ecc_code.WORD_BYTES) * ecc_code.STORED_BYTES if ecc else size
 
 
 class SRAM:
@@ -79,7 +87,7 @@ class SRAM:
         self.size, self.chip, self.die, self.origin = int(size), chip, int(die), int(origin)
         self.ecc, self.uncorrectable = ecc, uncorrectable
         self.words = -(-self.size // ecc_code.WORD_BYTES) if ecc else 0
-        self.cell_bytes = self.words * ecc_code.STORED_BYTES if ecc else self.size
+        self.cell_bytes = cell_bytes(self.size, ecc)
         self.corrected_words = self.detected_words = 0
         self._data = np.zeros(self.cell_bytes, np.uint8)
         self._mask = np.zeros(self.cell_bytes, np.uint8)

@@ -90,7 +90,7 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
         raise BerryError(f"{path}: corrupt metadata ({exc})") from exc
     if meta["obs_shape"] != meta["arch"].get("obs"):
         raise BerryError(f"{path}: observation shape does not match the architecture")
-    network = Network(meta["arch"])
+    network = Network(meta["arch"], seed=None)
     params = {k[len("param/"):]: v for k, v in contents.items() if k.startswith("param/")}
     try:
         network.set_params(params)

@@ -49,7 +49,12 @@ class Layer:
         self.grads = {k: np.zeros_like(v) for k, v in self.params.items()}
 
 
-def _he_uniform(rng: np.random.Generator, shape: tuple[int, ...], fan_in: int) -> np.ndarray:
+def _he_uniform(rng: np.random.Generator | None, shape: tuple[int, ...],
+                fan_in: int) -> np.ndarray:
+    """He-uniform weights; zeros without `rng` (weights about to be overwritten: a loaded
+    checkpoint, a copy)."""
+    if rng is None:
+        return np.zeros(shape, dtype=np.float32)
     bound = np.sqrt(6.0 / fan_in)
     return rng.uniform(-bound, bound, size=shape).astype(np.float32)
 
@@ -62,7 +67,6 @@ class Conv2d(Layer):
     def __init__(self, in_channels: int, out_channels: int, kernel: int, stride: int = 1,
                  padding: int = 0, rng: np.random.Generator | None = None) -> None:
         super().__init__()
-        rng = rng if rng is not None else np.random.default_rng(0)
         self.kernel, self.stride, self.padding = kernel, stride, padding
         fan_in = in_channels * kernel * kernel
         self.params = {
@@ -106,7 +110,6 @@ class Linear(Layer):
     def __init__(self, in_features: int, out_features: int,
                  rng: np.random.Generator | None = None) -> None:
         super().__init__()
-        rng = rng if rng is not None else np.random.default_rng(0)
         self.params = {
             "W": _he_uniform(rng, (out_features, in_features), in_features),
             "b": np.zeros(out_features, dtype=np.float32),

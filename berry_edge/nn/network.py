@@ -85,9 +85,11 @@ def validate_arch(arch: Mapping[str, Any]) -> dict[str, Any]:
 class Network:
     """The float network of an architecture: layers, parameters, forward and backward."""
 
-    def __init__(self, arch: Mapping[str, Any], seed: int = 0) -> None:
+    def __init__(self, arch: Mapping[str, Any], seed: int | None = 0) -> None:
+        """He-uniform weights drawn from `seed`; `seed=None` leaves them zero, for a network
+        whose parameters are set right after (a checkpoint, a copy)."""
         self.arch = validate_arch(arch)
-        rng = np.random.default_rng(seed)
+        rng = np.random.default_rng(seed) if seed is not None else None
         shape = tuple(self.arch["obs"][self.arch["input"]])
         self.layers: list[Layer] = []
         self.shapes: list[tuple[int, ...]] = [shape]
@@ -105,7 +107,7 @@ class Network:
             raise BerryError(f"network must end in a flat output, got shape {shape}")
 
     def _build(self, spec: Mapping[str, Any], shape: tuple[int, ...],
-               rng: np.random.Generator) -> Layer:
+               rng: np.random.Generator | None) -> Layer:
         kind = spec["type"]
         if kind == "conv2d":
             if len(shape) != 3:
@@ -179,7 +181,7 @@ class Network:
 
     def clone(self) -> Network:
         """An independent copy (same architecture, copied parameters)."""
-        twin = Network(self.arch)
+        twin = Network(self.arch, seed=None)
         twin.astype(next(iter(self.params().values())).dtype)
         twin.set_params(self.params())
         return twin

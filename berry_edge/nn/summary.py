@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Any
 
 from berry_edge.errors import BerryError
+from berry_edge.filecache import cached_load
 from berry_edge.hw import energy
 from berry_edge.hw.chip import Chip, parse_vdd
 from berry_edge.hw.systolic import DEFAULT_ARRAY, ArrayConfig, network_cost
@@ -26,7 +27,7 @@ def load_policy(name_or_path: str | Path, seed: int = 0) -> Network:
         if text.endswith(".npz"):
             raise
         raise BerryError(f"{exc}; architectures: {', '.join(ARCHITECTURES)}") from exc
-    return load_checkpoint(path).network
+    return cached_load(load_checkpoint, path).network.clone()  # callers train their copy
 
 
 def policy_summary(name_or_path: str | Path, vdd: str | float = "0.70",
