@@ -143,3 +143,20 @@ def test_im2col_equals_twin(seed):
         got = F.im2col(xx, kernel, stride, padding)
         assert got.dtype == x.dtype and got.flags.c_contiguous
         np.testing.assert_array_equal(got, F.im2col_reference(xx, kernel, stride, padding))
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_dequantize_and_dequantize_rows_equal_twins(seed):
+    rng = np.random.default_rng(seed)
+    samples, rows, k = (int(v) for v in rng.integers(1, 7, 3))
+    codes = rng.integers(-128, 128, (samples * rows, k)).astype(np.int8)
+    scale = rng.uniform(1e-4, 2, samples).astype(np.float32)
+    np.testing.assert_array_equal(requant.dequantize_rows(codes, scale, rows),
+                                  requant.dequantize_rows_reference(codes, scale, rows))
+    w = codes.reshape(samples, rows, k)[:, ::-1]  # non-contiguous codes
+    s = float(rng.uniform(1e-4, 1))
+    got = quant.dequantize(w, s)
+    assert got.shape == w.shape and got.dtype == np.float32
+    np.testing.assert_array_equal(got, quant.dequantize_reference(w, s))
+    with pytest.raises(ValueError):
+        requant.dequantize_rows(codes, scale, rows + 1)

@@ -27,7 +27,7 @@ import numpy as np
 from berry_edge.hw import quant
 from berry_edge.hw.biterrors import ACTIVATIONS, WEIGHTS, Corruptor, Site
 from berry_edge.hw.kernels import gemm_int8
-from berry_edge.hw.requant import dequantize_accumulators, quantize_per_sample
+from berry_edge.hw.requant import dequantize_accumulators, dequantize_rows, quantize_per_sample
 from berry_edge.nn import functional as F
 from berry_edge.nn.layers import Concat, Conv2d, Layer, Linear, MaxPool2d
 from berry_edge.nn.network import Network, Obs
@@ -58,14 +58,15 @@ class GemmCache:
     """Linear: the input codes, one row per sample. Conv: the im2col rows, one per output
     pixel."""
     a_scale: np.ndarray
-    """The activation scale of each row of `a_codes`."""
+    """The activation scale of each sample."""
     w_codes: np.ndarray
     w_scale: float
     x_shape: tuple[int, ...]
 
     def operands(self) -> tuple[np.ndarray, np.ndarray]:
         """The float activations and weights the GEMM used."""
-        return (self.a_codes.astype(np.float32) * self.a_scale.reshape(-1, 1),
+        rows_per_sample = len(self.a_codes) // len(self.a_scale)
+        return (dequantize_rows(self.a_codes, self.a_scale, rows_per_sample),
                 quant.dequantize(self.w_codes, self.w_scale))
 
 
@@ -175,8 +176,8 @@ def _conv_forward(ctx: PassContext, i: int, layer: Conv2d, x: np.ndarray
     pixels = out_shape[2] * out_shape[3]
     acc_rows = gemm_int8(cols, w.reshape(w.shape[0], -1))
     y = dequantize_accumulators(acc_rows, xs, ws, layer.params["b"], pixels)
-    return y.reshape(out_shape), ConvCache(i, cols, np.repeat(xs, pixels), w, ws, codes.shape,
-                                           layer.stride, layer.padding)
+    return y.reshape(out_shape), ConvCache(i, cols, xs, w, ws, codes.shape, layer.stride,
+                                           layer.padding)
 
 
 def _linear_forward(ctx: PassContext, i: int, layer: Linear, x: np.ndarray

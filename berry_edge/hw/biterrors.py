@@ -51,7 +51,7 @@ def _keys(seed: int, stream: int) -> tuple[np.uint64, np.uint64]:
             np.uint64(derive_key(seed, stream, _POSITION)))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _binomial_window(n, p):  # pragma: no cover - numba
     """The pmf's window [lo, hi] = mean -+ (10 sd + 10) (the mass outside is < 1e-23) and
     the pmf at lo, from lgamma. Shared by the kernel and its twin (0 < p < 1, n > 0)."""
@@ -64,7 +64,7 @@ def _binomial_window(n, p):  # pragma: no cover - numba
     return lo, hi, pmf
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _binomial_quantile_nb(n, p, u):  # pragma: no cover - numba
     """F^-1(u) of Binomial(n, p): the pmf summed upward over its window. O(sqrt(n p)) steps;
     for a fixed u the result never decreases as p grows."""
@@ -87,7 +87,7 @@ def _count_uniform(key_count: np.uint64) -> float:
     return float(to_unit(hash_indices(int(key_count), np.zeros(1, np.uint64)))[0])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _distinct_positions_nb(n_bits, count, key_position):  # pragma: no cover - numba
     """The first `count` distinct values of the hashed position sequence, in order."""
     out = np.empty(count, np.int64)
@@ -106,7 +106,7 @@ def _distinct_positions_nb(n_bits, count, key_position):  # pragma: no cover - n
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _xor_bits_nb(flat, positions):  # pragma: no cover - numba
     for pos in positions:
         flat[pos >> 3] ^= np.uint8(1 << (pos & 7))

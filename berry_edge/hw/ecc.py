@@ -84,7 +84,7 @@ def _check_byte(word, masks):  # pragma: no cover - numba
     return check | (overall << np.uint8(7))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _encode_nb(words, masks, out):  # pragma: no cover - numba
     """words: (W,) uint64 data -> out: (W, 9) uint8 stored bytes (data little-endian)."""
     for w in range(words.size):
@@ -94,7 +94,7 @@ def _encode_nb(words, masks, out):  # pragma: no cover - numba
         out[w, 8] = _check_byte(word, masks)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _decode_nb(stored, masks, data_bit_at, zero_uncorrectable, out, status):  # pragma: no cover
     """stored: (W, 9) uint8 -> out: (W,) uint64 corrected data; status per word."""
     for w in range(stored.shape[0]):

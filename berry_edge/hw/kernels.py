@@ -428,7 +428,7 @@ def _make_rows(tile, row_tile, mr: int):
     """rows(...): all m rows for one channel-group count, in blocks of mr rows (single-row
     tiles, latency-bound and ~4x slower per row, only when m < mr)."""
 
-    @numba.njit(cache=True)
+    @numba.njit(cache=True, nogil=True)
     def rows(a, s, pb, corr, out, m, g0, n):
         if m >= mr:
             nb = (m + mr - 1) // mr
@@ -449,7 +449,7 @@ _rows1, _rows2, _rows3, _rows4 = (
     for g, mr in enumerate(_NTILE_MR))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _ntile_rows(a, s, pb, corr, out, m, g0, ng, n):
     # all m rows, channel groups g0 .. g0 + ng - 1 (ng <= 4)
     if ng == 1:
@@ -462,7 +462,7 @@ def _ntile_rows(a, s, pb, corr, out, m, g0, ng, n):
         _rows4(a, s, pb, corr, out, m, g0, n)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _pack_bt(bt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     # bt (N, K) C-contiguous, K >= 1 -> pb (ceil(N/16), ceil(K/4), 16) int32, corr (16 * that)
     n, k = bt.shape
@@ -481,14 +481,14 @@ def _pack_bt(bt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return pb, corr
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _scratch_bytes(k: int) -> int:
     # two tile scratches: copying mr * k bytes writes < mr * k + 128 (`_emit_xor_copy`), and
     # each half is 64-byte aligned and rounded down to 64 bytes (`_scratch_half`)
     return 2 * (max(_NTILE_MR) * k + 256) + 64
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _gemm_int8_vnni(a: np.ndarray, bt: np.ndarray, out: np.ndarray) -> None:
     # a (M, K), bt (N, K) C-contiguous, K >= 1. Packs B^T, then vpdpbusd tiles over channels.
     m, k = a.shape
@@ -507,7 +507,7 @@ def _dot_int8(x: np.ndarray, y: np.ndarray) -> np.int32:
     return acc
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _gemm_int8_numba(a: np.ndarray, bt: np.ndarray, out: np.ndarray) -> None:
     # a (M, K) and bt (N, Kb) C-contiguous, Kb = max(K, 32) (bt zero-padded when K < 32).
     # Single-threaded on purpose: on this 2-core machine `parallel=True` (OpenMP layer) was

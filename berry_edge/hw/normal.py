@@ -19,7 +19,7 @@ from numba import njit
 _STD = NormalDist()
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _cdf_nb(x):  # pragma: no cover - numba
     out = np.empty_like(x)
     for i in range(x.size):
@@ -27,7 +27,7 @@ def _cdf_nb(x):  # pragma: no cover - numba
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _inv_cdf_one(p):  # pragma: no cover - numba
     q = p - 0.5
     if math.fabs(q) <= 0.425:
@@ -91,7 +91,7 @@ def _inv_cdf_one(p):  # pragma: no cover - numba
     return -x if q < 0.0 else x
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _inv_cdf_nb(p):  # pragma: no cover - numba
     out = np.empty_like(p)
     for i in range(p.size):

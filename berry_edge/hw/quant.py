@@ -37,7 +37,7 @@ def scale_for(w: np.ndarray, clip: float | None = None) -> float:
     return peak / QMAX if peak > 0 else 1.0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _codes_nb(w, scale, codes):
     for k in range(w.size):
         q = np.rint(np.float64(w[k]) / scale)
@@ -70,6 +70,23 @@ def quantize(w: np.ndarray, clip: float | None = None, scale: float | None = Non
     return QTensor(quantize_codes(w, s), s)
 
 
+@numba.njit(cache=True, nogil=True)
+def _dequantize_nb(codes, scale, out):
+    for k in range(codes.size):
+        out[k] = np.float32(codes[k]) * scale
+
+
 def dequantize(codes: np.ndarray, scale: float) -> np.ndarray:
-    """int8 codes -> float32 weights."""
+    """int8 codes -> float32 weights: code x scale in float32, one numba pass (numpy's
+    convert-then-multiply made two over the 1 M weights of a backward pass)."""
+    if codes.dtype != np.int8:
+        return dequantize_reference(codes, scale)
+    flat = np.ascontiguousarray(codes).reshape(-1)
+    out = np.empty(flat.size, dtype=np.float32)
+    _dequantize_nb(flat, np.float32(scale), out)
+    return out.reshape(codes.shape)
+
+
+def dequantize_reference(codes: np.ndarray, scale: float) -> np.ndarray:
+    """Plain-numpy twin of `dequantize`."""
     return codes.astype(np.float32) * np.float32(scale)

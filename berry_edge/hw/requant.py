@@ -17,7 +17,7 @@ import numpy as np
 from berry_edge.hw.quant import QMAX
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _dequantize_nb(acc, row_scale, w_scale, bias, pixels, out):
     rows, n = acc.shape
     for row in range(rows):
@@ -53,7 +53,37 @@ def dequantize_accumulators_reference(acc: np.ndarray, x_scale: np.ndarray, w_sc
     return np.ascontiguousarray(y.reshape(len(x_scale), pixels, acc.shape[1]).transpose(0, 2, 1))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
+def _dequantize_rows_nb(codes, sample_scale, rows_per_sample, out):
+    for row in range(codes.shape[0]):
+        scale = sample_scale[row // rows_per_sample]
+        for k in range(codes.shape[1]):
+            out[row, k] = np.float32(codes[row, k]) * scale
+
+
+def dequantize_rows(codes: np.ndarray, sample_scale: np.ndarray,
+                    rows_per_sample: int = 1) -> np.ndarray:
+    """float32 values of int8 GEMM input rows (R, K): row r of sample r // rows_per_sample
+    times that sample's scale (the im2col rows of a convolution, the inputs of a linear
+    layer), in one pass."""
+    if codes.ndim != 2 or codes.shape[0] != len(sample_scale) * rows_per_sample:
+        raise ValueError(f"codes {codes.shape} do not hold {rows_per_sample} rows for each "
+                         f"of {len(sample_scale)} samples")
+    out = np.empty(codes.shape, dtype=np.float32)
+    _dequantize_rows_nb(np.ascontiguousarray(codes, dtype=np.int8),
+                        np.ascontiguousarray(sample_scale, dtype=np.float32),
+                        rows_per_sample, out)
+    return out
+
+
+def dequantize_rows_reference(codes: np.ndarray, sample_scale: np.ndarray,
+                              rows_per_sample: int = 1) -> np.ndarray:
+    """Plain-numpy twin of `dequantize_rows`."""
+    row_scale = np.repeat(sample_scale.astype(np.float32), rows_per_sample)
+    return codes.astype(np.float32) * row_scale.reshape(-1, 1)
+
+
+@numba.njit(cache=True, nogil=True)
 def _quantize_nb(flat, codes, scales):
     for b in range(flat.shape[0]):
         row, out = flat[b], codes[b]

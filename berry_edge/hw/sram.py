@@ -23,7 +23,7 @@ from berry_edge.hw.chip import Chip
 from berry_edge.hw.faultmap import fault_map
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def apply_stuck_nb(dst, src, mask, stuck):  # pragma: no cover - numba
     """dst[i] = (src[i] & ~mask[i]) | (stuck[i] & mask[i]), in place (all uint8, same size).
 

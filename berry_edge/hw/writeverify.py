@@ -30,7 +30,7 @@ from berry_edge.hw.sram import SRAM, as_bytes
 MAX_ROUNDS = 9
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _nearest_nb(target, mask, value, out):  # pragma: no cover - numba
     for i in range(target.size):
         m = mask[i]

@@ -91,7 +91,7 @@ class DepthCamera:
         return image
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _exit_distance(kind, cx, cy, hu, hv, angle, px, py, dx, dy):
     """Distance along the ray (p, d) where it leaves footprint (kind, center, half, angle)."""
     rx, ry = cx - px, cy - py
@@ -106,14 +106,14 @@ def _exit_distance(kind, cx, cy, hu, hv, angle, px, py, dx, dy):
     return min(_slab_exit(ox, ux, hu), _slab_exit(oy, uy, hv))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _slab_exit(origin, direction, half):
     if abs(direction) < 1e-12:
         return math.inf
     return max((-half - origin) / direction, (half - origin) / direction)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _render(out, columns, types, entries, dx, dy, px, py, z, roof, size_x, size_y, kind,
             centers, half, angles, heights, tan_e, stretch, range_m):
     n_rows, n_cols = out.shape

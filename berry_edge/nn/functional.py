@@ -56,7 +56,7 @@ def _windows(xf, cf, b, c, h, w, oh, ow, kernel, stride):
 _UNROLLED_KERNELS = (2, 3, 5)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _im2col_nb(x, kernel, stride, oh, ow, cols):
     # x padded and C-contiguous. The window loops only run fast with the kernel size a
     # compile-time constant (LLVM unrolls them): one inlined copy per size, no dispatch cost
@@ -103,7 +103,7 @@ def im2col_reference(x: np.ndarray, kernel: int, stride: int, padding: int) -> n
     return np.ascontiguousarray(windows).reshape(b * oh * ow, c * kernel * kernel)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _col2im_nb(cols, kernel, stride, padding, oh, ow, dx):
     b, c, h, w = dx.shape
     # every pixel sums its windows in (r, s) order, as the twin does
@@ -186,7 +186,7 @@ def linear_backward(dy: np.ndarray, x: np.ndarray, w: np.ndarray, need_dx: bool 
     return dx, dy.T @ x, dy.sum(axis=0)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _maxpool_nb(x, kernel, out, idx):
     b, c, oh, ow = out.shape
     for n in range(b):
@@ -234,7 +234,7 @@ def maxpool_forward_reference(x: np.ndarray, kernel: int) -> tuple[np.ndarray, n
     return np.take_along_axis(win, idx[..., None], axis=-1)[..., 0], idx
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _maxpool_backward_nb(dy, idx, kernel, dx):
     b, c, oh, ow = dy.shape
     for n in range(b):

@@ -76,7 +76,7 @@ def adam_update_reference(p: np.ndarray, g: np.ndarray, m: np.ndarray, v: np.nda
     p -= t(step_size) * m / (np.sqrt(v) / t(c2) + t(eps))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def adam_update_nb(p, g, m, v, b1, b2, step_size, c2, eps):  # pragma: no cover - numba
     """Numba twin of `adam_update_reference` for float32 parameters (one fused pass instead
     of seven array passes over the 1.1 M weights)."""

@@ -14,11 +14,14 @@ live only in the codes read for that pass.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
 
 from berry_edge.accelerator import Accelerator
+from berry_edge.blas import available_cores
 from berry_edge.hw.biterrors import Corruptor, FreshBitErrors
 from berry_edge.nn.losses import huber_loss
 from berry_edge.nn.optim import Adam, clip_grad_norm
@@ -70,14 +73,37 @@ def dqn_update(acc: Accelerator, opt: Adam, batch: dict, *, update: int, delta: 
                      perturb_activations, seed)
 
 
+def _perturbed_pass(acc: Accelerator, batch: dict, delta: float, errors: Corruptor
+                    ) -> tuple[float, float, dict[str, np.ndarray]]:
+    with np.errstate(over="ignore", invalid="ignore"):  # errstate is per thread
+        return td_pass(acc, batch, delta, errors)
+
+
+@cache
+def _pass_thread() -> ThreadPoolExecutor | None:
+    """The thread that runs BERRY's perturbed pass beside the clean one, if there is a
+    second core. The passes only read the device (fault-free SRAMs: nothing is written
+    until the step) and write their own arrays, and the numba kernels and BLAS release the
+    GIL, so each pass computes exactly what it computes alone."""
+    return ThreadPoolExecutor(1, "berry-perturbed-pass") if available_cores() > 1 else None
+
+
 def _step(acc, opt, batch, update, delta, max_grad_norm, weight_clip_std, berry_p,
           perturb_activations, seed) -> UpdateStats:
-    loss, q_mean, grads = td_pass(acc, batch, delta)
+    perturbed = None
     if berry_p is not None:
         errors = FreshBitErrors(berry_p, seed, pass_key=update,
                                 activations=perturb_activations)
-        p_loss, p_q, p_grads = td_pass(acc, batch, delta, errors)
-        grads = {k: 0.5 * (g + p_grads[k]) for k, g in grads.items()}
+        thread = _pass_thread() if acc.chip is None else None
+        perturbed = (thread.submit(_perturbed_pass, acc, batch, delta, errors) if thread
+                     else None)
+    loss, q_mean, grads = td_pass(acc, batch, delta)
+    if berry_p is not None:
+        p_loss, p_q, p_grads = (perturbed.result() if perturbed is not None
+                                else td_pass(acc, batch, delta, errors))
+        for k, g in grads.items():  # g <- 0.5 * (g + g_perturbed), in place
+            np.add(g, p_grads[k], out=g)
+            np.multiply(g, 0.5, out=g)
         loss, q_mean = 0.5 * (loss + p_loss), 0.5 * (q_mean + p_q)
     norm = clip_grad_norm(grads, max_grad_norm)
     if not np.isfinite(norm) or not np.isfinite(loss):
