@@ -2,11 +2,13 @@
 
     python benchmarks/bench_update.py [--updates 20] [--p 0.01] [--policy c3f2|c5f4]
 
-The update (paper Algorithm 1 with Double DQN, 1-step for brevity): a clean pass (Q on s
-with backward, Q on s' for the argmax, target on s') and a perturbed pass with fresh random
-bit errors at rate p on the int8 codes of the Q and target weights (Q on s with backward,
-target on s'), gradients averaged, norm clipped at 10, Adam step, re-quantize and write the
-Q codes back. berry-edge runs every weight read through the emulated weight SRAM; PyTorch
+The update (paper Algorithm 1 with Double DQN, 1-step for brevity): berry-edge runs the
+library's `berry_edge.rl.update.dqn_update` as training does: a clean pass (Q on s with
+backward, Q on s' for the argmax, target on s') and a perturbed pass with fresh random bit
+errors at rate p on the int8 codes of the Q and target weights (the same three forwards; the
+two passes run on two threads when there are two cores), gradients averaged, norm clipped at
+10, Adam step, re-quantize and write the Q codes back. The PyTorch twin takes the perturbed
+pass's argmax from the clean pass (one forward fewer, in its favour). berry-edge runs every weight read through the emulated weight SRAM; PyTorch
 runs the same algorithm with fake quantization (per-tensor weights, per-sample activations)
 and XOR bit flips on uint8 views of the codes. PyTorch is the optional `bench` extra.
 
@@ -29,9 +31,8 @@ import time
 
 import numpy as np
 
-from berry_edge.nn.losses import huber_loss
 from berry_edge.nn.network import Network
-from berry_edge.nn.optim import Adam, clip_grad_norm
+from berry_edge.nn.optim import Adam
 from berry_edge.nn.policies import ARCHITECTURES
 
 GAMMA = 0.98
@@ -48,27 +49,15 @@ def make_batch(rng: np.random.Generator, batch: int = 32) -> dict[str, np.ndarra
 
 
 def berry_update(acc, opt: Adam, b: dict, p: float, seed: int) -> float:
-    """One update on an `Accelerator` (numba is imported only in the parent process)."""
-    from berry_edge.hw.biterrors import FreshBitErrors
+    """One update through the library's `dqn_update`, as training runs it (numba is imported
+    only in the parent process)."""
+    from berry_edge.rl.update import dqn_update
 
-    rows = np.arange(len(b["a"]))
-    a2 = acc.q_values(b["s2"]).argmax(axis=1)
-    grads, loss = [], 0.0
-    for errors in (None, FreshBitErrors(p, seed)):
-        q, cache = acc.forward(b["s"], "q", errors)
-        q_next = acc.forward(b["s2"], "target", errors)[0][rows, a2]
-        target = b["r"] + GAMMA * (1 - b["done"]) * q_next
-        pred = q[rows, b["a"]]
-        value, dpred = huber_loss(pred, target)
-        dq = np.zeros_like(q)
-        dq[rows, b["a"]] = dpred
-        grads.append(acc.backward(cache, dq))
-        loss += value / 2
-    avg = {k: 0.5 * (grads[0][k] + grads[1][k]) for k in grads[0]}
-    clip_grad_norm(avg, 10.0)
-    opt.step(acc.nets["q"].params(), avg)
-    acc.write_back("q")
-    return loss
+    batch = {"obs": b["s"], "next_obs": b["s2"], "action": b["a"], "ret": b["r"],
+             "discount": (GAMMA * (1 - b["done"])).astype(np.float32)}
+    return dqn_update(acc, opt, batch, update=seed, delta=1.0, max_grad_norm=10.0,
+                      weight_clip_std=None, berry_p=p, perturb_activations=False,
+                      seed=0).loss
 
 
 def torch_update_fn(arch: dict, params: dict[str, np.ndarray], p: float):
