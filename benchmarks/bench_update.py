@@ -8,9 +8,10 @@ backward, Q on s' for the argmax, target on s') and a perturbed pass with fresh 
 errors at rate p on the int8 codes of the Q and target weights (the same three forwards; the
 two passes run on two threads when there are two cores), gradients averaged, norm clipped at
 10, Adam step, re-quantize and write the Q codes back. The PyTorch twin takes the perturbed
-pass's argmax from the clean pass (one forward fewer, in its favour). berry-edge runs every weight read through the emulated weight SRAM; PyTorch
-runs the same algorithm with fake quantization (per-tensor weights, per-sample activations)
-and XOR bit flips on uint8 views of the codes. PyTorch is the optional `bench` extra.
+pass's argmax from the clean pass (one forward fewer, in its favour). berry-edge runs every
+weight read through the emulated weight SRAM; PyTorch runs the same algorithm with fake
+quantization (per-tensor weights, per-sample activations) and XOR bit flips on uint8 views
+of the codes. PyTorch is the optional `bench` extra.
 
 OpenBLAS is pinned to one thread (OPENBLAS_NUM_THREADS=1 unless set): on this 2-core machine,
 once numba is imported, 2-thread OpenBLAS calls stall for milliseconds each and the update
