@@ -1,6 +1,7 @@
 """The SRAM fault semantics (persistent, nested fault maps; stuck cells on read and write),
 bit by bit, and the fault-map kernel's twin."""
 
+import dataclasses
 import itertools
 import math
 
@@ -15,6 +16,9 @@ from berry_edge.hw.faultmap import fault_map, fault_map_reference
 from berry_edge.hw.sram import SRAM, apply_stuck_nb, apply_stuck_reference
 
 CHIP1, CHIP2 = Chip.load("chip1"), Chip.load("chip2")
+ODD_GEOMETRY = dataclasses.replace(  # columns of a byte span two rows, banks end mid-byte
+    CHIP2, frozen_map=None, geometry=dataclasses.replace(
+        CHIP2.geometry, rows=5, columns=12, bit_order="lsb_first"))
 
 
 def bits(a: np.ndarray) -> np.ndarray:
@@ -22,7 +26,7 @@ def bits(a: np.ndarray) -> np.ndarray:
 
 
 @settings(max_examples=25, deadline=None)
-@given(chip=st.sampled_from([CHIP1, CHIP2]), die=st.integers(0, 1000),
+@given(chip=st.sampled_from([CHIP1, CHIP2, ODD_GEOMETRY]), die=st.integers(0, 1000),
        first=st.integers(0, 3_000_000), n=st.integers(0, 3000), vdd=st.floats(0.6, 0.9))
 def test_fault_map_kernel_equals_numpy_twin(chip, die, first, n, vdd):
     got, ref = fault_map(chip, die, vdd, first, n), fault_map_reference(chip, die, vdd, first, n)

@@ -67,28 +67,57 @@ def _thresholds(chip: Chip, die: int, vdd_rel: float, first_byte: int,
     return probability_threshold(p_col), col_base
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, inline="always")
+def _fault_byte(key_cell, key_stuck, base, msb_first, thr, first_column, stuck_thr):
+    """(mask, stuck) bits of the byte whose first cell is `base`; cell k's threshold is
+    thr[first_column + its position] (first_column < 0: thr[0] for every cell)."""
+    m = 0
+    s = 0
+    for k in range(8):
+        pos = 7 - k if msb_first else k
+        cell = base + np.uint64(pos)
+        t = thr[0] if first_column < 0 else thr[first_column + pos]
+        if hash_index_nb(key_cell, cell) < t:
+            m |= 1 << k
+            if hash_index_nb(key_stuck, cell) < stuck_thr:
+                s |= 1 << k
+    return m, s
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
 def _fault_bytes_nb(key_cell, key_stuck, first_byte, nbytes, msb_first, thr, col_base,
                     per_bank, columns, per_column, stuck_thr):  # pragma: no cover - numba
     mask = np.zeros(nbytes, np.uint8)
     stuck = np.zeros(nbytes, np.uint8)
-    for i in prange(nbytes):
-        m = 0
-        s = 0
-        base = (np.uint64(first_byte) + np.uint64(i)) * np.uint64(8)
-        for k in range(8):
-            pos = 7 - k if msb_first else k
-            cell = base + np.uint64(pos)
-            t = thr[0]
-            if per_column:
-                cid = (cell // per_bank) * columns + cell % columns
-                t = thr[np.int64(cid - col_base)]
-            if hash_index_nb(key_cell, cell) < t:
-                m |= 1 << k
-                if hash_index_nb(key_stuck, cell) < stuck_thr:
-                    s |= 1 << k
-        mask[i] = m
-        stuck[i] = s
+    if not per_column:
+        for i in prange(nbytes):
+            base = (np.uint64(first_byte) + np.uint64(i)) * np.uint64(8)
+            mask[i], stuck[i] = _fault_byte(key_cell, key_stuck, base, msb_first, thr, -1,
+                                            stuck_thr)
+    elif per_bank % np.uint64(8) == 0 and columns % np.uint64(8) == 0:
+        # banks and rows of whole bytes: a byte's 8 cells sit in 8 adjacent columns of one
+        # bank, so one pair of 64-bit divisions per byte instead of per cell (unchecked:
+        # numpy's error model; the geometry's sizes are >= 1)
+        for i in prange(nbytes):
+            base = (np.uint64(first_byte) + np.uint64(i)) * np.uint64(8)
+            first_column = np.int64((base // per_bank) * columns + base % columns - col_base)
+            mask[i], stuck[i] = _fault_byte(key_cell, key_stuck, base, msb_first, thr,
+                                            first_column, stuck_thr)
+    else:
+        for i in prange(nbytes):
+            m = 0
+            s = 0
+            base = (np.uint64(first_byte) + np.uint64(i)) * np.uint64(8)
+            for k in range(8):
+                pos = 7 - k if msb_first else k
+                cell = base + np.uint64(pos)
+                t = thr[np.int64((cell // per_bank) * columns + cell % columns - col_base)]
+                if hash_index_nb(key_cell, cell) < t:
+                    m |= 1 << k
+                    if hash_index_nb(key_stuck, cell) < stuck_thr:
+                        s |= 1 << k
+            mask[i] = m
+            stuck[i] = s
     return mask, stuck
 
 
