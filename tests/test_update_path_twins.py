@@ -78,7 +78,9 @@ def test_quantize_per_sample_equals_twin(seed):
     rng = np.random.default_rng(seed)
     shape = tuple(int(v) for v in rng.integers(1, 7, int(rng.integers(2, 5))))
     x = (rng.standard_normal(shape) * 10.0 ** rng.integers(-3, 3)).astype(np.float32)
-    x[0] = 0.0  # an all-zero sample gets scale 1
+    x[0] = -0.0 if seed % 2 else 0.0  # an all-zero sample gets scale 1
+    if seed % 7 == 3 and shape[0] > 2:  # an infinite peak: scale inf, as numpy computes
+        x.reshape(shape[0], -1)[2, 0] = -np.inf
     if seed % 3 == 0:  # exact halves of the step: round half to even in both
         x = np.round(x * 2) / 2
         x.reshape(shape[0], -1)[:, 0] = 127.0
