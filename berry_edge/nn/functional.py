@@ -186,8 +186,8 @@ def linear_backward(dy: np.ndarray, x: np.ndarray, w: np.ndarray, need_dx: bool 
     return dx, dy.T @ x, dy.sum(axis=0)
 
 
-@numba.njit(cache=True, nogil=True)
-def _maxpool_nb(x, kernel, out, idx):
+@numba.njit(cache=True, nogil=True, inline="always")
+def _pool_windows(x, kernel, out, idx):
     b, c, oh, ow = out.shape
     for n in range(b):
         for ch in range(c):
@@ -205,6 +205,16 @@ def _maxpool_nb(x, kernel, out, idx):
                             arg = r * kernel + s if win else arg
                     out[n, ch, i, j] = best
                     idx[n, ch, i, j] = arg
+
+
+@numba.njit(cache=True, nogil=True)
+def _maxpool_nb(x, kernel, out, idx):
+    # the policies' 2x2 pool with the kernel size a compile-time constant, so LLVM unrolls
+    # the window (as im2col does), 2x faster; other sizes take the generic loop
+    if kernel == 2:
+        _pool_windows(x, 2, out, idx)
+    else:
+        _pool_windows(x, kernel, out, idx)
 
 
 def maxpool_forward(x: np.ndarray, kernel: int) -> tuple[np.ndarray, np.ndarray]:
