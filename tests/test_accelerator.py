@@ -290,3 +290,19 @@ def test_network_without_seed_is_zero_and_clone_is_independent():
     assert all(np.array_equal(net.params()[k], v) for k, v in twin.params().items())
     twin.params()["0.W"][...] = 0
     assert net.params()["0.W"].any()
+
+
+def test_weight_reads_are_kept_only_while_the_sram_is_unchanged(chip):
+    acc = Accelerator(chip, 0.66, die=2)
+    acc.load(Network(TINY, seed=3))
+    first = acc.read_weights("q", 7)
+    assert acc.read_weights("q", 7) is first and not first.flags.writeable
+    acc.nets["q"].params()["7.W"][...] *= -1
+    acc.write_back("q")
+    again = acc.read_weights("q", 7)
+    assert again is not first and not np.array_equal(again, first)
+    addr, shape = acc.layout["q"][7]
+    assert np.array_equal(again, acc.weight_sram.read(addr, again.size).view(np.int8)
+                          .reshape(shape))
+    acc.vdd = 0.64  # more stuck cells: the kept read is stale
+    assert acc.read_weights("q", 7) is not again

@@ -140,6 +140,7 @@ class Accelerator:
         self.scales: dict[str, dict[int, float]] = {}
         self.weight_sram: SRAM | None = None
         self.act_sram: SRAM | None = None
+        self._weight_reads: dict[tuple[str, int], tuple[int, np.ndarray]] = {}
 
     # -- memory ----------------------------------------------------------------------------
     @property
@@ -188,6 +189,7 @@ class Accelerator:
         die_args = {"chip": self.chip, "vdd": self._vdd, "die": self.die,
                     "uncorrectable": self.protection.uncorrectable}
         self.weight_sram = SRAM(addr, **die_args, ecc=weight_ecc)
+        self._weight_reads = {}
         act_ecc = "secded72" if self.protection.activation_ecc else None
         if self.activation_faults:  # the activation buffer's cells follow the weights'
             self.act_sram = SRAM(act_bytes, **die_args, ecc=act_ecc, origin=full_cells)
@@ -225,9 +227,21 @@ class Accelerator:
         self.write_back("target")
 
     def read_weights(self, which: str, index: int) -> np.ndarray:
-        """The int8 codes of layer `index` of `which` as the weight SRAM returns them now."""
+        """The int8 codes of layer `index` of `which` as the weight SRAM returns them now
+        (read-only). Without ECC a read is a plain copy of the cells, so the copy is kept
+        until the SRAM's contents change (`SRAM.version`): the passes of an update and the
+        missions of an evaluation read the same codes many times. With ECC every read
+        decodes (and counts what it corrects)."""
         addr, shape = self.layout[which][index]
-        return self.weight_sram.read(addr, int(np.prod(shape))).view(np.int8).reshape(shape)
+        sram = self.weight_sram
+        kept = self._weight_reads.get((which, index))
+        if kept is not None and kept[0] == sram.version and sram.ecc is None:
+            return kept[1]
+        codes = sram.read(addr, int(np.prod(shape))).view(np.int8).reshape(shape)
+        codes.flags.writeable = False
+        if sram.ecc is None:
+            self._weight_reads[(which, index)] = (sram.version, codes)
+        return codes
 
     def through_activation_sram(self, codes: np.ndarray, decode_mask: np.ndarray | None = None
                                 ) -> np.ndarray:

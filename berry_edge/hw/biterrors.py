@@ -251,6 +251,7 @@ class PersistentBitErrors:
         self.p, self.seed, self.map_index = float(p), int(seed), int(map_index)
         self.weights, self.activations = weights, activations
         self._masks: dict[tuple[str, int, int], np.ndarray] = {}
+        self._last: dict[Site, tuple[np.ndarray, np.ndarray]] = {}
 
     def mask(self, buffer: str, gemm: int, size: int) -> np.ndarray:
         """The uint8 XOR mask of `size` bytes of one buffer."""
@@ -265,10 +266,17 @@ class PersistentBitErrors:
         if site.buffer == WEIGHTS:
             if not self.weights:
                 return codes
+            last = self._last.get(site)
+            if last is not None and last[0] is codes:  # the same read-only read: same flips
+                return last[1]
             shape = codes.shape
         else:
             if not self.activations:
                 return codes
             shape = codes.shape[1:]
         mask = self.mask(site.buffer, site.gemm, int(np.prod(shape))).reshape(shape)
-        return (codes.view(np.uint8) ^ mask).view(np.int8)
+        flipped = (codes.view(np.uint8) ^ mask).view(np.int8)
+        if site.buffer == WEIGHTS and not codes.flags.writeable:
+            flipped.flags.writeable = False
+            self._last[site] = (codes, flipped)
+        return flipped

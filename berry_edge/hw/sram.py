@@ -89,6 +89,9 @@ class SRAM:
         self.words = -(-self.size // ecc_code.WORD_BYTES) if ecc else 0
         self.cell_bytes = cell_bytes(self.size, ecc)
         self.corrected_words = self.detected_words = 0
+        self.version = 0
+        """Counts the changes of what the cells hold (writes, voltage changes): a reader may
+        keep what it read for as long as the version stays the same."""
         self._data = np.zeros(self.cell_bytes, np.uint8)
         self._mask = np.zeros(self.cell_bytes, np.uint8)
         self._stuck = np.zeros(self.cell_bytes, np.uint8)
@@ -114,6 +117,7 @@ class SRAM:
             mask, stuck = fault_map(self.chip, self.die, value, self.origin, self.cell_bytes)
             newly = mask & ~self._mask
             self._data = apply_stuck_reference(self._data, newly, stuck)
+            self.version += 1
             self._mask, self._stuck = mask, stuck
         self._vdd = value
 
@@ -125,6 +129,7 @@ class SRAM:
 
     def _store(self, cells: slice, src: np.ndarray) -> None:
         """Writes raw cell bytes: bits landing on faulty cells keep their stuck values."""
+        self.version += 1
         if self.chip is None:
             self._data[cells] = src
         else:
@@ -183,6 +188,7 @@ class SRAM:
         if not self.ecc:
             out = apply_stuck_reference(rows, self._mask[:n], self._stuck[:n])
             self._data[:n] = out[-1]
+            self.version += 1
             return out
         words = -(-n // 8)
         padded = np.zeros((rows.shape[0], words * 8), np.uint8)  # whole words, zero-padded
@@ -191,6 +197,7 @@ class SRAM:
         stored = apply_stuck_reference(ecc_code.encode(padded).reshape(rows.shape[0], -1),
                                        self._mask[cells], self._stuck[cells])
         self._data[cells] = stored[-1]
+        self.version += 1
         return self._decode(stored, count=True).reshape(rows.shape[0], -1)[:, :n]
 
     def march_test(self, addr: int, n: int) -> tuple[np.ndarray, np.ndarray]:
