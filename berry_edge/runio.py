@@ -38,6 +38,19 @@ def prepare_run_dir(path: str | Path, force: bool = False) -> Path:
     return out
 
 
+def check_output_location(path: str | Path) -> Path:
+    """A directory that may already exist (a run to continue) and can be written, checked
+    without creating anything."""
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise BerryError(f"output path exists and is not a directory: {out}")
+    parent = out
+    while not parent.exists():
+        parent = parent.parent
+    _check_writable(parent)
+    return out
+
+
 def _check_writable(path: Path) -> None:
     if not os.access(path, os.W_OK | os.X_OK):
         raise BerryError(f"output location {path} is not writable")

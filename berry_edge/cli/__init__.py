@@ -12,10 +12,10 @@ import argparse
 import sys
 
 from berry_edge import __version__
-from berry_edge.cli import chip, evaluate, learn, nav, policy, train
+from berry_edge.cli import chip, evaluate, learn, nav, policy, reproduce, train
 from berry_edge.errors import BerryError
 
-AREAS = [chip, policy, nav, train, learn, evaluate]
+AREAS = [chip, policy, nav, train, learn, evaluate, reproduce]
 """In the order `berry-edge --help` lists their subcommands."""
 
 

@@ -47,21 +47,30 @@ def run_local(fn: Callable, tasks: Sequence[Task], workers: int | None = None,
         yield futures[future], future.result()
 
 
+def connect_dask(scheduler: Any) -> Any:
+    """A `distributed.Client` for an address ('tcp://host:8786'), a `LocalCluster` or an
+    existing client (returned as is); an unreachable scheduler is a BerryError."""
+    try:
+        from distributed import Client
+    except ImportError:
+        raise BerryError("--scheduler needs Dask: pip install 'berry-edge[dask]'") from None
+    if isinstance(scheduler, Client):
+        return scheduler
+    try:
+        return Client(scheduler, timeout="5s") if isinstance(scheduler, str) else Client(
+            scheduler)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise BerryError(f"cannot reach the Dask scheduler {scheduler}: {exc}") from None
+
+
 def run_dask(fn: Callable, tasks: Sequence[Task], scheduler: Any
              ) -> Iterator[tuple[int, Any]]:
     """The same on a Dask distributed cluster: `scheduler` is an address
     ('tcp://host:8786') or an existing `distributed.Client` / `LocalCluster`."""
-    try:
-        from distributed import Client
-        from distributed import as_completed as dask_completed
-    except ImportError:
-        raise BerryError("--scheduler needs Dask: pip install 'berry-edge[dask]'") from None
     own = isinstance(scheduler, str)
-    try:
-        client = Client(scheduler, timeout="5s") if own else (
-            scheduler if isinstance(scheduler, Client) else Client(scheduler))
-    except (OSError, TimeoutError) as exc:
-        raise BerryError(f"cannot reach the Dask scheduler {scheduler}: {exc}") from None
+    client = connect_dask(scheduler)
+    from distributed import as_completed as dask_completed
+
     try:
         futures = [client.submit(fn, *task, pure=False) for task in tasks]
         index = {f.key: i for i, f in enumerate(futures)}

@@ -1,0 +1,82 @@
+"""`berry-edge reproduce TABLE... | all [--maps 500] [--episodes E] [--out DIR] [--quick] ...`."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shlex
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from berry_edge.cli.util import add_unsigned_argument
+from berry_edge.experiments.reproduce import TABLES, Budget, Policies, reproduce
+from berry_edge.experiments.reproduce.policies import parse_policy_files
+
+HELP = """\
+Regenerate the BERRY paper's tables and put every number side by side with the paper's:
+our value with a 95 % interval (bootstrap over fault maps), the paper's, the difference and
+a verdict (agrees / differs, with the reason). Each table is a grid of evaluation tasks over
+fault maps (and, for on-device, one learning run per die of chip 2), stored one file per
+task in DIR/tasks: kill it at any moment and re-run the same command to continue; the
+numbers come out the same bit for bit. Tables that share a case share its tasks.
+
+Writes DIR/TABLE/{report.md, comparison.csv, missions.csv, summary.csv, *.png} and, for
+several tables, the index DIR/report.md. A table that needs a policy that is not shipped
+marks those numbers `not run` and prints the `berry-edge train` command that makes it; put
+the file in policies/NAME.npz (or pass --policy NAME=FILE) and re-run.
+
+tables:
+""" + "\n".join(f"  {name:<13} {t.reproduces}" for name, t in TABLES.items()) + """
+  all           every table above
+
+--scheduler tcp://host:8786 sends the evaluation tasks to an existing Dask cluster (the
+`dask` extra; workers need berry-edge installed); the learning runs stay on this machine.
+"""
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("reproduce", help="regenerate the paper's tables, each number against "
+                       "the paper's (resumable)", description=HELP,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("tables", nargs="+", metavar="TABLE", choices=[*TABLES, "all"],
+                   help="one or more of: " + ", ".join(TABLES) + "; or all")
+    p.add_argument("--maps", type=int, help="fault maps per case (default: the paper's 500; "
+                                            "--quick: 4)")
+    p.add_argument("--episodes", type=int, help="missions per map (default 2)")
+    p.add_argument("--dies", type=int, help="on-device: dies of chip 2 (default 10; --quick: 2)")
+    p.add_argument("--out", type=Path, default=Path("results/paper"),
+                   help="output directory, resumed if it exists (default results/paper)")
+    p.add_argument("--quick", action="store_true",
+                   help="smoke budget (4 maps x 2 missions, 2 dies, a tenth of the learning "
+                        "steps): the whole paper in minutes, marked as a smoke run everywhere")
+    p.add_argument("--policy", action="append", default=[], metavar="NAME=FILE",
+                   help="use FILE for the policy NAME (e.g. a freshly trained "
+                        "c3f2-berry-sparse) instead of policies/NAME.npz (repeatable)")
+    add_unsigned_argument(p)
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                   help="processes (default: all cores)")
+    p.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786) for the "
+                                       "evaluation tasks")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_reproduce)
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    tables = list(TABLES) if "all" in args.tables else list(dict.fromkeys(args.tables))
+    budget = Budget.smoke() if args.quick else Budget()
+    given = {k: v for k, v in (("maps", args.maps), ("episodes", args.episodes),
+                               ("dies", args.dies)) if v is not None}
+    budget = replace(budget, unsigned_activations=args.unsigned_activations, **given)
+    command = "berry-edge reproduce " + shlex.join(sys.argv[2:] if sys.argv[1:2] == [
+        "reproduce"] else [*args.tables])
+    outcomes = reproduce(tables, budget, args.out, workers=args.workers,
+                         scheduler=args.scheduler,
+                         policies=Policies(parse_policy_files(args.policy)),
+                         progress=not args.no_progress, command=command)
+    for o in outcomes:
+        print(f"{o.table}: {o.counts['agrees']} of {o.numbers} paper numbers agree, "
+              f"{o.counts['differs']} differ, {o.counts['not run']} not run ({o.report})")
+    if len(outcomes) > 1:
+        print(f"index: {args.out / 'report.md'}")
+    return 0

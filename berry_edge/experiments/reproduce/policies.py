@@ -1,0 +1,72 @@
+"""The policies the paper's tables need, found by name in policies/ (or given as files),
+with the `berry-edge train` command that makes each one that is not shipped."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+from berry_edge.errors import BerryError
+from berry_edge.resources import resolve
+
+_CLASSICAL = "--mode classical --steps 60000 --seed 1"
+_BERRY = ("--mode berry --ber 0.005 --perturb-activations --warmup-updates 7500 --steps 70000 "
+          "--seed 1 --set eval_every=1250")
+
+
+def _train(name: str, recipe: str, extra: str) -> str:
+    return (f"berry-edge train {recipe}{extra} --out runs/{name} && "
+            f"cp runs/{name}/best.npz policies/{name}.npz")
+
+
+TRAIN_COMMANDS: dict[str, str] = {
+    "c3f2-classical": _train("c3f2-classical", _CLASSICAL, ""),
+    "c3f2-berry": _train("c3f2-berry", _BERRY, ""),
+    **{f"c3f2-{mode}-{world}": _train(f"c3f2-{mode}-{world}", recipe, f" --world {world}")
+       for world in ("sparse", "dense")
+       for mode, recipe in (("classical", _CLASSICAL), ("berry", _BERRY))},
+    "c5f4-classical": _train("c5f4-classical", _CLASSICAL, " --policy c5f4"),
+    "c5f4-berry": _train("c5f4-berry", _BERRY, " --policy c5f4"),
+}
+"""Every policy a table uses, by the name it is looked up under in policies/, and how it is
+(or would be) trained: the shipped recipe of policies/README.md, on the table's world or
+architecture."""
+
+
+class Policies:
+    """Name -> policy file: a file given for the name (`berry-edge reproduce --policy
+    NAME=FILE`), else policies/NAME.npz of the installation."""
+
+    def __init__(self, files: Mapping[str, str] | None = None) -> None:
+        self.files = dict(files or {})
+        for name, path in self.files.items():
+            if name not in TRAIN_COMMANDS:
+                raise BerryError(f"--policy {name}=...: no table uses a policy named '{name}' "
+                                 f"(known: {', '.join(TRAIN_COMMANDS)})")
+            if not Path(path).is_file():
+                raise BerryError(f"--policy {name}: file not found: {path}")
+
+    def find(self, name: str) -> str | None:
+        """What a Case loads for `name` (the bundled name itself, or the given file), or None
+        when the policy is neither shipped nor given."""
+        if name in self.files:
+            return self.files[name]
+        try:
+            resolve("policies", name, ".npz", "policy")
+        except BerryError:
+            return None
+        return name
+
+    def missing(self, names: list[str]) -> list[str]:
+        return [n for n in names if self.find(n) is None]
+
+
+def parse_policy_files(items: list[str]) -> dict[str, str]:
+    """NAME=FILE pairs of the command line."""
+    files = {}
+    for item in items:
+        name, sep, path = item.partition("=")
+        if not sep or not name or not path:
+            raise BerryError(f"--policy takes NAME=FILE, got '{item}'")
+        files[name] = path
+    return files

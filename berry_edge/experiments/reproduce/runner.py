@@ -1,0 +1,135 @@
+"""The tasks of a `reproduce` run, on disk one file each, run once.
+
+An evaluation task is one (case, map) pair of `experiments.evaluate.run_task`, stored like a
+sweep's (DIR/tasks/<sweep task id>.json), so tables that share a case share its tasks. A
+learning task is one die's on-device run (`experiments.ondevice.learn`) in DIR/runs/<id>/,
+which checkpoints as it learns; its report and learning curve land in DIR/tasks/<id>.json.
+A killed run re-run with the same command skips the finished tasks, resumes the learning
+runs from their checkpoints and reaches the same numbers bit for bit.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from berry_edge.experiments.backends import process_pool, run_tasks
+from berry_edge.experiments.evaluate import Case, run_task
+from berry_edge.experiments.ondevice import REPORT_FILE, learn
+from berry_edge.experiments.sweep import task_id
+from berry_edge.rl.config import LearnConfig
+from berry_edge.rl.ondevice import METRICS_FILE, STATE_FILE
+from berry_edge.runio import atomic_path, prepare_run_dir
+
+TASKS_DIR, RUNS_DIR = "tasks", "runs"
+LEARN_STEP_COST = 0.07
+"""A learning step's wall time in evaluation missions (measured: 6,000 steps take about as
+long as 420 missions flown two per map), for the progress bar's ETA."""
+
+
+@dataclass(frozen=True)
+class LearnTask:
+    """One die's on-device learning run and its final table."""
+
+    cfg: LearnConfig
+    run_dir: str
+
+
+Task = tuple[Case | LearnTask, int]
+
+
+def learn_id(cfg: LearnConfig) -> str:
+    blob = json.dumps(cfg.to_dict(), sort_keys=True)
+    return "learn-" + hashlib.sha256(blob.encode()).hexdigest()[:20]
+
+
+def learn_task(cfg: LearnConfig, out_dir: Path) -> Task:
+    return LearnTask(cfg, str(out_dir / RUNS_DIR / learn_id(cfg))), cfg.die
+
+
+def key_of(task: Task) -> str:
+    spec, index = task
+    return learn_id(spec.cfg) if isinstance(spec, LearnTask) else task_id(spec, index)
+
+
+def cost_of(task: Task) -> float:
+    """The task's expected wall time in missions (the progress bar's unit)."""
+    spec, _ = task
+    if isinstance(spec, LearnTask):
+        return spec.cfg.steps * LEARN_STEP_COST + 3 * spec.cfg.eval_episodes
+    return float(spec.episodes)
+
+
+def run_one(spec: Case | LearnTask, index: int) -> Any:
+    """A task's result (what any backend runs): the mission rows of an evaluation task, or a
+    learning run's report and learning curve."""
+    if isinstance(spec, Case):
+        return run_task(spec, index)
+    return learn_die(spec)
+
+
+def learn_die(task: LearnTask) -> dict[str, Any]:
+    """Learns (resuming from a checkpoint if there is one) and evaluates one die."""
+    out = Path(task.run_dir)
+    if (out / REPORT_FILE).is_file():  # finished before its task file was written
+        report = json.loads((out / REPORT_FILE).read_text())
+    else:
+        resume = (out / STATE_FILE).is_file()
+        if not resume:  # nothing to continue: start afresh
+            prepare_run_dir(out, force=True)
+        report = learn(task.cfg, out, resume=resume, progress=False)
+    report.pop("learning_wall_time_s", None)  # the one number a resumed run cannot repeat
+    with (out / METRICS_FILE).open() as fh:
+        curve = [[int(r["env_step"]), int(r["success"])] for r in csv.DictReader(fh)]
+    return {"report": report, "curve": curve}
+
+
+def _record(task: Task, result: Any) -> dict[str, Any]:
+    spec, index = task
+    if isinstance(spec, LearnTask):
+        return {"config": spec.cfg.to_dict(), "die": index, "result": result}
+    return {"case": asdict(spec), "map": index, "rows": result}
+
+
+def load_result(store: Path, task: Task) -> Any:
+    record = json.loads((store / f"{key_of(task)}.json").read_text())
+    return record["result"] if isinstance(task[0], LearnTask) else record["rows"]
+
+
+def execute(tasks: Sequence[Task], store: Path, workers: int, client: Any = None,
+            progress: bool = True) -> int:
+    """Runs every task whose file is not in `store` yet; returns how many ran. Learning runs
+    go first (they are the long ones) and stay on this machine: the learner checkpoints on
+    SIGINT/SIGTERM, which needs a process's main thread, and Dask runs tasks in threads;
+    with a `client` the evaluation tasks go to the cluster."""
+    store.mkdir(parents=True, exist_ok=True)
+    todo = [t for t in tasks if not (store / f"{key_of(t)}.json").is_file()]
+    learning = [t for t in todo if isinstance(t[0], LearnTask)]
+    evaluation = [t for t in todo if not isinstance(t[0], LearnTask)]
+    total = sum(cost_of(t) for t in tasks)
+    batches = [(learning + evaluation, None)] if client is None else [
+        (learning, None), (evaluation, client)]
+    pool = process_pool(workers) if workers > 1 and len(todo) > 1 else None
+    with tqdm(total=total, initial=total - sum(cost_of(t) for t in todo), unit="mission",
+              unit_scale=True, disable=not progress, desc="reproduce",
+              bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} missions [{elapsed}<{remaining}]"
+              ) as bar:
+        try:
+            for batch, scheduler in batches:
+                if not batch:
+                    continue
+                for i, result in run_tasks(run_one, batch, workers, scheduler, pool):
+                    with atomic_path(store / f"{key_of(batch[i])}.json") as tmp:
+                        tmp.write_text(json.dumps(_record(batch[i], result)))
+                    bar.update(cost_of(batch[i]))
+        finally:
+            if pool is not None:
+                pool.shutdown(cancel_futures=True)
+    return len(todo)
