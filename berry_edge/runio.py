@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import os
 import shutil
+import tempfile
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -47,7 +48,13 @@ def check_output_location(path: str | Path) -> Path:
     parent = out
     while not parent.exists():
         parent = parent.parent
+    if not parent.is_dir():
+        raise BerryError(f"cannot create output directory {out}: {parent} is not a directory")
     _check_writable(parent)
+    try:  # os.access says yes to root everywhere, also on a read-only file system
+        tempfile.TemporaryFile(dir=parent).close()
+    except OSError as exc:
+        raise BerryError(f"output location {parent} is not writable: {exc.strerror}") from None
     return out
 
 

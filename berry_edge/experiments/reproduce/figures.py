@@ -3,6 +3,7 @@ numbers as black crosses. Every figure's title carries the run's budget line."""
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -24,15 +25,20 @@ ZERO_AT = 3e-5
 
 
 def _figure(res: Results, title: str, panels: int) -> tuple[Figure, np.ndarray]:
-    fig = Figure(figsize=(4.6 * panels, 4.0), layout="constrained")
+    fig = Figure(figsize=(max(4.6 * panels, 8.0), 4.0), layout="constrained")
     axes = np.atleast_1d(fig.subplots(1, panels))
-    fig.suptitle(f"{title}\n{res.budget.label}", fontsize=8)
+    fig.suptitle(f"{title}\n{textwrap.fill(res.budget.label, 100)}", fontsize=8)
     return fig, axes
 
 
 def _save(fig: Figure, path: Path) -> Path:
     fig.savefig(path, dpi=100)
     return path
+
+
+def _finite(values: np.ndarray) -> np.ndarray:
+    """What a bar can draw: undefined values (no mission succeeded) as 0."""
+    return np.nan_to_num(values, nan=0.0, posinf=0.0, neginf=0.0)
 
 
 def _paper_marks(ax, xs, ys) -> None:
@@ -43,16 +49,16 @@ def robustness(res: Results, rows: list[Comparison], out: Path) -> list[Path]:
     fig, (ax,) = _figure(res, "Success rate vs random bit-error rate", 1)
     bers = robustness_bers()
     xs = [p if p else ZERO_AT for p in bers]
-    for scheme, label in (("classical_dqn", "classical DQN"), ("berry", "BERRY")):
+    for scheme, label, color in (("classical_dqn", "classical DQN", "C0"),
+                                 ("berry", "BERRY", "C1")):
         keys = [f"{scheme} p={p:g}" for p in bers]
         if all(k in res.missions for k in keys):
-            est = np.array([res.estimate(lambda i, m=res.missions[k]: 100 * m.success_rate(i))
-                            for k in keys])
-            ax.plot(xs, est[:, 0], marker="o", label=f"{label} (ours)")
-            ax.fill_between(xs, est[:, 1], est[:, 2], alpha=0.2)
+            est = np.array([res.success_estimate(k) for k in keys])
+            ax.plot(xs, est[:, 0], marker="o", c=color, label=f"{label} (ours)")
+            ax.fill_between(xs, est[:, 1], est[:, 2], color=color, alpha=0.2)
         ref = next(r for r in paper_table("success_rate_vs_ber") if r["scheme"] == scheme)
-        ax.plot(xs, [float(v) for c, v in ref.items() if c != "scheme"], "x--", c="k",
-                lw=0.7, label=f"{label} (paper)")
+        ax.plot(xs, [float(v) for c, v in ref.items() if c != "scheme"], "x--", c=color,
+                mec="k", lw=0.8, label=f"{label} (paper)")
     ax.set_xscale("log")
     ax.set_xticks(xs, ["0"] + [f"{100 * p:g} %" for p in bers[1:]])
     ax.set_xlabel("bit-error rate p (weights and activations)")
@@ -65,11 +71,12 @@ def _bars(ax, labels, ours, paper, ylabel) -> None:
     x = np.arange(len(labels))
     est = np.array([o if o is not None else (np.nan, np.nan, np.nan) for o in ours])
     err = np.abs(est[:, 1:] - est[:, :1]).T
-    ax.bar(x, np.nan_to_num(est[:, 0]), yerr=np.nan_to_num(err), capsize=3, color="C0",
+    ax.bar(x, _finite(est[:, 0]), yerr=_finite(err), capsize=3, color="C0",
            alpha=0.8, label="ours (95 % CI)")
     for xi, o in zip(x, ours, strict=True):
         if o is None:
-            ax.text(xi, 0, "not run", rotation=90, ha="center", va="bottom", fontsize=7)
+            ax.text(xi, 0.03, "not run", rotation=90, ha="center", va="bottom", fontsize=7,
+                    transform=ax.get_xaxis_transform())
     _paper_marks(ax, x, paper)
     ax.set_xticks(x, labels, fontsize=7)
     ax.set_ylabel(ylabel)
@@ -107,9 +114,9 @@ def voltage(res: Results, rows: list[Comparison], out: Path) -> list[Path]:
             keys = [f"{prefix}berry@{v:g}" for v in SWEEP_VDD]
             if not all(k in res.missions for k in keys):
                 continue
-            est = np.array([res.estimate(
-                lambda i, m=res.missions[k], f=metric, s=scale: s * f(m, i))
-                            for k in keys])
+            est = np.array([res.success_estimate(k) if metric is Missions.success_rate else
+                            res.estimate(lambda i, m=res.missions[k], f=metric, s=scale:
+                                         s * f(m, i)) for k in keys])
             ax.plot(SWEEP_VDD, est[:, 0], marker="o", ms=3, label=f"BERRY, {chip}")
             ax.fill_between(SWEEP_VDD, est[:, 1], est[:, 2], alpha=0.2)
         if "classical@nominal" in res.missions:
@@ -142,8 +149,8 @@ def environments(res: Results, rows: list[Comparison], out: Path) -> list[Path]:
                       (lambda i, c=crit, f=metric: c.at_pick(f, i)))
                 values.append(res.estimate(fn))
             v = np.array(values)
-            ax.bar(x + shift, np.nan_to_num(v[:, 0]), 0.4, label=who,
-                   yerr=np.nan_to_num(np.abs(v[:, 1:] - v[:, :1]).T), capsize=3)
+            ax.bar(x + shift, _finite(v[:, 0]), 0.4, label=who,
+                   yerr=_finite(np.abs(v[:, 1:] - v[:, :1]).T), capsize=3)
         ax.set_xticks(x, [w if f"{w} berry@nominal" in res.missions else f"{w}\n(not run)"
                           for w in WORLDS])
         ax.set_ylabel(label)
@@ -166,29 +173,37 @@ def uavs_models(res: Results, rows: list[Comparison], out: Path) -> list[Path]:
     return [_save(fig, out / "uavs_models.png")]
 
 
+def _running_success(curve: np.ndarray, grid: np.ndarray, window: int = 10) -> np.ndarray:
+    """Success of the last `window` learning episodes, at each step of `grid`."""
+    ends, success = curve[:, 0], curve[:, 1]
+    cumulative = np.concatenate([[0.0], np.cumsum(success)])
+    i = np.arange(len(success))
+    mean = (cumulative[i + 1] - cumulative[np.maximum(i + 1 - window, 0)]) / np.minimum(
+        i + 1, window)
+    return np.interp(grid, ends, mean)
+
+
 def on_device(res: Results, rows: list[Comparison], out: Path) -> list[Path]:
     if not res.learned:
         return []
-    fig, axes = _figure(res, "On-device learning curves (chip 2, Tello): success per "
-                             "episode, moving mean over 10 episodes, mean over dies", 1)
-    ax = axes[0]
-    groups: dict[str, list[np.ndarray]] = {}
-    for key, learned in res.learned.items():
-        label = key.rsplit(" die ", 1)[0]
-        curve = np.array(learned["curve"], dtype=float).reshape(-1, 2)
-        groups.setdefault(label, []).append(curve)
-    for label, curves in sorted(groups.items()):
-        n = min(len(c) for c in curves)
-        if n == 0:
-            continue
-        steps = np.mean([c[:n, 0] for c in curves], axis=0)
-        success = np.mean([c[:n, 1] for c in curves], axis=0)
-        window = min(10, n)
-        smooth = np.convolve(success, np.ones(window) / window, mode="valid")
-        ax.plot(steps[window - 1:], 100 * smooth, label=label)
-    ax.set_xlabel("learning steps")
-    ax.set_ylabel("success rate % (learning episodes)")
-    ax.legend(fontsize=7)
+    vdds = sorted({key.split("@")[1].split()[0] for key in res.learned}, reverse=True)
+    fig, axes = _figure(res, "On-device learning on chip 2 (Tello): success of the last 10 "
+                             "learning episodes, mean over dies", len(vdds))
+    for ax, vdd in zip(axes, vdds, strict=True):
+        runs: dict[str, list[np.ndarray]] = {}
+        for key, learned in res.learned.items():
+            if f"@{vdd} " in key:
+                curve = np.array(learned["curve"], dtype=float).reshape(-1, 2)
+                if len(curve):
+                    runs.setdefault(key.split(" @")[0], []).append(curve)
+        for label, curves in sorted(runs.items()):
+            grid = np.linspace(1, max(c[-1, 0] for c in curves), 100)
+            mean = np.mean([_running_success(c, grid) for c in curves], axis=0)
+            ax.plot(grid, 100 * mean, label=f"{label} ({len(curves)} dies)")
+        ax.set_title(f"{vdd} Vmin", fontsize=9)
+        ax.set_xlabel("learning steps")
+        ax.set_ylabel("success % (learning episodes)")
+        ax.legend(fontsize=7)
     return [_save(fig, out / "learning_curves.png")]
 
 

@@ -16,6 +16,9 @@ from typing import Any
 
 import numpy as np
 
+from berry_edge.experiments.tune import wilson
+
+Z95 = 1.959964
 RESAMPLES = 1000
 BOOTSTRAP_SEED = 2023
 CONFIDENCE = 0.95
@@ -36,14 +39,25 @@ class Resampler:
 
     def estimate(self, fn: Estimator) -> tuple[float, float, float]:
         """(point value, low, high) of the 95 % percentile interval; NaN where undefined."""
-        point = float(fn(self.point)[0])
-        values = fn(self.boot)
+        with np.errstate(divide="ignore", invalid="ignore"):  # e.g. no mission succeeded
+            point = float(fn(self.point)[0])
+            values = fn(self.boot)
         values = values[np.isfinite(values)]
         if not values.size:
             return point, float("nan"), float("nan")
         tail = (1 - CONFIDENCE) / 2
         low, high = np.quantile(values, [tail, 1 - tail], method="inverted_cdf")
         return point, float(low), float(high)
+
+
+def at_least_wilson(estimate: tuple[float, float, float], successes: int, n: int
+                    ) -> tuple[float, float, float]:
+    """A success rate's (point, low, high) in %, its interval widened to the Wilson interval
+    of its `n` missions where that is wider: a bootstrap of a sample that is all successes
+    (or all failures, or a single map) has no spread to resample."""
+    point, low, high = estimate
+    w_low, w_high = wilson(successes, n, Z95)
+    return point, min(low, 100 * w_low), max(high, 100 * w_high)
 
 
 @dataclass(frozen=True)

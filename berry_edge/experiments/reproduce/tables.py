@@ -21,15 +21,16 @@ from berry_edge.experiments.evaluate import Case
 from berry_edge.experiments.reproduce.budget import PAPER_LEARN_STEPS, PAPER_MAPS, Budget
 from berry_edge.experiments.reproduce.policies import TRAIN_COMMANDS, Policies
 from berry_edge.experiments.reproduce.stats import (
+    Z95,
     Comparison,
     Missions,
     Resampler,
+    at_least_wilson,
     modelled,
     not_run,
     sampled,
 )
 from berry_edge.experiments.sweep import PROFILED_BERS, chip_cases
-from berry_edge.experiments.tune import wilson
 from berry_edge.hw.chip import Chip
 from berry_edge.nav.actions import N_ACTIONS
 from berry_edge.nav.flight import GRAVITY, Airframe
@@ -45,7 +46,6 @@ SWEEP_VDD = tuple(round(v, 4) for v, _ in sweep_points())
 OPERATING_VDD = SWEEP_VDD[6]
 """0.77 Vmin (0.54 V): the paper's operating point of the UAVs and on-device tables."""
 ON_DEVICE_VDD = {"0.77": OPERATING_VDD, "0.70": 0.70}
-Z95 = 1.959964
 WITHIN_POINTS = 1.0
 """The paper's robust-voltage criterion: at most 1 point below the success rate at 1 V."""
 
@@ -82,15 +82,13 @@ class Results:
         Wilson interval over its missions where that is wider (a bootstrap of a sample that
         is all successes, or all failures, has no spread to resample)."""
         m = self.missions[key]
-        point, low, high = self.estimate(m.success_rate)
-        w_low, w_high = wilson(int(m.success.sum()), m.success.size, Z95)
-        return 100 * point, 100 * min(low, w_low), 100 * max(high, w_high)
+        return at_least_wilson(self.estimate(lambda idx: 100 * m.success_rate(idx)),
+                               int(m.success.sum()), m.success.size)
 
     def missing_note(self, *names: str) -> str:
-        """Which of `names` are missing and how to train them (empty if none)."""
-        gone = [n for n in names if n in self.plan.missing]
-        return "; ".join(f"needs policy {n}, not shipped: train it with `{TRAIN_COMMANDS[n]}`"
-                         for n in gone)
+        """Which of `names` a `not run` row waits for (the report lists their commands)."""
+        gone = [f"`{n}`" for n in names if n in self.plan.missing]
+        return f"needs {' and '.join(gone)}, not shipped (training commands above)"
 
 
 @dataclass(frozen=True)
@@ -326,15 +324,18 @@ class RobustVoltage:
         return np.where(pick >= 0, self.grid[np.maximum(pick, 0)], np.nan)
 
     def resolution_note(self) -> str:
-        """Whether the missions resolve 1 point: the 95 % interval of BERRY's success
-        difference between the chosen voltage and 1 V."""
+        """Whether the missions resolve 1 point: the half-width of the 95 % interval of
+        BERRY's success difference between the chosen voltage and 1 V (the bootstrap's, or
+        the binomial one of two independent rates where that is wider)."""
         _, low, high = self.res.estimate(lambda idx: 100 * (
             self.at_pick(lambda m, i: m.success_rate(i), idx) - self.top.success_rate(idx)))
-        half = (high - low) / 2 if np.isfinite(low) else float("nan")
-        if np.isfinite(half) and half <= WITHIN_POINTS:
+        rate, n = float(self.top.success.mean()), self.top.success.size
+        binomial = 100 * Z95 * np.sqrt(2 * max(rate * (1 - rate), 1 / n) / n)
+        half = max((high - low) / 2 if np.isfinite(low) else np.inf, binomial)
+        if half <= WITHIN_POINTS:
             return f"the success difference is resolved to +-{half:.2g} points"
-        return (f"the missions cannot resolve the 1-point criterion: the 95 % interval of the "
-                f"success difference to 1 V is +-{half:.2g} points")
+        return (f"the missions cannot resolve the 1-point criterion: the 95 % interval of a "
+                f"success difference to 1 V is +-{half:.2g} points with {n} missions per case")
 
 
 def compare_environments(res: Results) -> list[Comparison]:
@@ -487,15 +488,27 @@ def compare_on_device(res: Results) -> list[Comparison]:
         values = on_device_values(res, ref, ours)
         spread = (f"over {len(values)} dies: sd {np.std(values, ddof=1):.3g}, "
                   f"{values.min():.4g} to {values.max():.4g}" if len(values) > 1 else "1 die")
-        note = spread + ("; the processor's energy for the learning steps (not the flight)"
-                         if column == "learning_energy_J" else "")
+        note = spread
         if column == "processing_energy_savings_x":
             rows.append(modelled(section, quantity, ref[column], float(values.mean()), 0.01,
                                  note="CV^2; the paper truncates to two decimals"))
             continue
-        rows.append(sampled(section, quantity, ref[column],
-                            resampler.estimate(lambda idx, v=values: v[idx].mean(axis=1)),
-                            method="bootstrap over dies", note=note))
+        if column == "learning_energy_J":  # steps x energy per step at vdd: no sampling
+            steps = res.learned[learn_key(int(ref["learning_steps"]), ref["vdd_rel"], 0)][
+                "report"]["rows"][0]["learning_steps"]
+            rows.append(modelled(section, quantity, ref[column], float(values.mean()), 0.02,
+                                 relative=True, note=f"{steps} steps learned; the processor's "
+                                 "energy for the learning steps at vdd (not the flight)"))
+            continue
+        estimate = resampler.estimate(lambda idx, v=values: v[idx].mean(axis=1))
+        method = "bootstrap over dies"
+        if column == "success_rate_percent":
+            missions = res.budget.learn_episodes  # per die: pooled for the Wilson floor
+            estimate = at_least_wilson(estimate, round(float(values.sum()) * missions / 100),
+                                       missions * len(values))
+            method += " (at least Wilson over missions)"
+        rows.append(sampled(section, quantity, ref[column], estimate, method=method,
+                            note=note))
     return rows
 
 
