@@ -2,11 +2,13 @@
 their command, kill-and-resume and Dask give the same numbers, bad input writes nothing."""
 
 import csv
+import re
 import signal
 import subprocess
 import sys
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -28,6 +30,8 @@ from berry_edge.experiments.reproduce.stats import (
 from berry_edge.experiments.reproduce.tables import SWEEP_VDD, Plan, Results, RobustVoltage
 from berry_edge.nav.flight import Airframe
 from berry_edge.reference import paper_table
+
+ROOT = Path(__file__).resolve().parent.parent
 
 TINY_BUDGET = Budget(maps=1, episodes=1, dies=1, learn_steps=(40, 60), learn_episodes=1,
                      learning_starts=32)
@@ -231,3 +235,12 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(args, message, tmp_path
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
     assert [p.name for p in tmp_path.iterdir()] == ["a-file"]
+
+
+def test_the_readme_quotes_the_committed_index_as_the_command_wrote_it():
+    index = (ROOT / "results" / "paper-quick" / "report.md").read_text()
+    readme = (ROOT / "README.md").read_text()
+    block = re.search(r"<!-- reproduce-summary[^>]*-->\n(.*?)<!-- /reproduce-summary -->",
+                      readme, re.S).group(1)
+    assert block.splitlines() == [line for line in index.splitlines() if line.startswith("|")]
+    assert "SMOKE RUN" in index and "Command: `berry-edge reproduce all --quick" in index

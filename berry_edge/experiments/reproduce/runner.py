@@ -3,7 +3,8 @@
 An evaluation task is one (case, map) pair of `experiments.evaluate.run_task`, stored like a
 sweep's (DIR/tasks/<sweep task id>.json), so tables that share a case share its tasks. A
 learning task is one die's on-device run (`experiments.ondevice.learn`) in DIR/runs/<id>/,
-which checkpoints as it learns; its report and learning curve land in DIR/tasks/<id>.json.
+which checkpoints as it learns; its report and learning curve land in DIR/tasks/<id>.json
+(then the checkpoint is deleted; the run directory keeps the learned policy and metrics).
 A killed run re-run with the same command skips the finished tasks, resumes the learning
 runs from their checkpoints and reaches the same numbers bit for bit.
 """
@@ -128,6 +129,9 @@ def execute(tasks: Sequence[Task], store: Path, workers: int, client: Any = None
                 for i, result in run_tasks(run_one, batch, workers, scheduler, pool):
                     with atomic_path(store / f"{key_of(batch[i])}.json") as tmp:
                         tmp.write_text(json.dumps(_record(batch[i], result)))
+                    spec = batch[i][0]
+                    if isinstance(spec, LearnTask):  # recorded: its 20 MB checkpoint is done
+                        (Path(spec.run_dir) / STATE_FILE).unlink(missing_ok=True)
                     bar.update(cost_of(batch[i]))
         finally:
             if pool is not None:
