@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import os
 import shlex
-import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -68,8 +67,8 @@ def _reproduce(args: argparse.Namespace) -> int:
     given = {k: v for k, v in (("maps", args.maps), ("episodes", args.episodes),
                                ("dies", args.dies)) if v is not None}
     budget = replace(budget, unsigned_activations=args.unsigned_activations, **given)
-    command = "berry-edge reproduce " + shlex.join(sys.argv[2:] if sys.argv[1:2] == [
-        "reproduce"] else [*args.tables])
+    command = _command(args)
+    print(budget.label)
     outcomes = reproduce(tables, budget, args.out, workers=args.workers,
                          scheduler=args.scheduler,
                          policies=Policies(parse_policy_files(args.policy)),
@@ -80,3 +79,17 @@ def _reproduce(args: argparse.Namespace) -> int:
     if len(outcomes) > 1:
         print(f"index: {args.out / 'report.md'}")
     return 0
+
+
+def _command(args: argparse.Namespace) -> str:
+    """The command line that re-runs (or resumes) this run, for its reports."""
+    words = [*args.tables]
+    for flag, value in (("--maps", args.maps), ("--episodes", args.episodes),
+                        ("--dies", args.dies)):
+        if value is not None:
+            words += [flag, str(value)]
+    words += ["--quick"] * args.quick + ["--unsigned-activations"] * args.unsigned_activations
+    for item in args.policy:
+        words += ["--policy", item]
+    words += ["--out", str(args.out)]
+    return "berry-edge reproduce " + shlex.join(words)
