@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import os
 import shutil
+import tempfile
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -35,6 +36,25 @@ def prepare_run_dir(path: str | Path, force: bool = False) -> Path:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise BerryError(f"cannot create output directory {out}: {exc.strerror}") from None
+    return out
+
+
+def check_output_location(path: str | Path) -> Path:
+    """A directory that may already exist (a run to continue) and can be written, checked
+    without creating anything."""
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise BerryError(f"output path exists and is not a directory: {out}")
+    parent = out
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise BerryError(f"cannot create output directory {out}: {parent} is not a directory")
+    _check_writable(parent)
+    try:  # os.access says yes to root everywhere, also on a read-only file system
+        tempfile.TemporaryFile(dir=parent).close()
+    except OSError as exc:
+        raise BerryError(f"output location {parent} is not writable: {exc.strerror}") from None
     return out
 
 
