@@ -162,3 +162,20 @@ def test_dequantize_and_dequantize_rows_equal_twins(seed):
     np.testing.assert_array_equal(got, quant.dequantize_reference(w, s))
     with pytest.raises(ValueError):
         requant.dequantize_rows(codes, scale, rows + 1)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_peak_magnitude_equals_numpy(seed):
+    rng = np.random.default_rng(seed)
+    w = (rng.standard_normal(int(rng.integers(1, 3000))) * 10.0 ** rng.integers(-40, 30)
+         ).astype(np.float32)
+    if seed % 4 == 1:
+        w[int(rng.integers(w.size))] = -np.inf
+    if seed % 4 == 2:
+        w[:] = -0.0
+    expected = float(np.max(np.abs(w)))
+    assert quant.peak_magnitude(w) == expected
+    assert quant.peak_magnitude(w.reshape(1, -1)[:, ::-1]) == expected
+    w[0] = np.nan
+    assert np.isnan(quant.peak_magnitude(w))
+    assert quant.peak_magnitude(w.astype(np.float64)[1:]) == float(np.max(np.abs(w[1:])))
