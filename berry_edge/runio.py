@@ -62,3 +62,9 @@ def write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
         writer = csv.DictWriter(fh, list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """`path.write_text(text)`, atomically."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)

@@ -49,7 +49,7 @@ def test_chip_list(capsys):
     (["chip", "show", "chip7"], "unknown chip 'chip7'"),
     (["chip", "show", "chip1", "--vdd", "0"], "vdd must be a positive"),
     (["chip", "show", "chip1", "--vdd", "-0.5"], "vdd must be a positive"),
-    (["chip", "show", "chip1", "--vdd", "0.2"], "outside chip"),
+    (["chip", "show", "chip1", "--vdd", "0.2"], "outside the profiled range of chip"),
     (["chip", "show", "chip1", "--vdd", "fast"], "cannot read vdd"),
     (["chip", "show", "chip1", "--die", "-1"], "die must be >= 0"),
     (["chip", "show", "nothere.yaml"], "chip file not found"),

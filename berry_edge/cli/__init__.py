@@ -14,6 +14,7 @@ import sys
 from berry_edge import __version__
 from berry_edge.cli import chip, evaluate, learn, nav, policy, train
 from berry_edge.errors import BerryError
+from berry_edge.interrupts import Stopped, handle_signals
 
 AREAS = [chip, policy, nav, train, learn, evaluate]
 """In the order `berry-edge --help` lists their subcommands."""
@@ -38,13 +39,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Runs one subcommand. Bad input: one line, exit 2. The first Ctrl-C or SIGTERM stops
+    it (the long commands say what they saved and how to continue): exit 130 or 143."""
+    argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = argv
     try:
-        return int(args.func(args) or 0)
+        with handle_signals():
+            return int(args.func(args) or 0)
     except BerryError as exc:
         print(f"berry-edge: error: {exc}", file=sys.stderr)
         return 2
+    except Stopped as exc:
+        print(f"berry-edge: interrupted ({exc}); nothing was saved", file=sys.stderr)
+        return exc.exit_code
     except KeyboardInterrupt:
-        print("berry-edge: interrupted", file=sys.stderr)
+        print("berry-edge: interrupted; nothing was saved", file=sys.stderr)
         return 130

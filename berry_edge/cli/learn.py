@@ -6,11 +6,24 @@ import argparse
 import sys
 from pathlib import Path
 
-from berry_edge.cli.util import add_unsigned_argument, add_vdd_argument
+from berry_edge.cli.util import (
+    add_unsigned_argument,
+    add_vdd_argument,
+    command_line,
+    stop_exit_code,
+)
+from berry_edge.errors import BerryError
 from berry_edge.experiments.ondevice import check_inputs, format_table, learn
 from berry_edge.hw.chip import Chip
+from berry_edge.interrupts import Stopped
 from berry_edge.rl.config import LearnConfig
-from berry_edge.rl.ondevice import STATE_FILE, Diverged, Interrupted, load_run_config
+from berry_edge.rl.ondevice import (
+    STATE_FILE,
+    Diverged,
+    Interrupted,
+    checkpoint_progress,
+    load_run_config,
+)
 from berry_edge.runio import prepare_run_dir
 
 LEARN_HELP = """\
@@ -64,6 +77,9 @@ def _learn(args: argparse.Namespace) -> int:
         out = Path(args.resume)
         cfg = load_run_config(out)
     else:
+        for flag, value in (("--steps", args.steps), ("--episodes", args.episodes)):
+            if value < 1:
+                raise BerryError(f"{flag} must be >= 1, got {value}")
         vdd = Chip.load(args.chip).parse_vdd(args.vdd)
         cfg = LearnConfig(chip=args.chip, vdd_rel=vdd, die=args.die, steps=args.steps,
                           eval_episodes=args.episodes, init_from=args.init_from,
@@ -74,10 +90,9 @@ def _learn(args: argparse.Namespace) -> int:
                               f"{args.die}", args.force)
     try:
         report = learn(cfg, out, resume=bool(args.resume), progress=not args.no_progress)
-    except Interrupted:
-        print(f"berry-edge: interrupted; state saved in {out / STATE_FILE}\n"
-              f"resume with: berry-edge learn --resume {out}", file=sys.stderr)
-        return 130
+    except (Interrupted, Stopped):
+        print(interrupted_message(args.argv, out, cfg), file=sys.stderr)
+        return stop_exit_code()
     except Diverged as exc:
         print(f"berry-edge: training diverged: {exc}", file=sys.stderr)
         return 3
@@ -88,3 +103,16 @@ def _learn(args: argparse.Namespace) -> int:
     print(format_table(report["rows"]))
     print(f"\nrun directory: {out} (report.json, table.txt, metrics.csv, learning.png)")
     return 0
+
+
+def interrupted_message(argv: list[str], out: Path, cfg: LearnConfig) -> str:
+    """What an interrupted `learn` saved and the command that continues it."""
+    progress = checkpoint_progress(out)
+    if progress is None:
+        return ("berry-edge: interrupted before the first checkpoint; nothing to resume\n"
+                f"start again with: {command_line(argv, '--force')}")
+    done = int(progress["env_step"])
+    phase = ("learning finished; the final evaluation had not" if done >= cfg.steps
+             else f"learning at step {done} of {cfg.steps} (episode {int(progress['episode'])})")
+    return (f"berry-edge: interrupted; {out / STATE_FILE} holds the {phase}\n"
+            f"resume with: {command_line(['learn', '--resume', str(out)])}")

@@ -106,3 +106,20 @@ def protection_from(args: Any) -> Any:
                           activation_remap=args.remap_activations)
     except ValueError as exc:
         raise BerryError(str(exc)) from None
+
+
+def command_line(argv: list[str], *extra: str) -> str:
+    """The `berry-edge ...` command a user typed (plus `extra` arguments), quoted for a
+    shell: what an interrupted command prints to continue."""
+    import shlex
+
+    return "berry-edge " + shlex.join([*argv, *extra])
+
+
+def stop_exit_code() -> int:
+    """128 + the signal that stopped the run (130: Ctrl-C, 143: SIGTERM)."""
+    import signal
+
+    from berry_edge.interrupts import requested
+
+    return 128 + (requested() or signal.SIGINT)

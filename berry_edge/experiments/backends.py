@@ -8,43 +8,76 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import signal
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
 from berry_edge.errors import BerryError
+from berry_edge.interrupts import on_leave, requested
 
 Task = tuple[Any, int]
 
 
-def _single_thread() -> None:
+def _init_worker() -> None:
     import numba
 
     numba.set_num_threads(1)  # the processes share the cores; no nested threading
+    # Ctrl-C reaches the whole process group: the main process alone decides (it ends the
+    # workers), so a worker never prints a KeyboardInterrupt traceback
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def process_pool(workers: int) -> ProcessPoolExecutor:
-    """Worker processes for `run_local`: spawned, one numba thread each."""
+    """Worker processes for `run_local`: spawned, one numba thread each, deaf to Ctrl-C."""
+    if workers < 1:
+        raise BerryError(f"--workers must be >= 1, got {workers}")
     return ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
-                               initializer=_single_thread)
+                               initializer=_init_worker)
+
+
+def end_pool(pool: ProcessPoolExecutor) -> None:
+    """Cancels the queued tasks and ends the worker processes now (a running task is lost:
+    its result was not kept anyway), without waiting for them."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in processes:
+        p.terminate()
+    for p in processes:
+        p.join(timeout=5)
 
 
 def run_local(fn: Callable, tasks: Sequence[Task], workers: int | None = None,
               pool: ProcessPoolExecutor | None = None) -> Iterator[tuple[int, Any]]:
     """(task index, result) pairs as tasks finish, on `workers` processes (1: inline), or
-    on an existing `pool` (kept warm across calls by the caller)."""
-    workers = workers or os.cpu_count() or 1
+    on an existing `pool` (kept warm across calls by the caller). An interrupt (or any
+    error) ends the pool's workers instead of waiting for the running tasks."""
+    workers = (os.cpu_count() or 1) if workers is None else workers
+    if workers < 1:
+        raise BerryError(f"--workers must be >= 1, got {workers}")
     if pool is None and (workers == 1 or len(tasks) <= 1):
         for i, task in enumerate(tasks):
             yield i, fn(*task)
         return
-    if pool is None:
-        with process_pool(workers) as own:
-            yield from run_local(fn, tasks, workers, own)
-        return
-    futures = {pool.submit(fn, *task): i for i, task in enumerate(tasks)}
-    for future in as_completed(futures):
-        yield futures[future], future.result()
+    own = pool is None
+    pool = process_pool(workers) if own else pool
+    with on_leave(lambda: end_pool(pool)):
+        try:
+            futures = {pool.submit(fn, *task): i for i, task in enumerate(tasks)}
+            for future in as_completed(futures):
+                yield futures[future], future.result()
+        except GeneratorExit:  # the caller stopped early: drop what is left
+            if own or requested() is not None:
+                end_pool(pool)
+            else:
+                for future in futures:
+                    future.cancel()
+            raise
+        except BaseException:
+            end_pool(pool)
+            raise
+    if own:
+        pool.shutdown()
 
 
 def run_dask(fn: Callable, tasks: Sequence[Task], scheduler: Any

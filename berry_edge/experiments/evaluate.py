@@ -28,7 +28,7 @@ from berry_edge.blas import one_blas_thread
 from berry_edge.errors import BerryError
 from berry_edge.experiments.backends import run_tasks
 from berry_edge.hw.biterrors import PersistentBitErrors
-from berry_edge.hw.chip import Chip
+from berry_edge.hw.chip import REFERENCE_CHIP, Chip
 from berry_edge.hw.protection import NO_PROTECTION, Protection, protection_label
 from berry_edge.hw.systolic import network_cost
 from berry_edge.nav.env import UavNavEnv, nonnegative_observations
@@ -38,8 +38,6 @@ from berry_edge.rl.rollout import REPORT_SEED_BASE, check_policy_fits, fly_missi
 
 RANDOM_MAP_SEED = 0xBE22
 """Root seed of the random bit-error maps (the same for every policy: paired maps)."""
-REFERENCE_CHIP = "chip1"
-"""The paper maps a random BER p to a voltage through chip 1's V-BER curve."""
 
 
 @dataclass(frozen=True)
@@ -118,10 +116,11 @@ def run_task(case: Case, map_index: int) -> list[dict[str, Any]]:
 
 
 def run_all(tasks: Sequence[tuple[Case, int]], workers: int | None = None,
-            scheduler: Any = None, progress: bool = False) -> list[list[dict[str, Any]]]:
+            scheduler: Any = None, progress: bool = False, desc: str | None = None
+            ) -> list[list[dict[str, Any]]]:
     """Runs (case, map) tasks locally or on Dask; results in task order."""
     results: list[Any] = [None] * len(tasks)
-    with tqdm(total=len(tasks), disable=not progress, unit="map") as bar:
+    with tqdm(total=len(tasks), disable=not progress, unit="map", desc=desc) as bar:
         for i, rows in run_tasks(run_task, tasks, workers, scheduler):
             results[i] = rows
             bar.update()

@@ -28,6 +28,7 @@ from berry_edge.hw.energy import learning_compute_energy_J
 from berry_edge.rl.config import LearnConfig
 from berry_edge.rl.ondevice import check_learning_inputs, learn_on_device
 from berry_edge.rl.plots import plot_on_device
+from berry_edge.runio import write_text_atomic
 
 REPORT_FILE = "report.json"
 TABLE_FILE = "table.txt"
@@ -55,14 +56,14 @@ def learn(cfg: LearnConfig, out_dir: Path, resume: bool = False,
         raise BerryError(f"{out_dir} has already finished ({REPORT_FILE} is there)")
     chip = check_inputs(cfg)
     learned = learn_on_device(cfg, out_dir, resume, progress)
-    report = on_device_table(cfg, chip, learned.path, learned.counters)
+    report = on_device_table(cfg, chip, learned.path, learned.counters, progress)
     report["learning_wall_time_s"] = round(learned.wall_time_s, 1)
     write_report(out_dir, report)
     return report
 
 
 def on_device_table(cfg: LearnConfig, chip: Chip, policy_path: Path,
-                    counters: dict[str, float]) -> dict[str, Any]:
+                    counters: dict[str, float], progress: bool = False) -> dict[str, Any]:
     """The paper's on-device table on this die: on-device vs offline BERRY at vdd, and the
     classical policy at nominal, all on the same die and the same missions."""
     base = Case(policy=str(policy_path), chip=cfg.chip, vdd_rel=cfg.vdd_rel, world=cfg.world,
@@ -72,7 +73,8 @@ def on_device_table(cfg: LearnConfig, chip: Chip, policy_path: Path,
     cases = {"on_device_berry": base,
              "offline_berry": replace(base, policy=cfg.init_from),
              "baseline": replace(base, policy=cfg.baseline, vdd_rel=chip.nominal_rel)}
-    results = run_all([(c, cfg.die) for c in cases.values()])
+    results = run_all([(c, cfg.die) for c in cases.values()], progress=progress,
+                      desc=f"evaluate {len(cases)} policies x {cfg.eval_episodes} missions")
     rows = []
     for (mode, case), per_map in zip(cases.items(), results, strict=True):
         s = summarize(case, [per_map])
@@ -108,10 +110,11 @@ def learning_energies(counters: dict[str, float], vdd_volts: float, learned: boo
 
 
 def write_report(out_dir: Path, report: dict[str, Any]) -> None:
-    """report.json, table.txt and the learning curve (learning.png)."""
-    (out_dir / REPORT_FILE).write_text(json.dumps(report, indent=2) + "\n")
-    (out_dir / TABLE_FILE).write_text(format_table(report["rows"]) + "\n")
+    """table.txt, the learning curve (learning.png) and report.json, each atomically;
+    report.json last, because its presence marks the run finished."""
+    write_text_atomic(out_dir / TABLE_FILE, format_table(report["rows"]) + "\n")
     plot_on_device(out_dir)
+    write_text_atomic(out_dir / REPORT_FILE, json.dumps(report, indent=2) + "\n")
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:

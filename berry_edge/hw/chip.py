@@ -21,6 +21,9 @@ from berry_edge.resources import resolve
 from berry_edge.schema import Section, read_yaml
 
 SCHEMA_VERSION = 1
+REFERENCE_CHIP = "chip1"
+"""The chip whose profile stands for "the chip" where none is given: random BER p maps to a
+voltage through its V-BER curve, and commands without --chip hold --vdd to its range."""
 CURVE_MODELS = {"probit_quadratic": ("m", "s"), "gaussian_volts": ("mu_volts", "sigma_volts"),
                 "table": ()}
 PATTERNS = ("random", "column_aligned")
@@ -98,8 +101,9 @@ class Chip:
             raise BerryError(f"vdd must be a positive voltage, got {vdd_rel}")
         if not lo - 1e-9 <= vdd_rel <= hi + 1e-9:
             raise BerryError(
-                f"vdd {vdd_rel:.4g} Vmin ({self.to_volts(vdd_rel):.4g} V) is outside chip "
-                f"'{self.name}''s profiled range {lo:g}..{hi:g} Vmin (field vdd_range_rel)")
+                f"vdd {vdd_rel:.4g} Vmin ({self.to_volts(vdd_rel):.4g} V) is outside the "
+                f"profiled range of chip {self.name}, {lo:g}..{hi:g} Vmin (its field "
+                f"vdd_range_rel): give a --vdd in that range")
         return float(vdd_rel)
 
     # -- the curve and the energy -----------------------------------------------------------

@@ -31,9 +31,16 @@ OBSTACLES = pymunk.ShapeFilter(mask=pymunk.ShapeFilter.ALL_MASKS() ^ WALL_CATEGO
 _OBSTACLES = ffi.new("cpShapeFilter *", tuple(OBSTACLES))[0]
 _TYPES: list[int] = []
 _ALPHAS: list[float] = []
+_RAISED: list[BaseException] = []
 
 
-@ffi.callback("void(cpShape *, cpVect, cpVect, cpFloat, void *)")
+def _keep_exception(kind, value, traceback):
+    """cffi would print an exception raised inside the callback ("Exception ignored from cffi
+    callback") and drop it, a Ctrl-C among them: keep it for `_cast` to raise."""
+    _RAISED.append(value)
+
+
+@ffi.callback("void(cpShape *, cpVect, cpVect, cpFloat, void *)", onerror=_keep_exception)
 def _collect(shape, point, normal, alpha, data):  # Chipmunk's callback signature
     _TYPES.append(lib.cpShapeGetCollisionType(shape))
     _ALPHAS.append(alpha)
@@ -55,6 +62,10 @@ def _cast(space: pymunk.Space, start: tuple[float, float], ends: list[tuple[floa
         before = len(_TYPES)
         query(handle, start, end, 0.0, _OBSTACLES, _collect, ffi.NULL)
         counts.append(len(_TYPES) - before)
+        if _RAISED:
+            raised = _RAISED.pop()
+            _RAISED.clear()
+            raise raised
     return list(_TYPES), list(_ALPHAS), counts
 
 

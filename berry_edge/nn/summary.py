@@ -7,7 +7,7 @@ from typing import Any
 
 from berry_edge.errors import BerryError
 from berry_edge.hw import energy
-from berry_edge.hw.chip import Chip, parse_vdd
+from berry_edge.hw.chip import REFERENCE_CHIP, Chip
 from berry_edge.hw.systolic import DEFAULT_ARRAY, ArrayConfig, network_cost
 from berry_edge.nn.checkpoint import load_checkpoint
 from berry_edge.nn.network import Network
@@ -36,16 +36,14 @@ def policy_summary(name_or_path: str | Path, vdd: str | float = "0.70",
     latency of a policy at `vdd` (multiples of V_min, '0.49V' or 'nominal') and at nominal.
 
     int8 bytes count the weight codes one network keeps in the weight SRAM (biases stay in
-    the protected domain). With `chip`, vdd is checked against its profile and its BER shown.
+    the protected domain). vdd is checked against the profile of `chip` (default: the
+    reference chip 1); with `chip` its BER is shown.
     """
     net = load_policy(name_or_path)
-    if chip is not None:
-        profile = Chip.load(chip)
-        vdd_rel = profile.parse_vdd(vdd)
-        vmin, nominal = profile.vmin_volts, profile.nominal_volts
-    else:
-        vmin, nominal = energy.VMIN_VOLTS, energy.NOMINAL_VOLTS
-        vdd_rel = parse_vdd(vdd, vmin, nominal)
+    # without a chip, vdd is held to the reference chip's profiled range, as `chip show` does
+    profile = Chip.load(chip if chip is not None else REFERENCE_CHIP)
+    vdd_rel = profile.parse_vdd(vdd)
+    vmin, nominal = profile.vmin_volts, profile.nominal_volts
     volts = vdd_rel * vmin
     gemms = net.gemm_shapes(batch=1)
     cost = network_cost(gemms, array)

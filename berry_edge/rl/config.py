@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any, Self
 
 from berry_edge.errors import BerryError
+from berry_edge.runio import write_text_atomic
 
 
 @dataclass
@@ -74,7 +75,7 @@ class DQNConfig:
         return dataclasses.asdict(self)
 
     def save(self, path: Path) -> None:
-        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+        write_text_atomic(path, json.dumps(self.to_dict(), indent=2) + "\n")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Self:

@@ -25,9 +25,8 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
-import signal
 import time
-from contextlib import contextmanager
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,6 +37,7 @@ from tqdm import tqdm
 from berry_edge.accelerator import Accelerator
 from berry_edge.errors import BerryError
 from berry_edge.hw.chip import Chip
+from berry_edge.interrupts import handle_signals, requested
 from berry_edge.nav.env import UavNavEnv, nonnegative_observations
 from berry_edge.nn.checkpoint import save_checkpoint
 from berry_edge.nn.summary import load_policy
@@ -107,24 +107,6 @@ def update_energy_j(acc: Accelerator, batch: int, vdd_volts: float) -> tuple[flo
     return inference, update
 
 
-@contextmanager
-def stop_requests():
-    """Turns Ctrl-C / SIGTERM into a flag the loop checks between steps."""
-    flag = {"stop": False}
-
-    def handler(signum, frame):
-        if flag["stop"]:  # a second signal: leave now, the last checkpoint stays
-            raise KeyboardInterrupt
-        flag["stop"] = True
-
-    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield flag
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-
-
 def _save_state(path: Path, agent: DQNAgent, counters: dict[str, float]) -> None:
     arrays = agent.state()
     arrays["progress"] = np.array(json.dumps(counters))
@@ -136,15 +118,31 @@ def _load_state(path: Path) -> dict[str, Any]:
     try:
         with np.load(path, allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         raise BerryError(f"{path}: not a readable learning checkpoint ({exc})") from None
 
 
+def checkpoint_progress(out_dir: Path) -> dict[str, float] | None:
+    """The progress counters of a run directory's checkpoint (None: no readable one)."""
+    try:
+        with np.load(out_dir / STATE_FILE, allow_pickle=False) as z:
+            return json.loads(str(z["progress"]))
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+        return None
+
+
 def _truncate_metrics(path: Path, episodes: int) -> None:
-    """Keeps the header and the first `episodes` rows (those the checkpoint covers)."""
-    with path.open() as fh:
-        lines = fh.readlines()
-    path.write_text("".join(lines[: 1 + episodes]))
+    """Keeps the header and the first `episodes` rows (those the checkpoint covers), byte
+    for byte (the csv module ends lines with CRLF), atomically."""
+    try:
+        lines = path.read_bytes().splitlines(keepends=True)
+    except OSError as exc:
+        raise BerryError(f"{path}: cannot read the metrics of the run ({exc.strerror})") from None
+    if len(lines) < 1 + episodes:
+        raise BerryError(f"{path} has {len(lines) - 1} rows but the checkpoint covers "
+                         f"{episodes} episodes: the run directory is damaged")
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(b"".join(lines[: 1 + episodes]))
 
 
 @dataclass
@@ -179,8 +177,12 @@ def setup_learning(cfg: LearnConfig, out_dir: Path, resume: bool = False) -> OnD
     counters = {"env_step": 0, "episode": 0, "flight_J": 0.0, "processing_J": 0.0}
     if resume:
         state = _load_state(out_dir / STATE_FILE)
-        agent.restore(state)
-        counters = json.loads(str(state["progress"]))
+        try:
+            agent.restore(state)
+            counters = json.loads(str(state["progress"]))
+        except (KeyError, ValueError, TypeError, BerryError) as exc:
+            raise BerryError(f"{out_dir / STATE_FILE}: not a checkpoint of this run "
+                             f"({exc})") from None
         _truncate_metrics(out_dir / METRICS_FILE, counters["episode"])
     else:
         cfg.save(out_dir / CONFIG_FILE)
@@ -200,7 +202,8 @@ def learning_loop(run: OnDeviceRun, progress: bool = True) -> None:
     bar = tqdm(total=cfg.steps, initial=counters["env_step"], disable=not progress,
                unit="step", desc=f"learn {run.chip.name} {cfg.vdd_rel:g} Vmin die {cfg.die}")
     loss = float("nan")
-    with (stop_requests() as stop, (run.out_dir / METRICS_FILE).open("a", newline="") as fh,
+    spent, started = counters.get("wall_time_s", 0.0), time.perf_counter()
+    with (handle_signals(defer=True), (run.out_dir / METRICS_FILE).open("a", newline="") as fh,
           bar):
         writer = csv.DictWriter(fh, FIELDS)
         while loop.env_step < cfg.steps:
@@ -228,10 +231,11 @@ def learning_loop(run: OnDeviceRun, progress: bool = True) -> None:
                     "processing_energy_J": counters["processing_J"], "loss": loss})
                 fh.flush()
                 counters["env_step"], counters["episode"] = loop.env_step, loop.episodes
-                if (loop.episodes % cfg.checkpoint_every_episodes == 0 or stop["stop"]
+                if (loop.episodes % cfg.checkpoint_every_episodes == 0 or requested()
                         or loop.env_step >= cfg.steps):
+                    counters["wall_time_s"] = round(spent + time.perf_counter() - started, 3)
                     _save_state(state_path, agent, counters)
-                if stop["stop"]:
+                if requested():
                     raise Interrupted(str(run.out_dir))
 
 
@@ -245,7 +249,8 @@ def save_learned_policy(run: OnDeviceRun) -> Path:
 @dataclass(frozen=True)
 class LearnedPolicy:
     """What on-device learning produced: the policy file, the progress counters (steps,
-    episodes, flight and processing energy) and the wall time of the learning."""
+    episodes, flight and processing energy) and the wall time of the learning steps kept,
+    summed over the sessions of a resumed run."""
 
     path: Path
     counters: dict[str, float]
@@ -257,7 +262,6 @@ def learn_on_device(cfg: LearnConfig, out_dir: Path, resume: bool = False,
     """Sets up, learns for cfg.steps steps (continuing a saved run with `resume`) and saves
     the learned policy."""
     run = setup_learning(cfg, out_dir, resume)
-    started = time.perf_counter()
     learning_loop(run, progress)
-    wall_time = time.perf_counter() - started
-    return LearnedPolicy(save_learned_policy(run), run.counters, wall_time)
+    return LearnedPolicy(save_learned_policy(run), run.counters,
+                         run.counters.get("wall_time_s", 0.0))
