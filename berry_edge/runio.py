@@ -14,17 +14,20 @@ from typing import Any
 from berry_edge.errors import BerryError
 
 
-def prepare_run_dir(path: str | Path, force: bool = False) -> Path:
+def prepare_run_dir(path: str | Path, force: bool = False, resume_hint: str | None = None
+                    ) -> Path:
     """An empty directory for a new run. An existing non-empty one is an error unless
-    `force`, which empties it. Unwritable locations are a one-line error, and nothing is
+    `force`, which empties it; the message offers `resume_hint` (the command that continues
+    such a run) if there is one. Unwritable locations are a one-line error, and nothing is
     written before every check has passed."""
     out = Path(path)
     if out.exists() and not out.is_dir():
         raise BerryError(f"output path exists and is not a directory: {out}")
     if out.is_dir() and any(out.iterdir()):
         if not force:
-            raise BerryError(f"output directory {out} already exists and is not empty "
-                             "(use --force to replace it, or --resume to continue it)")
+            go_on = f", or continue it with: {resume_hint}" if resume_hint else ""
+            raise BerryError(f"output directory {out} already exists and is not empty (use "
+                             f"--force to replace it or another --out{go_on})")
         _check_writable(out)
         shutil.rmtree(out)
     parent = out.parent if not out.exists() else out

@@ -6,18 +6,23 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from pathlib import Path
 
 from berry_edge.cli.util import (
     add_protection_arguments,
     add_unsigned_argument,
     add_vdd_argument,
+    command_line,
     emit,
+    positive_int,
     protection_from,
+    stop_exit_code,
 )
 from berry_edge.errors import BerryError
 from berry_edge.experiments.evaluate import Case, evaluate
 from berry_edge.hw.chip import Chip
+from berry_edge.interrupts import Stopped
 from berry_edge.runio import write_csv
 
 
@@ -32,8 +37,8 @@ def _add_deployment_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--world", default="medium")
     p.add_argument("--uav", default="crazyflie")
     add_unsigned_argument(p)
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
-                   help="processes (default: all cores)")
+    p.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1,
+                   help="processes, >= 1 (default: all cores)")
     p.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786) instead of "
                                        "local processes")
 
@@ -76,8 +81,14 @@ def _evaluate(args: argparse.Namespace) -> int:
     case = Case(policy=args.policy, chip=args.chip, vdd_rel=vdd, ber=args.ber, world=args.world,
                 uav=args.uav, episodes=args.episodes, activation_faults=not args.weights_only,
                 unsigned_activations=args.unsigned_activations, protection=protection_from(args))
-    rows, summary = evaluate(case, args.maps, workers=args.workers, scheduler=args.scheduler,
-                             progress=not args.json)
+    try:
+        rows, summary = evaluate(case, args.maps, workers=args.workers,
+                                 scheduler=args.scheduler, progress=not args.json)
+    except Stopped:
+        print("berry-edge: interrupted; evaluate keeps nothing until every map is flown (for "
+              f"a resumable run use sweep)\nstart again with: {command_line(args.argv)}",
+              file=sys.stderr)
+        return stop_exit_code()
     if args.out is not None:
         write_rows(args.out, rows)
         summary["rows_csv"] = str(args.out)
@@ -116,12 +127,24 @@ def register_sweep(sub: argparse._SubParsersAction) -> None:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from berry_edge.experiments.sweep import GRIDS, markdown, plot_protection, run_sweep
+    from berry_edge.experiments.sweep import (
+        GRIDS,
+        markdown,
+        plot_protection,
+        run_sweep,
+        tasks_done,
+    )
 
     base = Case(policy=args.policies[0], world=args.world, uav=args.uav,
                 episodes=args.episodes, unsigned_activations=args.unsigned_activations)
     cases = GRIDS[args.grid](args.policies, base)
-    summaries = run_sweep(cases, args.maps, args.out, args.workers, args.scheduler)
+    try:
+        summaries = run_sweep(cases, args.maps, args.out, args.workers, args.scheduler)
+    except Stopped:
+        print(f"berry-edge: interrupted; {tasks_done(args.out)} of {len(cases) * args.maps} "
+              f"tasks are saved in {args.out / 'tasks'}\ncontinue with the same command: "
+              f"{command_line(args.argv)}", file=sys.stderr)
+        return stop_exit_code()
     table = markdown(args.grid, summaries, cases)
     (args.out / "table.md").write_text(table)
     if args.grid == "protection":

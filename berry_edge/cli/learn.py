@@ -11,6 +11,7 @@ from berry_edge.cli.util import (
     add_vdd_argument,
     command_line,
     stop_exit_code,
+    warn_if_no_updates,
 )
 from berry_edge.errors import BerryError
 from berry_edge.experiments.ondevice import check_inputs, format_table, learn
@@ -86,8 +87,9 @@ def _learn(args: argparse.Namespace) -> int:
                           baseline=args.baseline, world=args.world, uav=args.uav, seed=args.seed,
                           unsigned_activations=args.unsigned_activations)
         check_inputs(cfg)
-        out = prepare_run_dir(args.out or f"runs/learn-{Path(args.chip).stem}-{vdd:.2f}-die"
-                              f"{args.die}", args.force)
+        warn_if_no_updates(cfg.steps, cfg.learning_starts)
+        out = Path(args.out or f"runs/learn-{Path(args.chip).stem}-{vdd:.2f}-die{args.die}")
+        out = prepare_run_dir(out, args.force, command_line(["learn", "--resume", str(out)]))
     try:
         report = learn(cfg, out, resume=bool(args.resume), progress=not args.no_progress)
     except (Interrupted, Stopped):
@@ -112,7 +114,8 @@ def interrupted_message(argv: list[str], out: Path, cfg: LearnConfig) -> str:
         return ("berry-edge: interrupted before the first checkpoint; nothing to resume\n"
                 f"start again with: {command_line(argv, '--force')}")
     done = int(progress["env_step"])
-    phase = ("learning finished; the final evaluation had not" if done >= cfg.steps
-             else f"learning at step {done} of {cfg.steps} (episode {int(progress['episode'])})")
-    return (f"berry-edge: interrupted; {out / STATE_FILE} holds the {phase}\n"
+    phase = ("during the final evaluation; {} holds the finished learning" if done >= cfg.steps
+             else f"while learning; {{}} holds step {done} of {cfg.steps} (episode "
+                  f"{int(progress['episode'])})")
+    return (f"berry-edge: interrupted {phase.format(out / STATE_FILE)}\n"
             f"resume with: {command_line(['learn', '--resume', str(out)])}")

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from berry_edge.cli.util import add_group, add_vdd_argument, emit
+from berry_edge.errors import BerryError
 from berry_edge.nav.env import UavNavEnv
 from berry_edge.nav.flight import VELOCITY_MODES, flight_report
 from berry_edge.nav.planner import fly
@@ -57,6 +58,8 @@ def _flight(args: argparse.Namespace) -> int:
 
 
 def _world_show(args: argparse.Namespace) -> int:
+    if args.seed < 0:
+        raise BerryError(f"--seed must be >= 0 (episode seeds are non-negative), got {args.seed}")
     env = UavNavEnv(args.world, args.uav, args.vdd)
     episode = fly(env, args.seed, keep_depth=args.png is not None)
     layout = env.layout

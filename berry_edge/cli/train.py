@@ -4,9 +4,17 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 
-from berry_edge.cli.util import add_unsigned_argument, print_json
+from berry_edge.cli.util import (
+    add_unsigned_argument,
+    command_line,
+    print_json,
+    stop_exit_code,
+    warn_if_no_updates,
+)
 from berry_edge.errors import BerryError
+from berry_edge.interrupts import Stopped
 from berry_edge.rl.config import TrainConfig
 from berry_edge.rl.train import train
 from berry_edge.runio import prepare_run_dir
@@ -57,7 +65,17 @@ def _train(args: argparse.Namespace) -> int:
                       steps=args.steps, seed=args.seed, weight_clip_std=clip or None)
     cfg = apply_overrides(cfg, args.set).validate()
     out = prepare_run_dir(args.out, args.force)
-    print_json(train(cfg, out, progress=not args.no_progress))
+    warn_if_no_updates(cfg.steps, cfg.learning_starts)
+    try:
+        summary = train(cfg, out, progress=not args.no_progress)
+    except Stopped:
+        saved = (f"{out / 'last.npz'} holds the policy of the last checkpoint (every "
+                 f"{cfg.checkpoint_every} updates)" if (out / "last.npz").is_file()
+                 else "no checkpoint was written yet")
+        print(f"berry-edge: interrupted; {saved}; a training run cannot be resumed: start "
+              f"again with: {command_line(args.argv, '--force')}", file=sys.stderr)
+        return stop_exit_code()
+    print_json(summary)
     return 0
 
 

@@ -27,7 +27,7 @@ def print_json(obj: Mapping[str, Any]) -> None:
 
 def format_value(value: Any) -> str:
     if isinstance(value, float):
-        return f"{value:.6g}"
+        return "" if math.isnan(value) else f"{value:.6g}"  # NaN: nothing to report
     return str(value)
 
 
@@ -123,3 +123,27 @@ def stop_exit_code() -> int:
     from berry_edge.interrupts import requested
 
     return 128 + (requested() or signal.SIGINT)
+
+
+def positive_int(text: str) -> int:
+    """argparse type of a count that must be >= 1 (a usage error, exit 2, otherwise)."""
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def warn_if_no_updates(steps: int, learning_starts: int) -> None:
+    """A run whose steps end before learning starts takes no update: say so on stderr."""
+    import sys
+
+    if steps <= learning_starts:
+        print(f"berry-edge: warning: --steps {steps} ends before learning starts (after "
+              f"learning_starts = {learning_starts} env steps): no update will run and the "
+              f"policy stays as it started; give more --steps or --set learning_starts=N",
+              file=sys.stderr)

@@ -146,15 +146,19 @@ def validate_case(case: Case) -> Case:
 
 
 def summarize(case: Case, rows_per_map: Sequence[Sequence[dict[str, Any]]]) -> dict[str, Any]:
-    """Success rate (mean and spread over maps), flight figures of the successful missions,
-    missions per battery, BER and processing energy savings (with the protection's energy
-    overhead per inference charged)."""
+    """Success rate (mean and spread over maps), flight figures of the successful missions
+    (NaN when none succeeded), missions per battery, BER and processing energy savings
+    (with the protection's energy overhead per inference charged)."""
     per_map = [np.mean([r["success"] for r in rows]) for rows in rows_per_map]
     rows = [r for m in rows_per_map for r in m]
-    ok = [r for r in rows if r["success"]] or rows
+    ok = [r for r in rows if r["success"]]
+
+    def mean_of_successes(key: str) -> float:  # NaN when no mission succeeded
+        return float(np.mean([r[key] for r in ok])) if ok else math.nan
+
     vdd = case_vdd(case)
     airframe = Airframe.load(case.uav)
-    energy = float(np.mean([r["flight_energy_J"] for r in ok]))
+    energy = mean_of_successes("flight_energy_J")
     sr = float(np.mean(per_map))
     ref = Chip.load(case.chip or REFERENCE_CHIP)
     savings = ref.energy_savings(vdd)
@@ -170,10 +174,10 @@ def summarize(case: Case, rows_per_map: Sequence[Sequence[dict[str, Any]]]) -> d
         "success_rate": sr,
         "success_rate_std": float(np.std(per_map, ddof=1)) if len(per_map) > 1 else 0.0,
         "success_rate_ci95": 1.96 * math.sqrt(max(sr * (1 - sr), 1e-12) / len(rows)),
-        "flight_distance_m": float(np.mean([r["flight_distance_m"] for r in ok])),
-        "flight_time_s": float(np.mean([r["flight_time_s"] for r in ok])),
+        "flight_distance_m": mean_of_successes("flight_distance_m"),
+        "flight_time_s": mean_of_successes("flight_time_s"),
         "flight_energy_J": energy,
-        "missions": airframe.missions(sr, energy),
+        "missions": airframe.missions(sr, energy) if ok else 0.0,
         "ber": rows[0]["ber"] if rows else case.ber,
         "energy_savings_vs_nominal": savings,
     }

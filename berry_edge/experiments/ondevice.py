@@ -17,6 +17,7 @@ accelerator's own processing energy.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -87,7 +88,8 @@ def on_device_table(cfg: LearnConfig, chip: Chip, policy_path: Path,
             **learning_energies(counters, chip.to_volts(cfg.vdd_rel), mode == "on_device_berry"),
             "processing_energy_savings_x": round(s["energy_savings_vs_nominal"], 2),
             "success_rate_percent": round(100 * s["success_rate"], 1),
-            "flight_energy_J": round(s["flight_energy_J"], 2),
+            "flight_energy_J": (round(s["flight_energy_J"], 2)
+                                if math.isfinite(s["flight_energy_J"]) else None),
             "missions": round(s["missions"], 2),
             "ber": s["ber"],
         })

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from collections.abc import Sequence
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -37,6 +38,11 @@ ROBUST_FRACTION = 0.85
 ADDED_PROTECTION_FIELDS = ("activation_remap",)
 """Protection options added after the first protection sweep: left out of task ids at
 their defaults."""
+
+
+def tasks_done(out_dir: Path) -> int:
+    """Task files a sweep directory holds."""
+    return len(list((out_dir / "tasks").glob("*.json")))
 
 
 def task_id(case: Case, map_index: int) -> str:
@@ -126,6 +132,16 @@ def _write_json(path: Path, obj: Any) -> None:
         tmp.write_text(json.dumps(obj))
 
 
+def _read_task(path: Path) -> list[dict[str, Any]]:
+    """The rows of one finished task (its file is written atomically, so only damage from
+    outside makes it unreadable)."""
+    try:
+        return json.loads(path.read_text())["rows"]
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
+        raise BerryError(f"{path}: unreadable task file ({exc}); delete it and run the same "
+                         "sweep command again to redo that task") from None
+
+
 def run_sweep(cases: Sequence[Case], maps: int, out_dir: Path, workers: int | None = None,
               scheduler: Any = None, progress: bool = True) -> list[dict[str, Any]]:
     """Runs every (case, map) task not yet on disk, then summarises each case."""
@@ -134,7 +150,10 @@ def run_sweep(cases: Sequence[Case], maps: int, out_dir: Path, workers: int | No
     for case in {replace(c, ber=0.0 if c.ber is not None else None) for c in cases}:
         validate_case(case)
     tasks_dir = out_dir / "tasks"
-    tasks_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        tasks_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise BerryError(f"cannot create the sweep directory {tasks_dir}: {exc.strerror}") from None
     tasks = [(c, k) for c in cases for k in range(maps)]
     todo = [t for t in tasks if not (tasks_dir / f"{task_id(*t)}.json").is_file()]
     with tqdm(total=len(tasks), initial=len(tasks) - len(todo), disable=not progress,
@@ -146,8 +165,7 @@ def run_sweep(cases: Sequence[Case], maps: int, out_dir: Path, workers: int | No
             bar.update()
     summaries = []
     for case in cases:
-        per_map = [json.loads((tasks_dir / f"{task_id(case, k)}.json").read_text())["rows"]
-                   for k in range(maps)]
+        per_map = [_read_task(tasks_dir / f"{task_id(case, k)}.json") for k in range(maps)]
         summaries.append(summarize(case, per_map))
     write_csv(out_dir / "summary.csv", summaries)
     return summaries
@@ -190,6 +208,11 @@ def robustness_markdown(summaries: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def _energy_cell(value: float) -> str:
+    """A flight energy for a table: empty when no mission succeeded (NaN)."""
+    return "" if math.isnan(value) else f"{value:.2f}"
+
+
 def chips_markdown(summaries: Sequence[dict[str, Any]]) -> str:
     lines = []
     if any(s.get("unsigned_activations") for s in summaries):
@@ -199,7 +222,7 @@ def chips_markdown(summaries: Sequence[dict[str, Any]]) -> str:
     for s in summaries:
         lines.append(f"| {Path(s['policy']).stem} | {s['chip']} | {s['vdd_rel']:.3f} | "
                      f"{100 * s['ber']:.3g} | {100 * s['success_rate']:.1f} | "
-                     f"{s['flight_energy_J']:.2f} | {s['missions']:.2f} | "
+                     f"{_energy_cell(s['flight_energy_J'])} | {s['missions']:.2f} | "
                      f"{s['energy_savings_vs_nominal']:.2f} |")
     return "\n".join(lines) + "\n"
 

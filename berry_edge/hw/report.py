@@ -85,5 +85,9 @@ def plot_chip(chip: Chip, vdd_rel: float, path: Path, die: int = 0,
     ax2.set_xlabel("column")
     ax2.set_ylabel("row")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        fig.savefig(path, dpi=110)
+    except (OSError, ValueError) as exc:  # ValueError: a suffix matplotlib cannot write
+        raise BerryError(f"cannot write --plot {path}: {exc}") from None
+    finally:
+        plt.close(fig)

@@ -72,6 +72,10 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
     path = Path(path)
     if not path.is_file():
         raise BerryError(f"checkpoint file not found: {path}")
+    if not zipfile.is_zipfile(path):
+        raise BerryError(f"{path}: not a readable .npz checkpoint: not a zip archive (a "
+                         "policy file is the .npz archive that berry-edge train or learn "
+                         "writes)")
     try:
         with np.load(path, allow_pickle=False) as data:
             contents = {k: data[k] for k in data.files}

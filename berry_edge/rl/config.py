@@ -133,6 +133,8 @@ class TrainConfig(DQNConfig):
             raise BerryError(f"mode must be classical or berry, got '{self.mode}'")
         if not 0.0 <= self.ber <= 1.0:
             raise BerryError(f"--ber must be in [0, 1], got {self.ber}")
+        if self.seed < 0:
+            raise BerryError(f"--seed must be >= 0, got {self.seed}")
         if self.berry_warmup_updates < 0:
             raise BerryError(f"berry_warmup_updates must be >= 0, got {self.berry_warmup_updates}")
         if self.unsigned_activations and not (self.mode == "berry" and self.perturb_activations):
@@ -189,4 +191,6 @@ class LearnConfig(DQNConfig):
     def validate(self) -> Self:
         if self.die < 0:
             raise BerryError(f"--die must be >= 0, got {self.die}")
+        if self.seed < 0:
+            raise BerryError(f"--seed must be >= 0, got {self.seed}")
         return super().validate()
