@@ -36,11 +36,11 @@ def resolve(kind: str, name_or_path: str | Path, suffix: str, what: str) -> Path
     path = Path(text).expanduser()
     if text.endswith(suffix) or path.parent != Path("."):
         if not path.is_file():
-            raise BerryError(f"{what} file not found: {text}")
+            raise BerryError(f"{what} file not found: {text!r}")
         return path
     bundled = data_dir(kind) / f"{text}{suffix}"
     if bundled.is_file():
         return bundled
     names = ", ".join(bundled_names(kind, suffix)) or "none"
-    raise BerryError(f"unknown {what} '{text}' (bundled: {names}; "
+    raise BerryError(f"unknown {what} {text!r} (bundled: {names}; "
                      f"or give a path to a {suffix} file)")

@@ -100,7 +100,7 @@ def test_mismatched_observation_shape(tmp_path):
     (["--policy", "POLICY", "--ber", "-0.1"], "--ber must be in [0, 1]"),
     (["--policy", "POLICY", "--chip", "chip2"], "--chip needs --vdd"),
     (["--policy", "POLICY"], "give either"),
-    (["--policy", "POLICY", "--chip", "chip2", "--vdd", "0.1"], "outside the profiled range of chip"),
+    (["--policy", "POLICY", "--chip", "chip2", "--vdd", "0.1"], "outside the profiled range"),
     (["--policy", "POLICY", "--ber", "0.1", "--maps", "0"], "--maps must be >= 1"),
 ])
 def test_bad_input_is_one_line_exit_2(tiny_policy, args, message):

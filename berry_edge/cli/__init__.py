@@ -51,6 +51,10 @@ def main(argv: list[str] | None = None) -> int:
     except BerryError as exc:
         print(f"berry-edge: error: {exc}", file=sys.stderr)
         return 2
+    except MemoryError:  # the last guard: a size or count given that nothing caught before
+        print(f"berry-edge: error: out of memory for `{' '.join(argv)}` (is a size or count "
+              "too large?)", file=sys.stderr)
+        return 2
     except Stopped as exc:
         print(f"berry-edge: interrupted ({exc}); nothing was saved", file=sys.stderr)
         return exc.exit_code

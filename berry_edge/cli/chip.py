@@ -62,12 +62,12 @@ def _show(args: argparse.Namespace) -> int:
 
 
 def _ecc(args: argparse.Namespace) -> int:
-    from berry_edge.errors import BerryError
     from berry_edge.experiments.ecc_range import ecc_range, ecc_range_markdown
+    from berry_edge.experiments.evaluate import MAX_MAPS, check_count
 
     chip = Chip.load(args.chip)
-    if args.dies < 1 or args.words < 1:
-        raise BerryError(f"--dies and --words must be >= 1, got {args.dies} and {args.words}")
+    check_count("--dies", args.dies, MAX_MAPS)
+    check_count("--words", args.words, 10_000_000)
     rows = ecc_range(chip, [chip.parse_vdd(v) for v in args.vdd], args.dies, args.words)
     if args.json:
         emit({"chip": chip.name, "rows": rows}, True, "")

@@ -20,7 +20,7 @@ from berry_edge.cli.util import (
     stop_exit_code,
 )
 from berry_edge.errors import BerryError
-from berry_edge.experiments.evaluate import Case, evaluate
+from berry_edge.experiments.evaluate import MAX_MAPS, Case, check_count, evaluate
 from berry_edge.hw.chip import Chip
 from berry_edge.interrupts import Stopped
 from berry_edge.runio import write_csv
@@ -205,8 +205,8 @@ def _tune(args: argparse.Namespace) -> int:
     case = Case(policy=args.policy, chip=args.chip, world=args.world, uav=args.uav,
                 unsigned_activations=args.unsigned_activations,
                 protection=protection_from(args))
-    if args.dies is not None and args.dies < 1:
-        raise BerryError(f"--dies must be >= 1, got {args.dies}")
+    if args.dies is not None:
+        check_count("--dies", args.dies, MAX_MAPS)
     dies = range(args.dies) if args.dies is not None else [args.die]
     reports = [tune_vdd(case, die, target, high=chip.parse_vdd(args.high),
                         confidence=args.confidence, batch=args.batch,

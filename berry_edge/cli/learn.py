@@ -87,9 +87,9 @@ def _learn(args: argparse.Namespace) -> int:
                           baseline=args.baseline, world=args.world, uav=args.uav, seed=args.seed,
                           unsigned_activations=args.unsigned_activations)
         check_inputs(cfg)
-        warn_if_no_updates(cfg.steps, cfg.learning_starts)
         out = Path(args.out or f"runs/learn-{Path(args.chip).stem}-{vdd:.2f}-die{args.die}")
         out = prepare_run_dir(out, args.force, command_line(["learn", "--resume", str(out)]))
+        warn_if_no_updates(cfg.steps, cfg.learning_starts)
     try:
         report = learn(cfg, out, resume=bool(args.resume), progress=not args.no_progress)
     except (Interrupted, Stopped):

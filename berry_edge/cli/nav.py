@@ -7,6 +7,7 @@ from pathlib import Path
 
 from berry_edge.cli.util import add_group, add_vdd_argument, emit
 from berry_edge.errors import BerryError
+from berry_edge.hw.chip import REFERENCE_CHIP, Chip
 from berry_edge.nav.env import UavNavEnv
 from berry_edge.nav.flight import VELOCITY_MODES, flight_report
 from berry_edge.nav.planner import fly
@@ -46,9 +47,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     show.set_defaults(func=_world_show)
 
 
+def _reference_vdd(text: str) -> float:
+    """--vdd without a chip: held to the reference chip's range, as every command does."""
+    return Chip.load(REFERENCE_CHIP).parse_vdd(text)
+
+
 def _flight(args: argparse.Namespace) -> int:
-    report = flight_report(args.uav, args.vdd, args.success_rate, args.distance,
-                           args.velocity_mode)
+    report = flight_report(args.uav, _reference_vdd(args.vdd), args.success_rate,
+                           args.distance, args.velocity_mode)
     rate = f"{100 * report['success_rate']:.4g} %"
     source = ("the paper's 1 V success rate, " + rate if args.success_rate is None
               else "the given success rate, " + rate)
@@ -60,7 +66,7 @@ def _flight(args: argparse.Namespace) -> int:
 def _world_show(args: argparse.Namespace) -> int:
     if args.seed < 0:
         raise BerryError(f"--seed must be >= 0 (episode seeds are non-negative), got {args.seed}")
-    env = UavNavEnv(args.world, args.uav, args.vdd)
+    env = UavNavEnv(args.world, args.uav, _reference_vdd(args.vdd))
     episode = fly(env, args.seed, keep_depth=args.png is not None)
     layout = env.layout
     report = {"world": env.world.name, "seed": args.seed, "obstacles": len(layout.kind),

@@ -65,7 +65,6 @@ def _train(args: argparse.Namespace) -> int:
                       steps=args.steps, seed=args.seed, weight_clip_std=clip or None)
     cfg = apply_overrides(cfg, args.set).validate()
     out = prepare_run_dir(args.out, args.force)
-    warn_if_no_updates(cfg.steps, cfg.learning_starts)
     try:
         summary = train(cfg, out, progress=not args.no_progress)
     except Stopped:
@@ -76,6 +75,7 @@ def _train(args: argparse.Namespace) -> int:
               f"again with: {command_line(args.argv, '--force')}", file=sys.stderr)
         return stop_exit_code()
     print_json(summary)
+    warn_if_no_updates(cfg.steps, cfg.learning_starts)
     return 0
 
 

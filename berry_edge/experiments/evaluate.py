@@ -140,9 +140,22 @@ def validate_case(case: Case) -> Case:
     elif case.protection.any:
         raise BerryError("SRAM protection (ECC, write-verify, remap) acts on a chip's SRAM: "
                          "give --chip with --vdd")
-    if case.episodes < 1:
-        raise BerryError(f"--episodes must be >= 1, got {case.episodes}")
+    check_count("--episodes", case.episodes, MAX_EPISODES)
     return case
+
+
+MAX_MAPS = 100_000
+"""More fault maps per case than anyone flies (and a bound on the task lists built)."""
+MAX_EPISODES = 100_000
+"""Likewise missions per map."""
+
+
+def check_count(flag: str, value: int, most: int) -> None:
+    """A count of maps or missions: from 1 to `most`, else one line naming the option."""
+    if value < 1:
+        raise BerryError(f"{flag} must be >= 1, got {value}")
+    if value > most:
+        raise BerryError(f"{flag} must be at most {most:,}, got {value:,}")
 
 
 def summarize(case: Case, rows_per_map: Sequence[Sequence[dict[str, Any]]]) -> dict[str, Any]:
@@ -186,8 +199,7 @@ def summarize(case: Case, rows_per_map: Sequence[Sequence[dict[str, Any]]]) -> d
 def evaluate(case: Case, maps: int, workers: int | None = None, scheduler: Any = None,
              progress: bool = False) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """Per-episode rows and the summary of `case` over fault maps 0 .. maps-1."""
-    if maps < 1:
-        raise BerryError(f"--maps must be >= 1, got {maps}")
+    check_count("--maps", maps, MAX_MAPS)
     validate_case(case)
     results = run_all([(case, k) for k in range(maps)], workers, scheduler, progress)
     return [r for m in results for r in m], summarize(case, results)

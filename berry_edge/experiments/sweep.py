@@ -20,7 +20,14 @@ from tqdm import tqdm
 
 from berry_edge.errors import BerryError
 from berry_edge.experiments.backends import run_tasks
-from berry_edge.experiments.evaluate import Case, run_task, summarize, validate_case
+from berry_edge.experiments.evaluate import (
+    MAX_MAPS,
+    Case,
+    check_count,
+    run_task,
+    summarize,
+    validate_case,
+)
 from berry_edge.hw.chip import Chip
 from berry_edge.hw.protection import NO_PROTECTION, Protection
 from berry_edge.runio import atomic_path, write_csv
@@ -145,8 +152,7 @@ def _read_task(path: Path) -> list[dict[str, Any]]:
 def run_sweep(cases: Sequence[Case], maps: int, out_dir: Path, workers: int | None = None,
               scheduler: Any = None, progress: bool = True) -> list[dict[str, Any]]:
     """Runs every (case, map) task not yet on disk, then summarises each case."""
-    if maps < 1:
-        raise BerryError(f"--maps must be >= 1, got {maps}")
+    check_count("--maps", maps, MAX_MAPS)
     for case in {replace(c, ber=0.0 if c.ber is not None else None) for c in cases}:
         validate_case(case)
     tasks_dir = out_dir / "tasks"

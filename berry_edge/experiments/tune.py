@@ -31,7 +31,14 @@ from typing import Any
 
 from berry_edge.errors import BerryError
 from berry_edge.experiments.backends import process_pool, run_tasks
-from berry_edge.experiments.evaluate import Case, run_task, summarize, validate_case
+from berry_edge.experiments.evaluate import (
+    MAX_EPISODES,
+    Case,
+    check_count,
+    run_task,
+    summarize,
+    validate_case,
+)
 from berry_edge.hw.chip import Chip
 
 GRID_STEP = 0.01
@@ -150,6 +157,7 @@ def tune_vdd(case: Case, die: int, target: Target = Target(), *, high: float = 1
     protection; its vdd is ignored) meets `target` on die `die`. Returns the report."""
     if die < 0:
         raise BerryError(f"--die must be >= 0, got {die}")
+    check_count("--max-missions", max_missions, MAX_EPISODES)
     if batch < 1 or max_missions < batch:
         raise BerryError(f"need 1 <= batch <= max missions, got {batch} and {max_missions}")
     if not 0 < confidence < 1:

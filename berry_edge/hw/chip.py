@@ -129,12 +129,13 @@ def parse_vdd(text: str | float, vmin_volts: float = energy.VMIN_VOLTS,
     else:
         match = _VDD_RE.match(text)
         if not match:
-            raise BerryError(f"cannot read vdd '{text}': give e.g. 0.70 (x Vmin), 0.49V or nominal")
+            raise BerryError(f"cannot read vdd {text!r}: give e.g. 0.70 (x Vmin), 0.49V or "
+                             "nominal")
         value = float(match.group(1))
         if match.group(2):
             value /= vmin_volts
     if not math.isfinite(value) or value <= 0:
-        raise BerryError(f"vdd must be a positive voltage, got '{text}'")
+        raise BerryError(f"vdd must be a positive voltage, got {text!r}")
     return value
 
 

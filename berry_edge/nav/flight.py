@@ -213,6 +213,10 @@ def reference_mission(chain: Chain, distance_m: float) -> Mission:
     return Mission(distance_m, time, mission_energy(chain, time))
 
 
+MAX_DISTANCE_M = 100_000.0
+"""The longest reference mission (100 km: far beyond any battery of the airframes here)."""
+
+
 def flight_report(uav: str | Path, vdd: str | float, success_rate: float | None = None,
                   distance_m: float | None = None, velocity_mode: str | None = None
                   ) -> dict[str, Any]:
@@ -224,9 +228,9 @@ def flight_report(uav: str | Path, vdd: str | float, success_rate: float | None 
     given = success_rate is not None
     rate = success_rate if given else PAPER_SUCCESS_RATE
     if not 0.0 <= rate <= 1.0:
-        raise BerryError(f"success rate must be a fraction in [0, 1], got {rate:g}")
-    if distance_m is not None and distance_m <= 0:
-        raise BerryError(f"mission distance must be positive, got {distance_m:g}")
+        raise BerryError(f"--success-rate must be a fraction in [0, 1], got {rate:g}")
+    if distance_m is not None and not 0 < distance_m <= MAX_DISTANCE_M:
+        raise BerryError(f"--distance must be in (0, {MAX_DISTANCE_M:g}] m, got {distance_m:g}")
     airframe = Airframe.load(uav)
     chain = airframe.chain(parse_vdd(vdd), velocity_mode)
     mission = reference_mission(chain, distance_m or airframe.reference_distance_m)

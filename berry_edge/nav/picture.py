@@ -71,8 +71,8 @@ def draw(layout: Layout, episode: Episode, title: str, path: Path) -> None:
         ax.axis("off")
     try:
         fig.savefig(path, dpi=110)
-    except OSError as exc:
-        raise BerryError(f"cannot write {path}: {exc}") from None
+    except (OSError, ValueError) as exc:  # ValueError: a suffix matplotlib cannot write
+        raise BerryError(f"cannot write --png {path}: {exc}") from None
 
 
 def frame(layout: Layout, path: np.ndarray, altitude: float, heading: float) -> np.ndarray:

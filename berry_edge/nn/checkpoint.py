@@ -67,6 +67,13 @@ def save_checkpoint(path: str | Path, network: Network, quant: Mapping[str, Any]
     return path
 
 
+def _describe(value: np.ndarray) -> str:
+    """A metadata field for a one-line message, however damaged."""
+    if value.ndim == 0:
+        return repr(value.item())[:60]
+    return f"<{value.dtype} array of shape {value.shape}>"
+
+
 def load_checkpoint(path: str | Path) -> Checkpoint:
     """Reads a checkpoint; a missing, corrupt or mismatched file is a `BerryError`."""
     path = Path(path)
@@ -84,22 +91,29 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
     missing = [k for k in _META if k not in contents]
     if missing:
         raise BerryError(f"{path}: not a berry-edge policy (missing {', '.join(missing)})")
-    if str(contents["format"]) != FORMAT or int(contents["version"]) != VERSION:
-        raise BerryError(f"{path}: unsupported checkpoint format {contents['format']} "
-                         f"v{contents['version']} (expected {FORMAT} v{VERSION})")
+    if str(contents["format"]) != FORMAT or str(contents["version"]) != str(VERSION):
+        raise BerryError(f"{path}: unsupported checkpoint format "
+                         f"{_describe(contents['format'])} v{_describe(contents['version'])} "
+                         f"(expected {FORMAT} v{VERSION})")
     try:
         meta = {k: json.loads(str(contents[k])) for k in ("arch", "obs_shape", "quant",
                                                            "train_config")}
     except json.JSONDecodeError as exc:
         raise BerryError(f"{path}: corrupt metadata ({exc})") from exc
+    if not all(isinstance(meta[k], dict) for k in ("arch", "quant", "train_config")):
+        raise BerryError(f"{path}: corrupt metadata (arch, quant and train_config must be "
+                         "JSON objects)")
     if meta["obs_shape"] != meta["arch"].get("obs"):
         raise BerryError(f"{path}: observation shape does not match the architecture")
-    network = Network(meta["arch"])
     params = {k[len("param/"):]: v for k, v in contents.items() if k.startswith("param/")}
     try:
+        network = Network(meta["arch"])
         network.set_params(params)
+        finite = all(np.isfinite(v).all() for v in params.values())
     except BerryError as exc:
         raise BerryError(f"{path}: {exc}") from exc
-    if not all(np.isfinite(v).all() for v in params.values()):
+    except (KeyError, IndexError, TypeError, ValueError) as exc:  # a damaged architecture
+        raise BerryError(f"{path}: corrupt architecture or weights ({exc!r})") from None
+    if not finite:
         raise BerryError(f"{path}: weights contain NaN or infinity")
     return Checkpoint(network, meta["quant"], meta["train_config"], str(contents["git_commit"]))

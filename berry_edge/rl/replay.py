@@ -11,6 +11,7 @@ from collections import deque
 
 import numpy as np
 
+from berry_edge.errors import BerryError
 from berry_edge.nav.env import decode_depth, encode_depth
 
 Obs = dict[str, np.ndarray]
@@ -28,6 +29,13 @@ class ReplayBuffer:
 
     def __init__(self, capacity: int, depth_shape: tuple[int, ...], goal_size: int):
         self.capacity, self.size, self.next_index = capacity, 0, 0
+        try:
+            self._allocate(capacity, depth_shape, goal_size)
+        except MemoryError:
+            raise BerryError(f"buffer_size {capacity:,}: the replay buffer does not fit in "
+                             "memory (give a smaller buffer_size)") from None
+
+    def _allocate(self, capacity: int, depth_shape: tuple[int, ...], goal_size: int) -> None:
         self.depth = np.zeros((capacity, *depth_shape), np.uint8)
         self.next_depth = np.zeros((capacity, *depth_shape), np.uint8)
         self.goal = np.zeros((capacity, goal_size), np.float32)
