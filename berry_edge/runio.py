@@ -51,12 +51,37 @@ def atomic_path(path: Path, suffix: str = "") -> Iterator[Path]:
     """A temporary sibling of `path` to write; it replaces `path` when the block succeeds
     and is removed if the block fails. `suffix` ends its name (".npz": np.savez would
     otherwise append one)."""
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}{suffix}")
+    tmp = path.with_name(f".{path.name}{TEMP_MARK}{os.getpid()}{suffix}")
     try:
         yield tmp
         os.replace(tmp, path)
+    except OSError as exc:  # no space, a file-size limit, ...: the old file stays
+        kept = f"; the previous {path.name} is intact" if path.exists() else ""
+        raise BerryError(f"cannot write {path}: {exc.strerror or exc}{kept}") from None
     finally:
         tmp.unlink(missing_ok=True)
+
+
+TEMP_MARK = ".tmp"
+
+
+def remove_stale_temporaries(directory: Path) -> None:
+    """Deletes the temporary files of `atomic_path` that a killed process left behind (the
+    process id in their name is no longer running)."""
+    for tmp in directory.glob(f".*{TEMP_MARK}*"):
+        pid = tmp.name.rpartition(TEMP_MARK)[2].split(".")[0]
+        if pid.isdigit() and not _running(int(pid)):
+            tmp.unlink(missing_ok=True)
+
+
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:

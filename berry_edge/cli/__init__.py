@@ -39,8 +39,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Runs one subcommand. Bad input: one line, exit 2. The first Ctrl-C or SIGTERM stops
-    it (the long commands say what they saved and how to continue): exit 130 or 143."""
+    """Runs one subcommand. Bad input: one line, exit 2; a failing file system: one line,
+    exit 3 (a checkpoint that cannot be written: exit 2, the previous one intact). The first
+    Ctrl-C or SIGTERM stops it (the long commands say what they saved and how to continue):
+    exit 130 or 143."""
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -51,6 +53,10 @@ def main(argv: list[str] | None = None) -> int:
     except BerryError as exc:
         print(f"berry-edge: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # the machine's side (a full disk, a file-size limit, ...)
+        where = f" ({exc.filename})" if exc.filename else ""
+        print(f"berry-edge: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return 3
     except MemoryError:  # the last guard: a size or count given that nothing caught before
         print(f"berry-edge: error: out of memory for `{' '.join(argv)}` (is a size or count "
               "too large?)", file=sys.stderr)

@@ -10,6 +10,7 @@ from berry_edge.cli.util import (
     add_unsigned_argument,
     add_vdd_argument,
     command_line,
+    positive_int,
     stop_exit_code,
     warn_if_no_updates,
 )
@@ -67,8 +68,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--force", action="store_true", help="replace an existing run directory")
     p.add_argument("--resume", metavar="RUN_DIR",
                    help="continue an interrupted run with its saved config (other options "
-                        "are ignored)")
+                        "but --workers and --no-progress are ignored)")
     add_unsigned_argument(p)
+    p.add_argument("--workers", type=positive_int, default=None,
+                   help="processes of the final evaluation, also with --resume (default: all "
+                        "cores)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_learn)
 
@@ -91,7 +95,8 @@ def _learn(args: argparse.Namespace) -> int:
         out = prepare_run_dir(out, args.force, command_line(["learn", "--resume", str(out)]))
         warn_if_no_updates(cfg.steps, cfg.learning_starts)
     try:
-        report = learn(cfg, out, resume=bool(args.resume), progress=not args.no_progress)
+        report = learn(cfg, out, resume=bool(args.resume), progress=not args.no_progress,
+                       workers=args.workers)
     except (Interrupted, Stopped):
         print(interrupted_message(args.argv, out, cfg), file=sys.stderr)
         return stop_exit_code()

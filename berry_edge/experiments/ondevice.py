@@ -46,25 +46,27 @@ def check_inputs(cfg: LearnConfig) -> Chip:
 
 
 def learn(cfg: LearnConfig, out_dir: Path, resume: bool = False,
-          progress: bool = True) -> dict[str, Any]:
+          progress: bool = True, workers: int | None = None) -> dict[str, Any]:
     """Learns on the device for cfg.steps steps, then evaluates the on-device, offline-BERRY
     and nominal classical policies on the same die and missions and writes the report.
 
     `resume` continues an interrupted run in `out_dir`, which must have been started with
     `cfg`, hold a checkpoint and not be finished yet (a BerryError otherwise: a finished
-    run's report is never overwritten)."""
+    run's report is never overwritten). `workers`: processes of the final evaluation
+    (default: all cores)."""
     if resume and (out_dir / REPORT_FILE).is_file():
         raise BerryError(f"{out_dir} has already finished ({REPORT_FILE} is there)")
     chip = check_inputs(cfg)
     learned = learn_on_device(cfg, out_dir, resume, progress)
-    report = on_device_table(cfg, chip, learned.path, learned.counters, progress)
+    report = on_device_table(cfg, chip, learned.path, learned.counters, progress, workers)
     report["learning_wall_time_s"] = round(learned.wall_time_s, 1)
     write_report(out_dir, report)
     return report
 
 
 def on_device_table(cfg: LearnConfig, chip: Chip, policy_path: Path,
-                    counters: dict[str, float], progress: bool = False) -> dict[str, Any]:
+                    counters: dict[str, float], progress: bool = False,
+                    workers: int | None = None) -> dict[str, Any]:
     """The paper's on-device table on this die: on-device vs offline BERRY at vdd, and the
     classical policy at nominal, all on the same die and the same missions."""
     base = Case(policy=str(policy_path), chip=cfg.chip, vdd_rel=cfg.vdd_rel, world=cfg.world,
@@ -74,7 +76,7 @@ def on_device_table(cfg: LearnConfig, chip: Chip, policy_path: Path,
     cases = {"on_device_berry": base,
              "offline_berry": replace(base, policy=cfg.init_from),
              "baseline": replace(base, policy=cfg.baseline, vdd_rel=chip.nominal_rel)}
-    results = run_all([(c, cfg.die) for c in cases.values()], progress=progress,
+    results = run_all([(c, cfg.die) for c in cases.values()], workers, progress=progress,
                       desc=f"evaluate {len(cases)} policies x {cfg.eval_episodes} missions")
     rows = []
     for (mode, case), per_map in zip(cases.items(), results, strict=True):

@@ -45,7 +45,7 @@ from berry_edge.rl.agent import DQNAgent
 from berry_edge.rl.config import LearnConfig
 from berry_edge.rl.loop import Lockstep
 from berry_edge.rl.rollout import check_policy_fits
-from berry_edge.runio import atomic_path
+from berry_edge.runio import atomic_path, remove_stale_temporaries
 
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.csv"
@@ -166,6 +166,7 @@ def setup_learning(cfg: LearnConfig, out_dir: Path, resume: bool = False) -> OnD
     a new run, or restores the checkpoint of an interrupted one (`resume`)."""
     if resume:
         check_resumable(cfg, out_dir)
+        remove_stale_temporaries(out_dir)
     chip = check_learning_inputs(cfg)
     acc = Accelerator(chip, cfg.vdd_rel, die=cfg.die, activation_faults=cfg.activation_faults,
                       unsigned_activations=cfg.unsigned_activations,

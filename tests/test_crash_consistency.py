@@ -1,0 +1,259 @@
+"""Crash consistency, as a database's: `learn` and `train` killed with SIGKILL at random
+moments (checkpoint writes among them) leave a run directory that either resumes to the
+uninterrupted run's exact numbers or is refused with one clear line, never silently corrupt;
+a write that fails (a file-size limit) is one line, exit 2 or 3, the previous checkpoint
+intact.
+
+Runs are forked from a forkserver that has imported the package once, so a relaunch costs
+no interpreter start; each kill lands at a random time
+(seeded) or the moment a checkpoint's temporary file appears.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import itertools
+import json
+import multiprocessing as mp
+import os
+import random
+import resource
+import shutil
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import EASY_WORLD
+
+from berry_edge import cli
+from berry_edge.nn.checkpoint import load_checkpoint
+from berry_edge.rl.config import LearnConfig, TrainConfig
+
+KILLS = {"learn": 28, "train": 22}
+"""SIGKILLs per command (the issue asks for >= 50 in all)."""
+KILLS_PER_CHAIN = 7
+"""learn: kills of one run directory before it is let finish and compared."""
+
+
+def learn_config(policy: str) -> LearnConfig:
+    return LearnConfig(chip="chip2", vdd_rel=0.66, init_from=policy, baseline=policy,
+                       world=EASY_WORLD, steps=300, eval_episodes=2, learning_starts=64,
+                       checkpoint_every_episodes=1, target_update=25)
+
+
+def train_config(policy: str) -> TrainConfig:
+    return TrainConfig(init_from=policy, world=EASY_WORLD, steps=400, num_envs=2,
+                       learning_starts=64, eval_every=30, eval_episodes=2, checkpoint_every=10,
+                       buffer_size=2000)
+
+
+# -- what the forked processes run ---------------------------------------------------------
+
+def _quiet(err_path: str) -> None:
+    fd = os.open(err_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
+    os.dup2(fd, 1)
+    os.dup2(fd, 2)
+    # no process-shared semaphores, which a killed process would leak: tqdm's lock, and
+    # numba's, which it takes unless the start method is spawn
+    from tqdm import tqdm
+
+    tqdm.set_lock(threading.RLock())
+    mp.set_start_method("spawn", force=True)
+
+
+def _start_learn(cfg: dict, out: str, err_path: str) -> None:
+    from berry_edge.experiments.ondevice import learn
+    from berry_edge.runio import prepare_run_dir
+
+    _quiet(err_path)
+    learn(LearnConfig.from_dict(cfg), prepare_run_dir(out, force=True), progress=False,
+          workers=1)
+
+
+def _run_cli(argv: list[str], err_path: str, file_size_limit: int | None = None) -> None:
+    _quiet(err_path)
+    if file_size_limit is not None:  # a full disk, as RLIMIT_FSIZE simulates it
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a failing write, not a killed process
+        resource.setrlimit(resource.RLIMIT_FSIZE, (file_size_limit, file_size_limit))
+    sys.exit(cli.main(argv))
+
+
+def _start_train(cfg: dict, out: str, err_path: str) -> None:
+    from berry_edge.rl.train import train
+    from berry_edge.runio import prepare_run_dir
+
+    _quiet(err_path)
+    train(TrainConfig.from_dict(cfg), prepare_run_dir(out, force=True), progress=False)
+
+
+@pytest.fixture(scope="module")
+def forks():
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(["berry_edge.experiments.ondevice", "berry_edge.rl.train",
+                                "berry_edge.cli", "conftest", "test_crash_consistency"])
+    return ctx
+
+
+def launch(ctx, target, *args) -> mp.Process:
+    proc = ctx.Process(target=target, args=args)
+    proc.start()
+    return proc
+
+
+def run_to_end(ctx, target, *args) -> int:
+    proc = launch(ctx, target, *args)
+    proc.join(300)
+    return proc.exitcode
+
+
+def in_process(argv: list[str]) -> tuple[int, list[str]]:
+    """Exit code and stderr lines of the CLI run here (for the quick refusals)."""
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        code = cli.main(argv)
+    return code, [line for line in err.getvalue().splitlines() if line.strip()]
+
+
+def kill_at_random(proc: mp.Process, out: Path, rng: random.Random, span: float) -> str:
+    """SIGKILLs `proc` at a random moment within `span` seconds or, one time in three, as
+    soon as a checkpoint's temporary file appears. Returns where the kill landed."""
+    before = set(out.glob(".*.tmp*"))
+    on_write = rng.random() < 1 / 3
+    deadline = time.monotonic() + (span if on_write else rng.uniform(0, span))
+    while proc.is_alive() and time.monotonic() < deadline:
+        if on_write and set(out.glob(".*.tmp*")) - before:
+            break
+        time.sleep(0.0005 if on_write else 0.005)
+    if not proc.is_alive():
+        return "finished"
+    proc.kill()
+    proc.join()
+    return "during a write" if set(out.glob(".*.tmp*")) - before else "at random"
+
+
+def params(path: Path) -> dict[str, np.ndarray]:
+    return load_checkpoint(path).network.params()
+
+
+def same_learn_run(a: Path, b: Path) -> bool:
+    ra, rb = (json.loads((d / "report.json").read_text()) for d in (a, b))
+    pa, pb = params(a / "ondevice.npz"), params(b / "ondevice.npz")
+    return ((a / "metrics.csv").read_bytes() == (b / "metrics.csv").read_bytes()
+            and ra["rows"] == rb["rows"]
+            and all(np.array_equal(pa[k], pb[k]) for k in pa))
+
+
+# -- learn -----------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def whole_learn(forks, tiny_policy, tmp_path_factory) -> tuple[Path, float]:
+    """The uninterrupted run and its wall time."""
+    whole = tmp_path_factory.mktemp("learn") / "whole"
+    err = str(whole.parent / "stderr.txt")
+    started = time.monotonic()
+    code = run_to_end(forks, _start_learn, learn_config(tiny_policy).to_dict(), str(whole), err)
+    assert code == 0, Path(err).read_text()
+    return whole, time.monotonic() - started
+
+
+def test_learn_killed_at_random_moments_resumes_to_the_same_numbers(forks, tiny_policy,
+                                                                   tmp_path, whole_learn):
+    cfg = learn_config(tiny_policy).to_dict()
+    err = str(tmp_path / "stderr.txt")
+    whole, span = whole_learn
+    rng = random.Random(16)
+    landed: dict[str, int] = {}
+    resumes = refusals = chains = 0
+    kills = 0
+    while kills < KILLS["learn"]:
+        chains += 1
+        out = tmp_path / f"cut{chains}"
+        proc = launch(forks, _start_learn, cfg, str(out), err)
+        for _ in range(KILLS_PER_CHAIN):  # then the chain's last launch runs to its end
+            if kills == KILLS["learn"]:
+                break
+            # a fresh start is killed early one time in two (before its first checkpoint)
+            early = not (out / "state.npz").is_file() and rng.random() < 0.5
+            how = kill_at_random(proc, out, rng, span / 10 if early else span / 3)
+            if how == "finished":
+                break
+            kills += 1
+            landed[how] = landed.get(how, 0) + 1
+            if (out / "state.npz").is_file():
+                resumes += 1
+                argv = ["learn", "--resume", str(out), "--workers", "1", "--no-progress"]
+                proc = launch(forks, _run_cli, argv, err)
+            else:  # nothing to resume yet: refused with one line, then started again
+                code, lines = in_process(["learn", "--resume", str(out), "--no-progress"])
+                assert code == 2 and len(lines) == 1, lines
+                assert "no checkpoint yet" in lines[0] or "not a learning run" in lines[0]
+                refusals += 1
+                proc = launch(forks, _start_learn, cfg, str(out), err)
+        proc.join(300)
+        assert proc.exitcode == 0, Path(err).read_text()
+        assert same_learn_run(out, whole), f"chain {chains} differs from the uninterrupted run"
+        assert not list(out.glob(".*.tmp*")), "stale temporary files are cleaned on resume"
+    print(f"\nlearn: {kills} SIGKILLs ({landed}), {resumes} resumes, {refusals} refusals, "
+          f"{chains} chains, each equal to the uninterrupted run")
+    assert kills == KILLS["learn"] and landed.get("during a write", 0) >= 3
+
+
+def test_a_write_that_fails_is_one_line_and_keeps_the_previous_checkpoint(forks, tiny_policy,
+                                                                          tmp_path, whole_learn):
+    cfg = learn_config(tiny_policy).to_dict()
+    err = str(tmp_path / "stderr.txt")
+    whole, out = whole_learn[0], tmp_path / "cut"
+    proc = launch(forks, _start_learn, cfg, str(out), err)
+    while proc.is_alive() and not (out / "state.npz").is_file():
+        time.sleep(0.005)
+    proc.kill()
+    proc.join()
+    small = (out / "state.npz").stat().st_size
+    limit = small + ((whole / "state.npz").stat().st_size - small) // 2  # hit halfway
+    argv = ["learn", "--resume", str(out), "--workers", "1", "--no-progress"]
+    code = run_to_end(forks, _run_cli, argv, err, limit)
+    lines = [line for line in Path(err).read_text().splitlines() if line.strip()]
+    assert code in (2, 3) and len(lines) == 1, lines
+    assert "state.npz" in lines[0] and "the previous state.npz is intact" in lines[0], lines
+    assert "Traceback" not in lines[0]
+    assert (out / "state.npz").stat().st_size <= limit
+    assert run_to_end(forks, _run_cli, argv, err) == 0, Path(err).read_text()
+    assert same_learn_run(out, whole)
+
+
+# -- train -----------------------------------------------------------------------------------
+
+def test_train_killed_at_random_moments_is_refused_with_one_line_never_corrupt(
+        forks, tiny_policy, tmp_path):
+    cfg = train_config(tiny_policy)
+    err = str(tmp_path / "stderr.txt")
+    started = time.monotonic()
+    assert run_to_end(forks, _start_train, cfg.to_dict(), str(tmp_path / "whole"), err) == 0
+    span = time.monotonic() - started
+    rng = random.Random(17)
+    landed: dict[str, int] = {}
+    for k in itertools.count():
+        if sum(n for how, n in landed.items() if how != "finished") >= KILLS["train"]:
+            break
+        out = tmp_path / f"cut{k}"
+        proc = launch(forks, _start_train, cfg.to_dict(), str(out), err)
+        how = kill_at_random(proc, out, rng, span)
+        landed[how] = landed.get(how, 0) + 1
+        for name in ("last.npz", "best.npz"):  # whatever is there is whole
+            if (out / name).is_file():
+                load_checkpoint(out / name)
+        if (out / "config.json").is_file():
+            assert TrainConfig.from_dict(json.loads((out / "config.json").read_text())) == cfg
+        if how == "finished" or not out.is_dir() or not any(out.iterdir()):
+            continue
+        code, lines = in_process(["train", "--from", tiny_policy, "--out", str(out)])
+        assert code == 2 and len(lines) == 1 and "--force" in lines[0], lines
+    print(f"\ntrain: {KILLS['train']} SIGKILLs ({landed}); every checkpoint left loads, every "
+          "re-run is refused with one line")
+    assert landed.get("during a write", 0) >= 3
+    shutil.rmtree(tmp_path)
