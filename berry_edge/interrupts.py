@@ -67,10 +67,12 @@ def _handler(signum: int, frame: object) -> None:
 
 
 @contextmanager
-def handle_signals(defer: bool = False) -> Iterator[None]:
+def handle_signals(defer: bool = False, exiting: bool = False) -> Iterator[None]:
     """SIGINT and SIGTERM handled as above inside the block; nestable. With `defer`, the
     first signal only sets `requested()`; leaving such a block with a stop requested and no
-    exception under way raises `Stopped` if the block around it does not defer."""
+    exception under way raises `Stopped` if the block around it does not defer. `exiting`
+    (the CLI, whose process ends after the block): once a stop was requested, a further
+    signal leaves at once after the block too, instead of meeting Python's handlers."""
     if threading.current_thread() is not threading.main_thread():
         yield  # signals reach the main thread only
         return
@@ -86,7 +88,7 @@ def handle_signals(defer: bool = False) -> Iterator[None]:
     finally:
         _State.defer = outer_defer
         for s, h in previous.items():
-            signal.signal(s, h)
+            signal.signal(s, _handler if exiting and _State.signum is not None else h)
     if _State.signum is not None and outer and not outer_defer:
         raise Stopped(_State.signum)
 

@@ -82,10 +82,69 @@ def test_sigint_checkpoints_and_resume_matches_the_uninterrupted_run(tiny_policy
                             timeout=300)
     assert result.returncode == 0, result.stderr
     assert _rows(out / "metrics.csv") == _rows(uninterrupted / "metrics.csv")
+    metrics = (out / "metrics.csv").read_bytes()  # one line ending throughout, as before
+    assert metrics == (uninterrupted / "metrics.csv").read_bytes()
+    assert metrics.count(b"\n") == metrics.count(b"\r\n") > 15
+    report = json.loads((out / "report.json").read_text())  # both sessions' wall time
+    assert report["learning_wall_time_s"] >= round(progress["wall_time_s"], 1) > 0
     assert (json.loads((out / "report.json").read_text())["rows"]
             == json.loads((uninterrupted / "report.json").read_text())["rows"])
     a, b = (np.load(d / "ondevice.npz", allow_pickle=False) for d in (out, uninterrupted))
     assert all(np.array_equal(a[k], b[k]) for k in a.files if k.startswith("param/"))
+
+
+def _interrupt_the_final_evaluation(policy, out, signals):
+    """Starts learn (with progress bars), sends `signals` as soon as the learned policy is
+    saved (the final evaluation starts then, on worker processes) and waits for the exit."""
+    cmd = [a for a in learn_cmd(policy, out) if a != "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not (out / "ondevice.npz").is_file():
+        time.sleep(0.01)
+    time.sleep(0.3)  # the pool is starting or its workers are flying
+    sent = time.time()
+    for signum in signals:
+        proc.send_signal(signum)
+        time.sleep(0.05)
+    _, err = proc.communicate(timeout=60)
+    return proc.returncode, err, time.time() - sent
+
+
+def test_sigterm_in_the_final_evaluation_stops_at_once_and_resumes_to_the_same_table(
+        tiny_policy, tmp_path, uninterrupted):
+    out = tmp_path / "cut"
+    code, err, took = _interrupt_the_final_evaluation(tiny_policy, out, [signal.SIGTERM])
+    assert code == 143, err
+    assert took < 10, f"took {took:.1f} s to stop"
+    assert "evaluate 3 policies x 6 missions" in err  # the phase's progress bar
+    assert "after learning" in err and f"resume with: berry-edge learn --resume {out}" in err
+    assert "Traceback" not in err and "Exception ignored" not in err
+    assert not (out / "report.json").exists()
+    result = subprocess.run([sys.executable, "-m", "berry_edge.cli", "learn", "--resume",
+                             str(out), "--no-progress"], capture_output=True, text=True,
+                            timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert (json.loads((out / "report.json").read_text())["rows"]
+            == json.loads((uninterrupted / "report.json").read_text())["rows"])
+
+
+def test_a_second_ctrl_c_in_the_final_evaluation_leaves_at_once(tiny_policy, tmp_path):
+    out = tmp_path / "cut"
+    code, err, took = _interrupt_the_final_evaluation(tiny_policy, out, [signal.SIGINT] * 2)
+    # 130, or killed by the SIGINT itself if it lands while Python finalizes (the shell
+    # shows 130 for both)
+    assert code in (130, -signal.SIGINT) and took < 10, err
+    assert "Traceback" not in err and "Exception ignored" not in err
+    with np.load(out / "state.npz", allow_pickle=False) as state:  # the checkpoint is whole
+        assert json.loads(str(state["progress"]))["env_step"] == int(STEPS)
+
+
+def test_the_readme_names_every_file_of_a_finished_run(uninterrupted):
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = readme[readme.index("A finished run directory"):]
+    section = section[:section.index("Ctrl-C or SIGTERM")]
+    for path in uninterrupted.iterdir():
+        assert f"`{path.name}`" in section, path.name
 
 
 def test_same_seed_same_table_in_process(tiny_policy, tmp_path, uninterrupted):

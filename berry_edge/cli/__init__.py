@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     args.argv = argv
     try:
-        with handle_signals():
+        with handle_signals(exiting=True):
             return int(args.func(args) or 0)
     except BerryError as exc:
         print(f"berry-edge: error: {exc}", file=sys.stderr)

@@ -119,7 +119,8 @@ def interrupted_message(argv: list[str], out: Path, cfg: LearnConfig) -> str:
         return ("berry-edge: interrupted before the first checkpoint; nothing to resume\n"
                 f"start again with: {command_line(argv, '--force')}")
     done = int(progress["env_step"])
-    phase = ("during the final evaluation; {} holds the finished learning" if done >= cfg.steps
+    phase = ("after learning (in the final evaluation or the report); {} holds the finished "
+             "learning" if done >= cfg.steps
              else f"while learning; {{}} holds step {done} of {cfg.steps} (episode "
                   f"{int(progress['episode'])})")
     return (f"berry-edge: interrupted {phase.format(out / STATE_FILE)}\n"

@@ -1,0 +1,91 @@
+"""The cases issue 16 found, each one line naming what the user typed and what to do (exit
+2), and the smaller defects it listed: vdd limits alike across commands, no advice to load a
+policy with pickle, no --resume offered by train, a warning for a run too short to learn,
+flight figures empty when no mission succeeded."""
+
+import contextlib
+import io
+import math
+
+import pytest
+from conftest import EASY_WORLD
+
+from berry_edge import cli
+
+
+def in_process(argv: list[str]) -> tuple[int, list[str], str]:
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
+        try:
+            code = cli.main(argv)
+        except SystemExit as exc:
+            code = exc.code
+    return code, [line for line in err.getvalue().splitlines() if line.strip()], out.getvalue()
+
+
+@pytest.fixture
+def text_policy(tmp_path):
+    path = tmp_path / "notes.npz"
+    path.write_text("a text file, not a policy\n")
+    return str(path)
+
+
+@pytest.fixture
+def full_dir(tmp_path):
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "x").write_text("x")
+    return str(tmp_path / "full")
+
+
+@pytest.mark.parametrize(("argv", "says", "never"), [
+    (["world", "show", "medium", "--seed", "-3"], "--seed must be >= 0", "gymnasium"),
+    (["evaluate", "--policy", "c3f2-berry", "--ber", "0.01", "--workers", "-3"],
+     "--workers: must be >= 1, got -3", "max_workers"),
+    (["evaluate", "--policy", "c3f2-berry", "--ber", "0.01", "--workers", "0"],
+     "--workers: must be >= 1, got 0", "max_workers"),
+    (["chip", "show", "chip2", "--plot", "/proc/x/a.png"], "cannot write --plot /proc/x/a.png",
+     "Traceback"),
+    (["policy", "show", "TEXT"], "not a readable .npz checkpoint: not a zip archive",
+     "allow_pickle"),
+    (["learn", "--episodes", "0"], "--episodes must be >= 1, got 0", "eval_episodes"),
+    (["chip", "show", "chip2", "--vdd", "5"],
+     "outside the profiled range of chip chip2, 0.6..1.45 Vmin", "''s"),
+    (["policy", "show", "c3f2", "--vdd", "5"],
+     "outside the profiled range of chip chip1, 0.6..1.45 Vmin", "Traceback"),
+    (["flight", "--vdd", "5"], "outside the profiled range of chip chip1", "cannot lift"),
+    (["train", "--out", "FULL"], "use --force to replace it or another --out", "--resume"),
+    (["learn", "--out", "FULL"], "continue it with: berry-edge learn --resume", "Traceback"),
+])
+def test_each_case_is_one_line_exit_2(argv, says, never, text_policy, full_dir):
+    argv = [{"TEXT": text_policy, "FULL": full_dir}.get(a, a) for a in argv]
+    code, lines, _ = in_process(argv)
+    assert code == 2 and len(lines) == 1, lines
+    assert lines[0].startswith("berry-edge: error: ") and says in lines[0], lines
+    assert never not in lines[0]
+
+
+def test_a_run_too_short_to_learn_is_said_after_train(tmp_path, tiny_policy):
+    code, lines, out = in_process(["train", "--from", tiny_policy, "--world", EASY_WORLD,
+                                   "--steps", "64", "--set", "num_envs=2", "--set",
+                                   "eval_episodes=1", "--no-progress", "--out",
+                                   str(tmp_path / "run")])
+    assert code == 0 and '"updates": 0' in out
+    assert len(lines) == 1 and "warning: --steps 64 ends before learning starts" in lines[0]
+    assert "learning_starts = 5000" in lines[0] and "takes no update" in lines[0]
+
+
+def test_flight_figures_are_empty_when_no_mission_succeeded():
+    from berry_edge.experiments.evaluate import Case, summarize
+    from berry_edge.experiments.sweep import chips_markdown
+
+    case = Case(policy="c3f2-berry", chip="chip2", vdd_rel=0.64, episodes=2)
+    failed = [{"success": 0, "collided": 1, "flight_energy_J": 3.0, "flight_time_s": 1.0,
+               "flight_distance_m": 0.4, "ber": 0.1}] * 2
+    s = summarize(case, [failed])
+    assert s["success_rate"] == 0 and s["missions"] == 0.0
+    assert all(math.isnan(s[k]) for k in ("flight_energy_J", "flight_time_s",
+                                          "flight_distance_m"))
+    assert "| 0.0 |  | 0.00 |" in chips_markdown([s])
+    flown = summarize(case, [[{**failed[0], "success": 1, "flight_energy_J": 40.0},
+                              failed[1]]])
+    assert flown["flight_energy_J"] == 40.0  # the mean over the successful missions only
