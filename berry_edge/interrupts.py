@@ -38,6 +38,7 @@ class Stopped(KeyboardInterrupt):
 class _State:
     signum: int | None = None
     defer: bool = False
+    depth: int = 0
     cleanups: list[Callable[[], None]] = []  # noqa: RUF012 (one process-wide list)
 
 
@@ -77,16 +78,18 @@ def handle_signals(defer: bool = False, exiting: bool = False) -> Iterator[None]
         yield  # signals reach the main thread only
         return
     previous = {s: signal.getsignal(s) for s in SIGNALS}
-    outer_defer, outer = _State.defer, previous[signal.SIGINT] is _handler
+    outer_defer, outer = _State.defer, _State.depth > 0
     if not outer:
         _State.signum = None
     _State.defer = defer
+    _State.depth += 1
     for s in SIGNALS:
         signal.signal(s, _handler)
     try:
         yield
     finally:
         _State.defer = outer_defer
+        _State.depth -= 1
         for s, h in previous.items():
             signal.signal(s, _handler if exiting and _State.signum is not None else h)
     if _State.signum is not None and outer and not outer_defer:

@@ -96,3 +96,39 @@ def write_text_atomic(path: Path, text: str) -> None:
     """`path.write_text(text)`, atomically."""
     with atomic_path(path) as tmp:
         tmp.write_text(text)
+
+
+def save_arrays(path: Path, arrays: dict[str, Any]) -> None:
+    """A resumable checkpoint (`np.savez` of `arrays`), written atomically."""
+    import numpy as np
+
+    with atomic_path(path, ".npz") as tmp:
+        np.savez(tmp, **arrays)
+
+
+def load_arrays(path: Path, what: str) -> dict[str, Any]:
+    """Every array of a checkpoint written by `save_arrays`; unreadable: one line naming
+    `what` it should have been."""
+    import zipfile
+
+    import numpy as np
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise BerryError(f"{path}: not a readable {what} ({exc})") from None
+
+
+def keep_first_rows(path: Path, rows: int) -> None:
+    """Keeps the header and the first `rows` rows of a CSV file (those a checkpoint covers),
+    byte for byte (the csv module ends lines with CRLF), atomically."""
+    try:
+        lines = path.read_bytes().splitlines(keepends=True)
+    except OSError as exc:
+        raise BerryError(f"{path}: cannot read the rows of the run ({exc.strerror})") from None
+    if len(lines) < 1 + rows:
+        raise BerryError(f"{path} has {len(lines) - 1} rows but the checkpoint covers {rows}: "
+                         "the run directory is damaged")
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(b"".join(lines[: 1 + rows]))

@@ -1,6 +1,6 @@
 """The cases issue 16 found, each one line naming what the user typed and what to do (exit
 2), and the smaller defects it listed: vdd limits alike across commands, no advice to load a
-policy with pickle, no --resume offered by train, a warning for a run too short to learn,
+policy with pickle, the --resume that train now has, a warning for a run too short to learn,
 flight figures empty when no mission succeeded."""
 
 import contextlib
@@ -53,7 +53,7 @@ def full_dir(tmp_path):
     (["policy", "show", "c3f2", "--vdd", "5"],
      "outside the profiled range of chip chip1, 0.6..1.45 Vmin", "Traceback"),
     (["flight", "--vdd", "5"], "outside the profiled range of chip chip1", "cannot lift"),
-    (["train", "--out", "FULL"], "use --force to replace it or another --out", "--resume"),
+    (["train", "--out", "FULL"], "continue it with: berry-edge train --resume", "Traceback"),
     (["learn", "--out", "FULL"], "continue it with: berry-edge learn --resume", "Traceback"),
 ])
 def test_each_case_is_one_line_exit_2(argv, says, never, text_policy, full_dir):

@@ -1,6 +1,7 @@
 """Crash consistency, as a database's: `learn` and `train` killed with SIGKILL at random
 moments (checkpoint writes among them) leave a run directory that either resumes to the
-uninterrupted run's exact numbers or is refused with one clear line, never silently corrupt;
+uninterrupted run's exact numbers (train: all but the update_ms wall times) or is refused
+with one clear line (nothing to resume yet), never silently corrupt;
 a write that fails (a file-size limit) is one line, exit 2 or 3, the previous checkpoint
 intact.
 
@@ -12,14 +13,13 @@ no interpreter start; each kill lands at a random time
 from __future__ import annotations
 
 import contextlib
+import csv
 import io
-import itertools
 import json
 import multiprocessing as mp
 import os
 import random
 import resource
-import shutil
 import signal
 import sys
 import threading
@@ -48,7 +48,7 @@ def learn_config(policy: str) -> LearnConfig:
 
 def train_config(policy: str) -> TrainConfig:
     return TrainConfig(init_from=policy, world=EASY_WORLD, steps=400, num_envs=2,
-                       learning_starts=64, eval_every=30, eval_episodes=2, checkpoint_every=10,
+                       learning_starts=64, eval_every=30, eval_episodes=2, checkpoint_every=5,
                        buffer_size=2000)
 
 
@@ -120,10 +120,10 @@ def in_process(argv: list[str]) -> tuple[int, list[str]]:
 
 
 def kill_at_random(proc: mp.Process, out: Path, rng: random.Random, span: float) -> str:
-    """SIGKILLs `proc` at a random moment within `span` seconds or, one time in three, as
+    """SIGKILLs `proc` at a random moment within `span` seconds or, one time in two, as
     soon as a checkpoint's temporary file appears. Returns where the kill landed."""
     before = set(out.glob(".*.tmp*"))
-    on_write = rng.random() < 1 / 3
+    on_write = rng.random() < 1 / 2
     deadline = time.monotonic() + (span if on_write else rng.uniform(0, span))
     while proc.is_alive() and time.monotonic() < deadline:
         if on_write and set(out.glob(".*.tmp*")) - before:
@@ -148,66 +148,89 @@ def same_learn_run(a: Path, b: Path) -> bool:
             and all(np.array_equal(pa[k], pb[k]) for k in pa))
 
 
-# -- learn -----------------------------------------------------------------------------------
+def _csv_rows(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as fh:  # update_ms is a wall time
+        return [{k: v for k, v in r.items() if k != "update_ms"} for r in csv.DictReader(fh)]
+
+
+def same_train_run(a: Path, b: Path) -> bool:
+    same_policies = all(np.array_equal(x[k], y[k]) for name in ("last.npz", "best.npz")
+                        for x, y in [(params(a / name), params(b / name))] for k in x)
+    return same_policies and all(_csv_rows(a / n) == _csv_rows(b / n)
+                                 for n in ("metrics.csv", "eval.csv"))
+
+
+COMMANDS = {  # how each command starts, resumes and is compared, and the kill window as a
+    # fraction of the uninterrupted run's wall time (a train launch is mostly its start-up)
+    "learn": (learn_config, _start_learn, ["--workers", "1"], same_learn_run,
+              ("no checkpoint yet", "not a learning run"), 1 / 3),
+    "train": (train_config, _start_train, [], same_train_run,
+              ("no checkpoint yet", "not a training run"), 1.0),
+}
+
 
 @pytest.fixture(scope="module")
-def whole_learn(forks, tiny_policy, tmp_path_factory) -> tuple[Path, float]:
-    """The uninterrupted run and its wall time."""
-    whole = tmp_path_factory.mktemp("learn") / "whole"
-    err = str(whole.parent / "stderr.txt")
-    started = time.monotonic()
-    code = run_to_end(forks, _start_learn, learn_config(tiny_policy).to_dict(), str(whole), err)
-    assert code == 0, Path(err).read_text()
-    return whole, time.monotonic() - started
+def whole_runs(forks, tiny_policy, tmp_path_factory) -> dict[str, tuple[Path, float]]:
+    """Each command's uninterrupted run and its wall time."""
+    runs = {}
+    for command, (config, start, *_) in COMMANDS.items():
+        whole = tmp_path_factory.mktemp(command) / "whole"
+        err = str(whole.parent / "stderr.txt")
+        started = time.monotonic()
+        code = run_to_end(forks, start, config(tiny_policy).to_dict(), str(whole), err)
+        assert code == 0, Path(err).read_text()
+        runs[command] = whole, time.monotonic() - started
+    return runs
 
 
-def test_learn_killed_at_random_moments_resumes_to_the_same_numbers(forks, tiny_policy,
-                                                                   tmp_path, whole_learn):
-    cfg = learn_config(tiny_policy).to_dict()
+@pytest.mark.parametrize("command", sorted(COMMANDS))
+def test_killed_at_random_moments_a_run_resumes_to_the_same_numbers(
+        forks, tiny_policy, tmp_path, whole_runs, command):
+    config, start, resume_options, same_run, refusals_say, window = COMMANDS[command]
+    cfg = config(tiny_policy).to_dict()
     err = str(tmp_path / "stderr.txt")
-    whole, span = whole_learn
-    rng = random.Random(16)
+    whole, span = whole_runs[command]
+    rng = random.Random(command)
     landed: dict[str, int] = {}
-    resumes = refusals = chains = 0
-    kills = 0
-    while kills < KILLS["learn"]:
+    resumes = refusals = chains = kills = 0
+    while kills < KILLS[command]:
         chains += 1
         out = tmp_path / f"cut{chains}"
-        proc = launch(forks, _start_learn, cfg, str(out), err)
+        proc = launch(forks, start, cfg, str(out), err)
         for _ in range(KILLS_PER_CHAIN):  # then the chain's last launch runs to its end
-            if kills == KILLS["learn"]:
+            if kills == KILLS[command]:
                 break
             # a fresh start is killed early one time in two (before its first checkpoint)
             early = not (out / "state.npz").is_file() and rng.random() < 0.5
-            how = kill_at_random(proc, out, rng, span / 10 if early else span / 3)
+            how = kill_at_random(proc, out, rng, span * window / (3 if early else 1))
             if how == "finished":
                 break
             kills += 1
             landed[how] = landed.get(how, 0) + 1
             if (out / "state.npz").is_file():
                 resumes += 1
-                argv = ["learn", "--resume", str(out), "--workers", "1", "--no-progress"]
+                argv = [command, "--resume", str(out), *resume_options, "--no-progress"]
                 proc = launch(forks, _run_cli, argv, err)
             else:  # nothing to resume yet: refused with one line, then started again
-                code, lines = in_process(["learn", "--resume", str(out), "--no-progress"])
+                code, lines = in_process([command, "--resume", str(out), "--no-progress"])
                 assert code == 2 and len(lines) == 1, lines
-                assert "no checkpoint yet" in lines[0] or "not a learning run" in lines[0]
+                assert any(say in lines[0] for say in refusals_say), lines
                 refusals += 1
-                proc = launch(forks, _start_learn, cfg, str(out), err)
+                proc = launch(forks, start, cfg, str(out), err)
         proc.join(300)
         assert proc.exitcode == 0, Path(err).read_text()
-        assert same_learn_run(out, whole), f"chain {chains} differs from the uninterrupted run"
+        assert same_run(out, whole), f"chain {chains} differs from the uninterrupted run"
         assert not list(out.glob(".*.tmp*")), "stale temporary files are cleaned on resume"
-    print(f"\nlearn: {kills} SIGKILLs ({landed}), {resumes} resumes, {refusals} refusals, "
-          f"{chains} chains, each equal to the uninterrupted run")
-    assert kills == KILLS["learn"] and landed.get("during a write", 0) >= 3
+    print(f"\n{command}: {kills} SIGKILLs ({landed}), {resumes} resumes, {refusals} "
+          f"refusals, {chains} chains, each equal to the uninterrupted run")
+    assert kills == KILLS[command] and landed.get("during a write", 0) >= 2
 
 
 def test_a_write_that_fails_is_one_line_and_keeps_the_previous_checkpoint(forks, tiny_policy,
-                                                                          tmp_path, whole_learn):
+                                                                          tmp_path, whole_runs):
     cfg = learn_config(tiny_policy).to_dict()
     err = str(tmp_path / "stderr.txt")
-    whole, out = whole_learn[0], tmp_path / "cut"
+    whole, out = whole_runs["learn"][0], tmp_path / "cut"
     proc = launch(forks, _start_learn, cfg, str(out), err)
     while proc.is_alive() and not (out / "state.npz").is_file():
         time.sleep(0.005)
@@ -224,36 +247,3 @@ def test_a_write_that_fails_is_one_line_and_keeps_the_previous_checkpoint(forks,
     assert (out / "state.npz").stat().st_size <= limit
     assert run_to_end(forks, _run_cli, argv, err) == 0, Path(err).read_text()
     assert same_learn_run(out, whole)
-
-
-# -- train -----------------------------------------------------------------------------------
-
-def test_train_killed_at_random_moments_is_refused_with_one_line_never_corrupt(
-        forks, tiny_policy, tmp_path):
-    cfg = train_config(tiny_policy)
-    err = str(tmp_path / "stderr.txt")
-    started = time.monotonic()
-    assert run_to_end(forks, _start_train, cfg.to_dict(), str(tmp_path / "whole"), err) == 0
-    span = time.monotonic() - started
-    rng = random.Random(17)
-    landed: dict[str, int] = {}
-    for k in itertools.count():
-        if sum(n for how, n in landed.items() if how != "finished") >= KILLS["train"]:
-            break
-        out = tmp_path / f"cut{k}"
-        proc = launch(forks, _start_train, cfg.to_dict(), str(out), err)
-        how = kill_at_random(proc, out, rng, span)
-        landed[how] = landed.get(how, 0) + 1
-        for name in ("last.npz", "best.npz"):  # whatever is there is whole
-            if (out / name).is_file():
-                load_checkpoint(out / name)
-        if (out / "config.json").is_file():
-            assert TrainConfig.from_dict(json.loads((out / "config.json").read_text())) == cfg
-        if how == "finished" or not out.is_dir() or not any(out.iterdir()):
-            continue
-        code, lines = in_process(["train", "--from", tiny_policy, "--out", str(out)])
-        assert code == 2 and len(lines) == 1 and "--force" in lines[0], lines
-    print(f"\ntrain: {KILLS['train']} SIGKILLs ({landed}); every checkpoint left loads, every "
-          "re-run is refused with one line")
-    assert landed.get("during a write", 0) >= 3
-    shutil.rmtree(tmp_path)

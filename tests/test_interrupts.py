@@ -119,29 +119,46 @@ def test_sweep_interrupted_counts_the_saved_tasks_and_resumes_with_the_same_comm
     assert code == 0 and len(calls) == 3 + 16  # the two saved tasks are not run again
 
 
-def test_train_interrupted_names_its_last_checkpoint_and_does_not_offer_resume(
+def test_train_interrupted_says_what_it_saved_and_resumes_to_the_same_numbers(
         monkeypatch, tmp_path, tiny_policy):
-    import berry_edge.rl.train as train_module
+    import csv
 
-    real = train_module.save_checkpoint
+    import berry_edge.rl.train as train_module
+    from berry_edge.nn.checkpoint import load_checkpoint
+
+    argv = ["train", "--from", tiny_policy, "--world", EASY_WORLD, "--steps", "400", "--set",
+            "learning_starts=64", "--set", "num_envs=2", "--set", "checkpoint_every=10",
+            "--set", "eval_every=30", "--set", "eval_episodes=2", "--set", "buffer_size=500",
+            "--no-progress", "--out"]
+    assert in_process([*argv, str(tmp_path / "whole")])[0] == 0
+    real, saves = train_module.save_arrays, []
 
     def save_then_interrupt(*args, **kwargs):
         real(*args, **kwargs)
-        os.kill(os.getpid(), signal.SIGTERM)
+        saves.append(1)
+        if len(saves) == 3:
+            os.kill(os.getpid(), signal.SIGTERM)
 
-    monkeypatch.setattr(train_module, "save_checkpoint", save_then_interrupt)
     out = tmp_path / "run"
-    code, err = in_process(["train", "--from", tiny_policy, "--world", EASY_WORLD, "--steps",
-                            "400", "--set", "learning_starts=64", "--set", "num_envs=2",
-                            "--set", "checkpoint_every=5", "--set", "buffer_size=500",
-                            "--no-progress", "--out", str(out)])
+    with monkeypatch.context() as m:
+        m.setattr(train_module, "save_arrays", save_then_interrupt)
+        code, err = in_process([*argv, str(out)])
     assert code == 143, err
-    assert f"{out / 'last.npz'} holds the policy of the last checkpoint" in err
-    assert "cannot be resumed" in err and "--force" in err and "--resume" not in err
-    from berry_edge.nn.checkpoint import load_checkpoint
+    assert f"{out / 'state.npz'} holds update 30 at step" in err
+    assert f"resume with: berry-edge train --resume {out}" in err
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # restored after the call
+    code, err = in_process(["train", "--resume", str(out), "--no-progress"])
+    assert code == 0, err
 
-    weights = load_checkpoint(out / "last.npz").network.params().values()
-    assert all(np.isfinite(w).all() for w in weights)
+    def rows(run, name):  # update_ms is a wall time
+        with (run / name).open() as fh:
+            return [{k: v for k, v in r.items() if k != "update_ms"} for r in csv.DictReader(fh)]
+
+    for name in ("metrics.csv", "eval.csv"):
+        assert rows(out, name) == rows(tmp_path / "whole", name)
+    for name in ("last.npz", "best.npz"):
+        a, b = (load_checkpoint(run / name).network.params() for run in (out, tmp_path / "whole"))
+        assert all(np.array_equal(a[k], b[k]) for k in a)
 
 
 def test_learn_interrupted_while_writing_the_report_resumes(monkeypatch, tmp_path,

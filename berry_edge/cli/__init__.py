@@ -43,12 +43,13 @@ def main(argv: list[str] | None = None) -> int:
     exit 3 (a checkpoint that cannot be written: exit 2, the previous one intact). The first
     Ctrl-C or SIGTERM stops it (the long commands say what they saved and how to continue):
     exit 130 or 143."""
+    exiting = argv is None  # the program itself, not a call from Python
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser()
     args = parser.parse_args(argv)
     args.argv = argv
     try:
-        with handle_signals(exiting=True):
+        with handle_signals(exiting=exiting):
             return int(args.func(args) or 0)
     except BerryError as exc:
         print(f"berry-edge: error: {exc}", file=sys.stderr)

@@ -4,7 +4,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
 
 from berry_edge.cli.util import (
     add_unsigned_argument,
@@ -16,7 +21,7 @@ from berry_edge.cli.util import (
 from berry_edge.errors import BerryError
 from berry_edge.interrupts import Stopped
 from berry_edge.rl.config import TrainConfig
-from berry_edge.rl.train import train
+from berry_edge.rl.train import CONFIG_FILE, STATE_FILE, Interrupted, train
 from berry_edge.runio import prepare_run_dir
 
 
@@ -50,33 +55,63 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=defaults.seed)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override any other config field, e.g. --set lr=1e-4 (repeatable)")
-    p.add_argument("--out", required=True, help="run directory (must not exist, or --force)")
+    p.add_argument("--out", help="run directory (must not exist, or --force)")
     p.add_argument("--force", action="store_true", help="replace an existing run directory")
+    p.add_argument("--resume", metavar="RUN_DIR",
+                   help="continue an interrupted run with its saved config (other options "
+                        "but --no-progress are ignored)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_train)
 
 
 def _train(args: argparse.Namespace) -> int:
-    clip = args.clip_std if args.clip_std is not None else (3.0 if args.mode == "berry" else 0)
-    cfg = TrainConfig(mode=args.mode, ber=args.ber, perturb_activations=args.perturb_activations,
-                      unsigned_activations=args.unsigned_activations,
-                      berry_warmup_updates=args.warmup_updates, policy=args.policy,
-                      init_from=args.init_from, world=args.world, uav=args.uav,
-                      steps=args.steps, seed=args.seed, weight_clip_std=clip or None)
-    cfg = apply_overrides(cfg, args.set).validate()
-    out = prepare_run_dir(args.out, args.force)
+    if args.resume:
+        out = Path(args.resume)
+        cfg = load_run_config(out)
+    else:
+        if args.out is None:
+            raise BerryError("give --out DIR for a new run, or --resume RUN_DIR")
+        clip = args.clip_std if args.clip_std is not None else (
+            3.0 if args.mode == "berry" else 0)
+        cfg = TrainConfig(mode=args.mode, ber=args.ber,
+                          perturb_activations=args.perturb_activations,
+                          unsigned_activations=args.unsigned_activations,
+                          berry_warmup_updates=args.warmup_updates, policy=args.policy,
+                          init_from=args.init_from, world=args.world, uav=args.uav,
+                          steps=args.steps, seed=args.seed, weight_clip_std=clip or None)
+        cfg = apply_overrides(cfg, args.set).validate()
+        out = prepare_run_dir(args.out, args.force,
+                              command_line(["train", "--resume", args.out]))
     try:
-        summary = train(cfg, out, progress=not args.no_progress)
-    except Stopped:
-        saved = (f"{out / 'last.npz'} holds the policy of the last checkpoint (every "
-                 f"{cfg.checkpoint_every} updates)" if (out / "last.npz").is_file()
-                 else "no checkpoint was written yet")
-        print(f"berry-edge: interrupted; {saved}; a training run cannot be resumed: start "
-              f"again with: {command_line(args.argv, '--force')}", file=sys.stderr)
+        summary = train(cfg, out, progress=not args.no_progress, resume=bool(args.resume))
+    except (Interrupted, Stopped):
+        print(interrupted_message(args.argv, out, cfg), file=sys.stderr)
         return stop_exit_code()
     print_json(summary)
     warn_if_no_updates(cfg.steps, cfg.learning_starts)
     return 0
+
+
+def load_run_config(out: Path) -> TrainConfig:
+    """The config a training run directory was started with (its config.json)."""
+    try:
+        return TrainConfig.from_dict(json.loads((out / CONFIG_FILE).read_text()))
+    except (OSError, ValueError, TypeError) as exc:
+        raise BerryError(f"{out}: not a training run directory ({exc})") from None
+
+
+def interrupted_message(argv: list[str], out: Path, cfg: TrainConfig) -> str:
+    """What an interrupted `train` saved and the command that continues it."""
+    try:
+        with np.load(out / STATE_FILE, allow_pickle=False) as state:
+            updates, _, _, _ = (int(x) for x in state["counters"])
+            step = int(state["loop/counters"][0])
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+        return ("berry-edge: interrupted before the first checkpoint; nothing to resume\n"
+                f"start again with: {command_line(argv, '--force')}")
+    return (f"berry-edge: interrupted; {out / STATE_FILE} holds update {updates} at step "
+            f"{step} of {cfg.steps} (and {out / 'last.npz'} its policy)\n"
+            f"resume with: {command_line(['train', '--resume', str(out)])}")
 
 
 def apply_overrides(cfg: TrainConfig, items: list[str]) -> TrainConfig:

@@ -25,6 +25,9 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
+from berry_edge.errors import BerryError
 from berry_edge.rl.agent import DQNAgent
 from berry_edge.rl.rollout import training_seed
 from berry_edge.rl.update import UpdateStats
@@ -65,6 +68,8 @@ class Lockstep:
                     for i, env in enumerate(self.envs)]
         self.returns, self.lengths = [0.0] * n, [0] * n
         self.infos: list[dict[str, Any]] = [{}] * n
+        self.actions: list[list[int]] = [[] for _ in range(n)]
+        """The actions of each environment's episode under way (what `restore` re-flies)."""
 
     def step(self, epsilon: float) -> list[Episode]:
         """One action in every environment; returns the episodes that ended (their
@@ -77,6 +82,7 @@ class Lockstep:
             self.agent.observe(i, self.obs[i], action, reward, next_obs, terminated, truncated)
             self.returns[i] += reward
             self.lengths[i] += 1
+            self.actions[i].append(action)
             self.infos[i] = info
             if terminated or truncated:
                 ended.append(self._end(i))
@@ -102,5 +108,38 @@ class Lockstep:
     def _end(self, i: int) -> Episode:
         episode = Episode(self.episodes, i, self.returns[i], self.lengths[i], self.infos[i])
         self.episodes += 1
-        self.returns[i], self.lengths[i] = 0.0, 0
+        self.returns[i], self.lengths[i], self.actions[i] = 0.0, 0, []
         return episode
+
+    # -- resume mid-episode --------------------------------------------------------------------
+    def state(self) -> dict[str, np.ndarray]:
+        """What `restore` needs to continue where the loop is, in the middle of episodes."""
+        out = {"loop/counters": np.array([self.env_step, self.episodes], np.int64),
+               "loop/label": np.array(self.label, np.int64),
+               "loop/returns": np.array(self.returns, np.float64)}
+        for i, obs in enumerate(self.obs):
+            out[f"loop/actions/{i}"] = np.array(self.actions[i], np.int64)
+            out |= {f"loop/obs/{i}/{k}": v for k, v in obs.items()}
+        return out
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        """Continues from `state`: each environment re-flies its episode under way from the
+        episode's map seed with the saved actions (the environments are deterministic; the
+        observation reached is checked against the saved one), rebuilding the agent's
+        pending n-step transitions on the way (those completed are in the restored replay)."""
+        self.env_step, self.episodes = (int(x) for x in state["loop/counters"])
+        self.label = [int(x) for x in state["loop/label"]]
+        self.returns = [float(x) for x in state["loop/returns"]]
+        for i, env in enumerate(self.envs):
+            obs = env.reset(seed=training_seed(self.seed, i, self.label[i]))[0]
+            pending = self.agent.nsteps[i]
+            pending.pending.clear()
+            self.actions[i] = [int(a) for a in state[f"loop/actions/{i}"]]
+            for action in self.actions[i]:
+                next_obs, reward, terminated, truncated, self.infos[i] = env.step(action)
+                pending.push(obs, action, reward, next_obs, terminated, truncated)
+                obs = next_obs
+            if not all(np.array_equal(obs[k], state[f"loop/obs/{i}/{k}"]) for k in obs):
+                raise BerryError(f"environment {i} does not reach the saved observation when "
+                                 "its episode is re-flown: the checkpoint is not of this code")
+            self.obs[i], self.lengths[i] = obs, len(self.actions[i])

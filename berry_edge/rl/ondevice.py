@@ -29,7 +29,6 @@ import time
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -45,7 +44,7 @@ from berry_edge.rl.agent import DQNAgent
 from berry_edge.rl.config import LearnConfig
 from berry_edge.rl.loop import Lockstep
 from berry_edge.rl.rollout import check_policy_fits
-from berry_edge.runio import atomic_path, remove_stale_temporaries
+from berry_edge.runio import keep_first_rows, load_arrays, remove_stale_temporaries, save_arrays
 
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.csv"
@@ -108,18 +107,7 @@ def update_energy_j(acc: Accelerator, batch: int, vdd_volts: float) -> tuple[flo
 
 
 def _save_state(path: Path, agent: DQNAgent, counters: dict[str, float]) -> None:
-    arrays = agent.state()
-    arrays["progress"] = np.array(json.dumps(counters))
-    with atomic_path(path, ".npz") as tmp:
-        np.savez(tmp, **arrays)
-
-
-def _load_state(path: Path) -> dict[str, Any]:
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-        raise BerryError(f"{path}: not a readable learning checkpoint ({exc})") from None
+    save_arrays(path, {**agent.state(), "progress": np.array(json.dumps(counters))})
 
 
 def checkpoint_progress(out_dir: Path) -> dict[str, float] | None:
@@ -129,20 +117,6 @@ def checkpoint_progress(out_dir: Path) -> dict[str, float] | None:
             return json.loads(str(z["progress"]))
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
         return None
-
-
-def _truncate_metrics(path: Path, episodes: int) -> None:
-    """Keeps the header and the first `episodes` rows (those the checkpoint covers), byte
-    for byte (the csv module ends lines with CRLF), atomically."""
-    try:
-        lines = path.read_bytes().splitlines(keepends=True)
-    except OSError as exc:
-        raise BerryError(f"{path}: cannot read the metrics of the run ({exc.strerror})") from None
-    if len(lines) < 1 + episodes:
-        raise BerryError(f"{path} has {len(lines) - 1} rows but the checkpoint covers "
-                         f"{episodes} episodes: the run directory is damaged")
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(b"".join(lines[: 1 + episodes]))
 
 
 @dataclass
@@ -177,14 +151,14 @@ def setup_learning(cfg: LearnConfig, out_dir: Path, resume: bool = False) -> OnD
     inference_J, update_J = update_energy_j(acc, cfg.batch_size, chip.to_volts(cfg.vdd_rel))
     counters = {"env_step": 0, "episode": 0, "flight_J": 0.0, "processing_J": 0.0}
     if resume:
-        state = _load_state(out_dir / STATE_FILE)
+        state = load_arrays(out_dir / STATE_FILE, "learning checkpoint")
         try:
             agent.restore(state)
             counters = json.loads(str(state["progress"]))
         except (KeyError, ValueError, TypeError, BerryError) as exc:
             raise BerryError(f"{out_dir / STATE_FILE}: not a checkpoint of this run "
                              f"({exc})") from None
-        _truncate_metrics(out_dir / METRICS_FILE, counters["episode"])
+        keep_first_rows(out_dir / METRICS_FILE, counters["episode"])
     else:
         cfg.save(out_dir / CONFIG_FILE)
         with (out_dir / METRICS_FILE).open("w", newline="") as fh:

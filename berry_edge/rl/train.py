@@ -8,12 +8,16 @@ selection maps every `eval_every` updates and keep the best checkpoint. Acting, 
 the update schedule are `berry_edge.rl.loop.Lockstep`, shared with on-device learning.
 
 The run directory holds config.json (resolved), metrics.csv (one row per episode), eval.csv,
-learning_curve.png, last.npz and best.npz.
+learning_curve.png, last.npz, best.npz and state.npz: the resumable checkpoint, written
+atomically with last.npz every `checkpoint_every` updates and on Ctrl-C or SIGTERM (after
+the env step under way). `resume` continues from it to the numbers of an uninterrupted run
+(the update_ms column, a wall time, aside).
 """
 
 from __future__ import annotations
 
 import csv
+import json
 import time
 from pathlib import Path
 from typing import Any
@@ -23,6 +27,7 @@ from tqdm import tqdm
 
 from berry_edge.accelerator import Accelerator, QuantConfig
 from berry_edge.errors import BerryError
+from berry_edge.interrupts import handle_signals, requested
 from berry_edge.nav.env import UavNavEnv, nonnegative_observations
 from berry_edge.nn.checkpoint import save_checkpoint
 from berry_edge.nn.network import Network
@@ -33,10 +38,17 @@ from berry_edge.rl.config import TrainConfig
 from berry_edge.rl.loop import Lockstep
 from berry_edge.rl.plots import plot_learning_curve
 from berry_edge.rl.rollout import SELECTION_SEED_BASE, fly_missions
+from berry_edge.runio import keep_first_rows, load_arrays, remove_stale_temporaries, save_arrays
 
 EPISODE_FIELDS = ["episode", "env_step", "update", "return", "success", "collided", "length",
                   "epsilon", "loss", "update_ms"]
 EVAL_FIELDS = ["update", "env_step", "success_rate", "mean_return", "best"]
+CONFIG_FILE = "config.json"
+STATE_FILE = "state.npz"
+
+
+class Interrupted(Exception):
+    """Ctrl-C or SIGTERM: the run saved its state and can be resumed."""
 
 
 def initial_network(cfg: TrainConfig) -> Network:
@@ -60,11 +72,28 @@ def policy_metadata(cfg: TrainConfig, acc: Accelerator) -> dict[str, Any]:
     return {"quant": acc.quant_config.to_dict(), "train_config": cfg.to_dict()}
 
 
-def train(cfg: TrainConfig, out_dir: Path, progress: bool = True) -> dict[str, Any]:
-    """Runs one training; returns a summary (best selection success, paths, timings)."""
+def check_resumable(cfg: TrainConfig, out_dir: Path) -> None:
+    """A run continues only with the config it was started with, from a checkpoint."""
+    try:
+        saved = TrainConfig.from_dict(json.loads((out_dir / CONFIG_FILE).read_text()))
+    except (OSError, ValueError, TypeError) as exc:
+        raise BerryError(f"{out_dir}: not a training run directory ({exc})") from None
+    if saved != cfg:
+        raise BerryError(f"{out_dir} was started with another config: resume it with the "
+                         f"config in its {CONFIG_FILE}")
+    if not (out_dir / STATE_FILE).is_file():
+        raise BerryError(f"{out_dir} has no checkpoint yet: start it again with --force")
+
+
+def train(cfg: TrainConfig, out_dir: Path, progress: bool = True,
+          resume: bool = False) -> dict[str, Any]:
+    """Runs one training (or continues an interrupted one in `out_dir` with `resume`);
+    returns a summary (best selection success, paths, timings)."""
     cfg.validate()
+    if resume:
+        check_resumable(cfg, out_dir)
+        remove_stale_temporaries(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    cfg.save(out_dir / "config.json")
     net = initial_network(cfg).astype(np.float32)
     acc = Accelerator(chip=None, quant_config=QuantConfig(),
                       unsigned_activations=cfg.unsigned_activations,
@@ -78,57 +107,87 @@ def train(cfg: TrainConfig, out_dir: Path, progress: bool = True) -> dict[str, A
 
     loop = Lockstep(agent, [UavNavEnv(cfg.world, cfg.uav) for _ in range(cfg.num_envs)],
                     cfg.seed)
-    episodes_csv = (out_dir / "metrics.csv").open("w", newline="")
-    eval_csv = (out_dir / "eval.csv").open("w", newline="")
+    run = {"best": -1.0, "loss": float("nan"), "ms": float("nan"), "wall_time_s": 0.0,
+           "eval_rows": 0}
+    if resume:
+        state = load_arrays(out_dir / STATE_FILE, "training checkpoint")
+        try:
+            agent.restore(state)
+            loop.restore(state)
+            run = json.loads(str(state["train"]))
+        except (KeyError, ValueError, TypeError) as exc:
+            raise BerryError(f"{out_dir / STATE_FILE}: not a checkpoint of this run "
+                             f"({exc!r})") from None
+        keep_first_rows(out_dir / "metrics.csv", loop.episodes)
+        keep_first_rows(out_dir / "eval.csv", run["eval_rows"])
+    else:
+        cfg.save(out_dir / CONFIG_FILE)
+    mode = "a" if resume else "w"
+    episodes_csv = (out_dir / "metrics.csv").open(mode, newline="")
+    eval_csv = (out_dir / "eval.csv").open(mode, newline="")
     ep_writer = csv.DictWriter(episodes_csv, EPISODE_FIELDS)
     ev_writer = csv.DictWriter(eval_csv, EVAL_FIELDS)
-    ep_writer.writeheader()
-    ev_writer.writeheader()
+    if not resume:
+        ep_writer.writeheader()
+        ev_writer.writeheader()
 
-    best = -1.0
-    last_loss, last_ms = float("nan"), float("nan")
-    bar = tqdm(total=cfg.steps, disable=not progress, unit="step", desc=f"train {cfg.mode}")
-    started = time.perf_counter()
+    def save_state() -> None:
+        run["wall_time_s"] = round(spent + time.perf_counter() - started, 3)
+        save_checkpoint(out_dir / "last.npz", net, **meta)
+        episodes_csv.flush()
+        eval_csv.flush()
+        save_arrays(out_dir / STATE_FILE, {**agent.state(), **loop.state(),
+                                           "train": np.array(json.dumps(run))})
+
+    bar = tqdm(total=cfg.steps, initial=loop.env_step, disable=not progress, unit="step",
+               desc=f"train {cfg.mode}")
+    spent, started = run["wall_time_s"], time.perf_counter()
     try:
-        while loop.env_step < cfg.steps:
-            # -- act: epsilon-greedy over the batch of lock-step environments --------------
-            env_step, eps = loop.env_step, cfg.epsilon_at(loop.env_step, cfg.steps)
-            for episode in loop.step(eps):
-                ep_writer.writerow({
-                    "episode": episode.number, "env_step": env_step, "update": agent.updates,
-                    "return": round(episode.episode_return, 4),
-                    "success": int(episode.info["success"]),
-                    "collided": int(episode.info["collided"]), "length": episode.length,
-                    "epsilon": round(eps, 4), "loss": last_loss, "update_ms": last_ms})
-            bar.update(cfg.num_envs)
+        with handle_signals(defer=True):
+            while loop.env_step < cfg.steps:
+                # -- act: epsilon-greedy over the batch of lock-step environments ----------
+                env_step, eps = loop.env_step, cfg.epsilon_at(loop.env_step, cfg.steps)
+                for episode in loop.step(eps):
+                    ep_writer.writerow({
+                        "episode": episode.number, "env_step": env_step,
+                        "update": agent.updates, "return": round(episode.episode_return, 4),
+                        "success": int(episode.info["success"]),
+                        "collided": int(episode.info["collided"]), "length": episode.length,
+                        "epsilon": round(eps, 4), "loss": run["loss"], "update_ms": run["ms"]})
+                bar.update(cfg.num_envs)
 
-            # -- learn: one update per train_frequency env steps after learning_starts -----
-            for update in loop.updates():
-                last_loss = round(update.stats.loss, 5)
-                last_ms = round(update.ms, 2)
-                if agent.updates % cfg.checkpoint_every == 0:
-                    save_checkpoint(out_dir / "last.npz", net, **meta)
-                if agent.updates % cfg.eval_every == 0:
-                    rate, mean_return = selection_success(acc, cfg)
-                    is_best = rate > best
-                    if is_best:
-                        best = rate
-                        save_checkpoint(out_dir / "best.npz", net, **meta)
-                    ev_writer.writerow({"update": agent.updates, "env_step": loop.env_step,
-                                        "success_rate": rate, "mean_return": mean_return,
-                                        "best": int(is_best)})
-                    eval_csv.flush()
-                    bar.set_postfix(success=f"{rate:.0%}", best=f"{best:.0%}")
-            episodes_csv.flush()
+                # -- learn: one update per train_frequency env steps after learning_starts -
+                checkpoint = False
+                for update in loop.updates():
+                    run["loss"], run["ms"] = round(update.stats.loss, 5), round(update.ms, 2)
+                    checkpoint |= agent.updates % cfg.checkpoint_every == 0
+                    if agent.updates % cfg.eval_every == 0:
+                        rate, mean_return = selection_success(acc, cfg)
+                        is_best = rate > run["best"]
+                        if is_best:
+                            run["best"] = rate
+                            save_checkpoint(out_dir / "best.npz", net, **meta)
+                        ev_writer.writerow({"update": agent.updates, "env_step": loop.env_step,
+                                            "success_rate": rate, "mean_return": mean_return,
+                                            "best": int(is_best)})
+                        run["eval_rows"] += 1
+                        eval_csv.flush()
+                        bar.set_postfix(success=f"{rate:.0%}", best=f"{run['best']:.0%}")
+                episodes_csv.flush()
+                if checkpoint or requested():
+                    save_state()
+                if requested():
+                    raise Interrupted(str(out_dir))
+            save_state()
     finally:
         bar.close()
         episodes_csv.close()
         eval_csv.close()
 
-    save_checkpoint(out_dir / "last.npz", net, **meta)
+    best = run["best"]
     if best < 0:  # no evaluation happened during the run: the final weights are the best
         save_checkpoint(out_dir / "best.npz", net, **meta)
     plot_learning_curve(out_dir)
     return {"out_dir": str(out_dir), "env_steps": loop.env_step, "updates": agent.updates,
             "episodes": loop.episodes, "best_selection_success": best if best >= 0 else None,
-            "wall_time_s": round(time.perf_counter() - started, 1)}
+            "wall_time_s": round(run["wall_time_s"], 1)}
