@@ -1,4 +1,4 @@
-"""`berry-edge train --mode classical|berry ... --out DIR`."""
+"""`berry-edge train --mode classical|berry ... --out DIR` and `train --resume RUN_DIR`."""
 
 from __future__ import annotations
 

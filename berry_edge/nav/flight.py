@@ -228,7 +228,8 @@ def flight_report(uav: str | Path, vdd: str | float, success_rate: float | None 
     given = success_rate is not None
     rate = success_rate if given else PAPER_SUCCESS_RATE
     if not 0.0 <= rate <= 1.0:
-        raise BerryError(f"--success-rate must be a fraction in [0, 1], got {rate:g}")
+        raise BerryError(f"the success rate (--success-rate) must be a fraction in [0, 1], "
+                         f"got {rate:g}")
     if distance_m is not None and not 0 < distance_m <= MAX_DISTANCE_M:
         raise BerryError(f"--distance must be in (0, {MAX_DISTANCE_M:g}] m, got {distance_m:g}")
     airframe = Airframe.load(uav)
