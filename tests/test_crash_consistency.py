@@ -36,19 +36,19 @@ from berry_edge.rl.config import LearnConfig, TrainConfig
 
 KILLS = {"learn": 28, "train": 22}
 """SIGKILLs per command (the issue asks for >= 50 in all)."""
-KILLS_PER_CHAIN = 7
+KILLS_PER_CHAIN = 10
 """learn: kills of one run directory before it is let finish and compared."""
 
 
 def learn_config(policy: str) -> LearnConfig:
     return LearnConfig(chip="chip2", vdd_rel=0.66, init_from=policy, baseline=policy,
-                       world=EASY_WORLD, steps=300, eval_episodes=2, learning_starts=64,
+                       world=EASY_WORLD, steps=240, eval_episodes=2, learning_starts=64,
                        checkpoint_every_episodes=1, target_update=25)
 
 
 def train_config(policy: str) -> TrainConfig:
     return TrainConfig(init_from=policy, world=EASY_WORLD, steps=400, num_envs=2,
-                       learning_starts=64, eval_every=30, eval_episodes=2, checkpoint_every=5,
+                       learning_starts=64, eval_every=30, eval_episodes=2, checkpoint_every=3,
                        buffer_size=2000)
 
 
@@ -160,12 +160,13 @@ def same_train_run(a: Path, b: Path) -> bool:
                                  for n in ("metrics.csv", "eval.csv"))
 
 
-COMMANDS = {  # how each command starts, resumes and is compared, and the kill window as a
-    # fraction of the uninterrupted run's wall time (a train launch is mostly its start-up)
+COMMANDS = {  # how each command starts, resumes and is compared, and the kill windows (of a
+    # launch, and of a fresh start one time in two) as fractions of the uninterrupted run's
+    # wall time; a train launch is mostly its start-up, which kills it early anyway
     "learn": (learn_config, _start_learn, ["--workers", "1"], same_learn_run,
-              ("no checkpoint yet", "not a learning run"), 1 / 3),
+              ("no checkpoint yet", "not a learning run"), (1 / 3, 1 / 9)),
     "train": (train_config, _start_train, [], same_train_run,
-              ("no checkpoint yet", "not a training run"), 1.0),
+              ("no checkpoint yet", "not a training run"), (1.0, 1.0)),
 }
 
 
@@ -186,7 +187,7 @@ def whole_runs(forks, tiny_policy, tmp_path_factory) -> dict[str, tuple[Path, fl
 @pytest.mark.parametrize("command", sorted(COMMANDS))
 def test_killed_at_random_moments_a_run_resumes_to_the_same_numbers(
         forks, tiny_policy, tmp_path, whole_runs, command):
-    config, start, resume_options, same_run, refusals_say, window = COMMANDS[command]
+    config, start, resume_options, same_run, refusals_say, windows = COMMANDS[command]
     cfg = config(tiny_policy).to_dict()
     err = str(tmp_path / "stderr.txt")
     whole, span = whole_runs[command]
@@ -202,7 +203,7 @@ def test_killed_at_random_moments_a_run_resumes_to_the_same_numbers(
                 break
             # a fresh start is killed early one time in two (before its first checkpoint)
             early = not (out / "state.npz").is_file() and rng.random() < 0.5
-            how = kill_at_random(proc, out, rng, span * window / (3 if early else 1))
+            how = kill_at_random(proc, out, rng, span * windows[early])
             if how == "finished":
                 break
             kills += 1
