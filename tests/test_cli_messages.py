@@ -55,6 +55,7 @@ def full_dir(tmp_path):
     (["flight", "--vdd", "5"], "outside the profiled range of chip chip1", "cannot lift"),
     (["train", "--out", "FULL"], "continue it with: berry-edge train --resume", "Traceback"),
     (["learn", "--out", "FULL"], "continue it with: berry-edge learn --resume", "Traceback"),
+    (["train", "--resume", "\x1e"], "\\x1e: not a training run directory", "\x1e"),
 ])
 def test_each_case_is_one_line_exit_2(argv, says, never, text_policy, full_dir):
     argv = [{"TEXT": text_policy, "FULL": full_dir}.get(a, a) for a in argv]

@@ -38,6 +38,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def one_line(message: str) -> str:
+    """A message with its unprintable characters (a newline, a control character in a name
+    the user typed) escaped, so that it stays one line."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in message)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Runs one subcommand. Bad input: one line, exit 2; a failing file system: one line,
     exit 3 (a checkpoint that cannot be written: exit 2, the previous one intact). The first
@@ -52,11 +58,12 @@ def main(argv: list[str] | None = None) -> int:
         with handle_signals(exiting=exiting):
             return int(args.func(args) or 0)
     except BerryError as exc:
-        print(f"berry-edge: error: {exc}", file=sys.stderr)
+        print(f"berry-edge: error: {one_line(str(exc))}", file=sys.stderr)
         return 2
     except OSError as exc:  # the machine's side (a full disk, a file-size limit, ...)
         where = f" ({exc.filename})" if exc.filename else ""
-        print(f"berry-edge: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        print(f"berry-edge: error: {one_line(f'{exc.strerror or exc}{where}')}",
+              file=sys.stderr)
         return 3
     except MemoryError:  # the last guard: a size or count given that nothing caught before
         print(f"berry-edge: error: out of memory for `{' '.join(argv)}` (is a size or count "
