@@ -40,9 +40,11 @@ def full_dir(tmp_path):
 @pytest.mark.parametrize(("argv", "says", "never"), [
     (["world", "show", "medium", "--seed", "-3"], "--seed must be >= 0", "gymnasium"),
     (["evaluate", "--policy", "c3f2-berry", "--ber", "0.01", "--workers", "-3"],
-     "--workers: must be >= 1, got -3", "max_workers"),
+     "--workers: must be from 1 to 1024, got -3", "max_workers"),
     (["evaluate", "--policy", "c3f2-berry", "--ber", "0.01", "--workers", "0"],
-     "--workers: must be >= 1, got 0", "max_workers"),
+     "--workers: must be from 1 to 1024, got 0", "max_workers"),
+    (["tune-vdd", "--chip", "chip2", "--policy", "c3f2-berry", "--workers",
+      "99999999999999999999"], "--workers: must be from 1 to 1024", "Overflow"),
     (["chip", "show", "chip2", "--plot", "/proc/x/a.png"], "cannot write --plot /proc/x/a.png",
      "Traceback"),
     (["policy", "show", "TEXT"], "not a readable .npz checkpoint: not a zip archive",

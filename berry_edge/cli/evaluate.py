@@ -15,9 +15,9 @@ from berry_edge.cli.util import (
     add_vdd_argument,
     command_line,
     emit,
-    positive_int,
     protection_from,
     stop_exit_code,
+    worker_count,
 )
 from berry_edge.errors import BerryError
 from berry_edge.experiments.evaluate import MAX_MAPS, Case, check_count, evaluate
@@ -37,7 +37,7 @@ def _add_deployment_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--world", default="medium")
     p.add_argument("--uav", default="crazyflie")
     add_unsigned_argument(p)
-    p.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1,
+    p.add_argument("--workers", type=worker_count, default=os.cpu_count() or 1,
                    help="processes, >= 1 (default: all cores)")
     p.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786) instead of "
                                        "local processes")

@@ -10,9 +10,9 @@ from berry_edge.cli.util import (
     add_unsigned_argument,
     add_vdd_argument,
     command_line,
-    positive_int,
     stop_exit_code,
     warn_if_no_updates,
+    worker_count,
 )
 from berry_edge.errors import BerryError
 from berry_edge.experiments.ondevice import check_inputs, format_table, learn
@@ -70,7 +70,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="continue an interrupted run with its saved config (other options "
                         "but --workers and --no-progress are ignored)")
     add_unsigned_argument(p)
-    p.add_argument("--workers", type=positive_int, default=None,
+    p.add_argument("--workers", type=worker_count, default=None,
                    help="processes of the final evaluation, also with --resume (default: all "
                         "cores)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -125,26 +125,19 @@ def stop_exit_code() -> int:
     return 128 + (requested() or signal.SIGINT)
 
 
-def positive_int(text: str) -> int:
-    """argparse type of a count that must be >= 1 (a usage error, exit 2, otherwise)."""
+MAX_WORKERS = 1024
+"""More worker processes than any machine here runs (and than a pipe's semaphore holds)."""
+
+
+def worker_count(text: str) -> int:
+    """argparse type of --workers: a whole number from 1 to MAX_WORKERS (a usage error, exit
+    2, otherwise)."""
     import argparse
 
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    if not 1 <= value <= MAX_WORKERS:
+        raise argparse.ArgumentTypeError(f"must be from 1 to {MAX_WORKERS}, got {value}")
     return value
-
-
-def warn_if_no_updates(steps: int, learning_starts: int) -> None:
-    """A run whose steps end before learning starts takes no update: say so on stderr
-    (learn before it starts, train when it has finished, its input checked)."""
-    import sys
-
-    if steps <= learning_starts:
-        print(f"berry-edge: warning: --steps {steps} ends before learning starts (after "
-              f"learning_starts = {learning_starts} env steps): the run takes no update and "
-              f"its policy stays as it started; give more --steps (or --set "
-              f"learning_starts=N with train)", file=sys.stderr)
