@@ -141,3 +141,15 @@ def worker_count(text: str) -> int:
     if not 1 <= value <= MAX_WORKERS:
         raise argparse.ArgumentTypeError(f"must be from 1 to {MAX_WORKERS}, got {value}")
     return value
+
+
+def warn_if_no_updates(steps: int, learning_starts: int) -> None:
+    """A run whose steps end before learning starts takes no update: say so on stderr
+    (learn before it starts, train when it has finished, its input checked)."""
+    import sys
+
+    if steps <= learning_starts:
+        print(f"berry-edge: warning: --steps {steps} ends before learning starts (after "
+              f"learning_starts = {learning_starts} env steps): the run takes no update and "
+              f"its policy stays as it started; give more --steps (or --set "
+              f"learning_starts=N with train)", file=sys.stderr)
