@@ -14,6 +14,7 @@ import sys
 from berry_edge import __version__
 from berry_edge.cli import chip, evaluate, learn, nav, policy, reproduce, train
 from berry_edge.errors import BerryError
+from berry_edge.interrupts import Stopped, handle_signals
 
 AREAS = [chip, policy, nav, train, learn, evaluate, reproduce]
 """In the order `berry-edge --help` lists their subcommands."""
@@ -37,14 +38,40 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def one_line(message: str) -> str:
+    """A message with its unprintable characters (a newline, a control character in a name
+    the user typed) escaped, so that it stays one line."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in message)
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Runs one subcommand. Bad input: one line, exit 2; a failing file system: one line,
+    exit 3 (a checkpoint that cannot be written: exit 2, the previous one intact). The first
+    Ctrl-C or SIGTERM stops it (the long commands say what they saved and how to continue):
+    exit 130 or 143."""
+    exiting = argv is None  # the program itself, not a call from Python
+    argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = argv
     try:
-        return int(args.func(args) or 0)
+        with handle_signals(exiting=exiting):
+            return int(args.func(args) or 0)
     except BerryError as exc:
-        print(f"berry-edge: error: {exc}", file=sys.stderr)
+        print(f"berry-edge: error: {one_line(str(exc))}", file=sys.stderr)
         return 2
+    except OSError as exc:  # the machine's side (a full disk, a file-size limit, ...)
+        where = f" ({exc.filename})" if exc.filename else ""
+        print(f"berry-edge: error: {one_line(f'{exc.strerror or exc}{where}')}",
+              file=sys.stderr)
+        return 3
+    except MemoryError:  # the last guard: a size or count given that nothing caught before
+        print(f"berry-edge: error: out of memory for `{' '.join(argv)}` (is a size or count "
+              "too large?)", file=sys.stderr)
+        return 2
+    except Stopped as exc:
+        print(f"berry-edge: interrupted ({exc}); nothing was saved", file=sys.stderr)
+        return exc.exit_code
     except KeyboardInterrupt:
-        print("berry-edge: interrupted", file=sys.stderr)
+        print("berry-edge: interrupted; nothing was saved", file=sys.stderr)
         return 130

@@ -6,11 +6,26 @@ import argparse
 import sys
 from pathlib import Path
 
-from berry_edge.cli.util import add_unsigned_argument, add_vdd_argument
+from berry_edge.cli.util import (
+    add_unsigned_argument,
+    add_vdd_argument,
+    command_line,
+    stop_exit_code,
+    warn_if_no_updates,
+    worker_count,
+)
+from berry_edge.errors import BerryError
 from berry_edge.experiments.ondevice import check_inputs, format_table, learn
 from berry_edge.hw.chip import Chip
+from berry_edge.interrupts import Stopped
 from berry_edge.rl.config import LearnConfig
-from berry_edge.rl.ondevice import STATE_FILE, Diverged, Interrupted, load_run_config
+from berry_edge.rl.ondevice import (
+    STATE_FILE,
+    Diverged,
+    Interrupted,
+    checkpoint_progress,
+    load_run_config,
+)
 from berry_edge.runio import prepare_run_dir
 
 LEARN_HELP = """\
@@ -53,8 +68,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--force", action="store_true", help="replace an existing run directory")
     p.add_argument("--resume", metavar="RUN_DIR",
                    help="continue an interrupted run with its saved config (other options "
-                        "are ignored)")
+                        "but --workers and --no-progress are ignored)")
     add_unsigned_argument(p)
+    p.add_argument("--workers", type=worker_count, default=None,
+                   help="processes of the final evaluation, also with --resume (default: all "
+                        "cores)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_learn)
 
@@ -64,20 +82,24 @@ def _learn(args: argparse.Namespace) -> int:
         out = Path(args.resume)
         cfg = load_run_config(out)
     else:
+        for flag, value in (("--steps", args.steps), ("--episodes", args.episodes)):
+            if value < 1:
+                raise BerryError(f"{flag} must be >= 1, got {value}")
         vdd = Chip.load(args.chip).parse_vdd(args.vdd)
         cfg = LearnConfig(chip=args.chip, vdd_rel=vdd, die=args.die, steps=args.steps,
                           eval_episodes=args.episodes, init_from=args.init_from,
                           baseline=args.baseline, world=args.world, uav=args.uav, seed=args.seed,
                           unsigned_activations=args.unsigned_activations)
         check_inputs(cfg)
-        out = prepare_run_dir(args.out or f"runs/learn-{Path(args.chip).stem}-{vdd:.2f}-die"
-                              f"{args.die}", args.force)
+        out = Path(args.out or f"runs/learn-{Path(args.chip).stem}-{vdd:.2f}-die{args.die}")
+        out = prepare_run_dir(out, args.force, command_line(["learn", "--resume", str(out)]))
+        warn_if_no_updates(cfg.steps, cfg.learning_starts)
     try:
-        report = learn(cfg, out, resume=bool(args.resume), progress=not args.no_progress)
-    except Interrupted:
-        print(f"berry-edge: interrupted; state saved in {out / STATE_FILE}\n"
-              f"resume with: berry-edge learn --resume {out}", file=sys.stderr)
-        return 130
+        report = learn(cfg, out, resume=bool(args.resume), progress=not args.no_progress,
+                       workers=args.workers)
+    except (Interrupted, Stopped):
+        print(interrupted_message(args.argv, out, cfg), file=sys.stderr)
+        return stop_exit_code()
     except Diverged as exc:
         print(f"berry-edge: training diverged: {exc}", file=sys.stderr)
         return 3
@@ -88,3 +110,18 @@ def _learn(args: argparse.Namespace) -> int:
     print(format_table(report["rows"]))
     print(f"\nrun directory: {out} (report.json, table.txt, metrics.csv, learning.png)")
     return 0
+
+
+def interrupted_message(argv: list[str], out: Path, cfg: LearnConfig) -> str:
+    """What an interrupted `learn` saved and the command that continues it."""
+    progress = checkpoint_progress(out)
+    if progress is None:
+        return ("berry-edge: interrupted before the first checkpoint; nothing to resume\n"
+                f"start again with: {command_line(argv, '--force')}")
+    done = int(progress["env_step"])
+    phase = ("after learning (in the final evaluation or the report); {} holds the finished "
+             "learning" if done >= cfg.steps
+             else f"while learning; {{}} holds step {done} of {cfg.steps} (episode "
+                  f"{int(progress['episode'])})")
+    return (f"berry-edge: interrupted {phase.format(out / STATE_FILE)}\n"
+            f"resume with: {command_line(['learn', '--resume', str(out)])}")

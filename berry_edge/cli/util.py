@@ -27,7 +27,7 @@ def print_json(obj: Mapping[str, Any]) -> None:
 
 def format_value(value: Any) -> str:
     if isinstance(value, float):
-        return f"{value:.6g}"
+        return "" if math.isnan(value) else f"{value:.6g}"  # NaN: nothing to report
     return str(value)
 
 
@@ -106,3 +106,50 @@ def protection_from(args: Any) -> Any:
                           activation_remap=args.remap_activations)
     except ValueError as exc:
         raise BerryError(str(exc)) from None
+
+
+def command_line(argv: list[str], *extra: str) -> str:
+    """The `berry-edge ...` command a user typed (plus `extra` arguments), quoted for a
+    shell: what an interrupted command prints to continue."""
+    import shlex
+
+    return "berry-edge " + shlex.join([*argv, *extra])
+
+
+def stop_exit_code() -> int:
+    """128 + the signal that stopped the run (130: Ctrl-C, 143: SIGTERM)."""
+    import signal
+
+    from berry_edge.interrupts import requested
+
+    return 128 + (requested() or signal.SIGINT)
+
+
+MAX_WORKERS = 1024
+"""More worker processes than any machine here runs (and than a pipe's semaphore holds)."""
+
+
+def worker_count(text: str) -> int:
+    """argparse type of --workers: a whole number from 1 to MAX_WORKERS (a usage error, exit
+    2, otherwise)."""
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
+    if not 1 <= value <= MAX_WORKERS:
+        raise argparse.ArgumentTypeError(f"must be from 1 to {MAX_WORKERS}, got {value}")
+    return value
+
+
+def warn_if_no_updates(steps: int, learning_starts: int) -> None:
+    """A run whose steps end before learning starts takes no update: say so on stderr
+    (learn before it starts, train when it has finished, its input checked)."""
+    import sys
+
+    if steps <= learning_starts:
+        print(f"berry-edge: warning: --steps {steps} ends before learning starts (after "
+              f"learning_starts = {learning_starts} env steps): the run takes no update and "
+              f"its policy stays as it started; give more --steps (or --set "
+              f"learning_starts=N with train)", file=sys.stderr)

@@ -28,7 +28,7 @@ from berry_edge.blas import one_blas_thread
 from berry_edge.errors import BerryError
 from berry_edge.experiments.backends import run_tasks
 from berry_edge.hw.biterrors import PersistentBitErrors
-from berry_edge.hw.chip import Chip
+from berry_edge.hw.chip import REFERENCE_CHIP, Chip
 from berry_edge.hw.protection import NO_PROTECTION, Protection, protection_label
 from berry_edge.hw.systolic import network_cost
 from berry_edge.nav.env import UavNavEnv, nonnegative_observations
@@ -38,8 +38,6 @@ from berry_edge.rl.rollout import REPORT_SEED_BASE, check_policy_fits, fly_missi
 
 RANDOM_MAP_SEED = 0xBE22
 """Root seed of the random bit-error maps (the same for every policy: paired maps)."""
-REFERENCE_CHIP = "chip1"
-"""The paper maps a random BER p to a voltage through chip 1's V-BER curve."""
 
 
 @dataclass(frozen=True)
@@ -118,10 +116,11 @@ def run_task(case: Case, map_index: int) -> list[dict[str, Any]]:
 
 
 def run_all(tasks: Sequence[tuple[Case, int]], workers: int | None = None,
-            scheduler: Any = None, progress: bool = False) -> list[list[dict[str, Any]]]:
+            scheduler: Any = None, progress: bool = False, desc: str | None = None
+            ) -> list[list[dict[str, Any]]]:
     """Runs (case, map) tasks locally or on Dask; results in task order."""
     results: list[Any] = [None] * len(tasks)
-    with tqdm(total=len(tasks), disable=not progress, unit="map") as bar:
+    with tqdm(total=len(tasks), disable=not progress, unit="map", desc=desc) as bar:
         for i, rows in run_tasks(run_task, tasks, workers, scheduler):
             results[i] = rows
             bar.update()
@@ -141,21 +140,38 @@ def validate_case(case: Case) -> Case:
     elif case.protection.any:
         raise BerryError("SRAM protection (ECC, write-verify, remap) acts on a chip's SRAM: "
                          "give --chip with --vdd")
-    if case.episodes < 1:
-        raise BerryError(f"--episodes must be >= 1, got {case.episodes}")
+    check_count("--episodes", case.episodes, MAX_EPISODES)
     return case
 
 
+MAX_MAPS = 100_000
+"""More fault maps per case than anyone flies (and a bound on the task lists built)."""
+MAX_EPISODES = 100_000
+"""Likewise missions per map."""
+
+
+def check_count(flag: str, value: int, most: int) -> None:
+    """A count of maps or missions: from 1 to `most`, else one line naming the option."""
+    if value < 1:
+        raise BerryError(f"{flag} must be >= 1, got {value}")
+    if value > most:
+        raise BerryError(f"{flag} must be at most {most:,}, got {value:,}")
+
+
 def summarize(case: Case, rows_per_map: Sequence[Sequence[dict[str, Any]]]) -> dict[str, Any]:
-    """Success rate (mean and spread over maps), flight figures of the successful missions,
-    missions per battery, BER and processing energy savings (with the protection's energy
-    overhead per inference charged)."""
+    """Success rate (mean and spread over maps), flight figures of the successful missions
+    (NaN when none succeeded), missions per battery, BER and processing energy savings
+    (with the protection's energy overhead per inference charged)."""
     per_map = [np.mean([r["success"] for r in rows]) for rows in rows_per_map]
     rows = [r for m in rows_per_map for r in m]
-    ok = [r for r in rows if r["success"]] or rows
+    ok = [r for r in rows if r["success"]]
+
+    def mean_of_successes(key: str) -> float:  # NaN when no mission succeeded
+        return float(np.mean([r[key] for r in ok])) if ok else math.nan
+
     vdd = case_vdd(case)
     airframe = Airframe.load(case.uav)
-    energy = float(np.mean([r["flight_energy_J"] for r in ok]))
+    energy = mean_of_successes("flight_energy_J")
     sr = float(np.mean(per_map))
     ref = Chip.load(case.chip or REFERENCE_CHIP)
     savings = ref.energy_savings(vdd)
@@ -171,10 +187,10 @@ def summarize(case: Case, rows_per_map: Sequence[Sequence[dict[str, Any]]]) -> d
         "success_rate": sr,
         "success_rate_std": float(np.std(per_map, ddof=1)) if len(per_map) > 1 else 0.0,
         "success_rate_ci95": 1.96 * math.sqrt(max(sr * (1 - sr), 1e-12) / len(rows)),
-        "flight_distance_m": float(np.mean([r["flight_distance_m"] for r in ok])),
-        "flight_time_s": float(np.mean([r["flight_time_s"] for r in ok])),
+        "flight_distance_m": mean_of_successes("flight_distance_m"),
+        "flight_time_s": mean_of_successes("flight_time_s"),
         "flight_energy_J": energy,
-        "missions": airframe.missions(sr, energy),
+        "missions": airframe.missions(sr, energy) if ok else 0.0,
         "ber": rows[0]["ber"] if rows else case.ber,
         "energy_savings_vs_nominal": savings,
     }
@@ -183,8 +199,7 @@ def summarize(case: Case, rows_per_map: Sequence[Sequence[dict[str, Any]]]) -> d
 def evaluate(case: Case, maps: int, workers: int | None = None, scheduler: Any = None,
              progress: bool = False) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """Per-episode rows and the summary of `case` over fault maps 0 .. maps-1."""
-    if maps < 1:
-        raise BerryError(f"--maps must be >= 1, got {maps}")
+    check_count("--maps", maps, MAX_MAPS)
     validate_case(case)
     results = run_all([(case, k) for k in range(maps)], workers, scheduler, progress)
     return [r for m in results for r in m], summarize(case, results)

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any, Self
 
 from berry_edge.errors import BerryError
+from berry_edge.runio import write_text_atomic
 
 
 @dataclass
@@ -74,7 +75,7 @@ class DQNConfig:
         return dataclasses.asdict(self)
 
     def save(self, path: Path) -> None:
-        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+        write_text_atomic(path, json.dumps(self.to_dict(), indent=2) + "\n")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Self:
@@ -132,6 +133,8 @@ class TrainConfig(DQNConfig):
             raise BerryError(f"mode must be classical or berry, got '{self.mode}'")
         if not 0.0 <= self.ber <= 1.0:
             raise BerryError(f"--ber must be in [0, 1], got {self.ber}")
+        if self.seed < 0:
+            raise BerryError(f"--seed must be >= 0, got {self.seed}")
         if self.berry_warmup_updates < 0:
             raise BerryError(f"berry_warmup_updates must be >= 0, got {self.berry_warmup_updates}")
         if self.unsigned_activations and not (self.mode == "berry" and self.perturb_activations):
@@ -188,4 +191,6 @@ class LearnConfig(DQNConfig):
     def validate(self) -> Self:
         if self.die < 0:
             raise BerryError(f"--die must be >= 0, got {self.die}")
+        if self.seed < 0:
+            raise BerryError(f"--seed must be >= 0, got {self.seed}")
         return super().validate()
