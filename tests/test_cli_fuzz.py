@@ -58,6 +58,7 @@ def sandbox(tmp_path_factory):
     for target in ("berry_edge.experiments.evaluate.run_tasks",
                    "berry_edge.experiments.sweep.run_tasks",
                    "berry_edge.experiments.tune.run_tasks",
+                   "berry_edge.experiments.reproduce.runner.run_tasks",
                    "berry_edge.experiments.ecc_range.ecc_range",
                    "berry_edge.rl.ondevice.learning_loop",
                    "berry_edge.rl.train.Lockstep"):
@@ -123,6 +124,8 @@ BASE = {  # a valid, quick invocation of each subcommand, which the fuzz then ch
     ("sweep",): ["robustness", "--policies", "c3f2-berry", "--maps", "1", "--episodes", "1",
                  "--workers", "1", "--out", "OUT"],
     ("tune-vdd",): ["--chip", "chip2", "--policy", "c3f2-berry", "--workers", "1"],
+    ("reproduce",): ["robustness", "--quick", "--workers", "1", "--no-progress", "--out",
+                     "OUT"],
 }
 
 

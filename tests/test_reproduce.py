@@ -122,7 +122,8 @@ def test_missions_metrics_match_the_library_summary(tiny_policy):
     point = np.arange(3)[None]
     summary = summarize(case, per_map)
     assert ours.success_rate(point)[0] == pytest.approx(summary["success_rate"], abs=1e-12)
-    assert ours.flight_energy(point)[0] == pytest.approx(summary["flight_energy_J"], rel=1e-12)
+    assert ours.flight_energy(point)[0] == pytest.approx(summary["flight_energy_J"], rel=1e-12,
+                                                         nan_ok=True)  # NaN: none succeeded
     assert ours.missions(point)[0] == pytest.approx(summary["missions"], rel=1e-12)
 
 

@@ -64,7 +64,7 @@ def at_least_wilson(estimate: tuple[float, float, float], successes: int, n: int
 class Missions:
     """One case's missions as (maps, episodes) arrays; the metrics follow
     `experiments.evaluate.summarize` (success rate over all missions, flight figures of the
-    successful ones, or of all when none succeeded; missions per battery)."""
+    successful ones, NaN when none succeeded; missions per battery, 0 when none succeeded)."""
 
     success: np.ndarray
     energy: np.ndarray
@@ -87,7 +87,7 @@ class Missions:
         ok = self.success[idx]
         n = ok.sum(axis=(1, 2))
         mean_ok = (values[idx] * ok).sum(axis=(1, 2)) / np.maximum(n, 1)
-        return np.where(n > 0, mean_ok, values[idx].mean(axis=(1, 2)))
+        return np.where(n > 0, mean_ok, np.nan)
 
     def flight_energy(self, idx: np.ndarray) -> np.ndarray:
         return self._of_successful(self.energy, idx)
@@ -99,7 +99,8 @@ class Missions:
         return self._of_successful(self.distance, idx)
 
     def missions(self, idx: np.ndarray) -> np.ndarray:
-        return self.success_rate(idx) * self.battery_J / self.flight_energy(idx)
+        per_battery = self.success_rate(idx) * self.battery_J / self.flight_energy(idx)
+        return np.where(np.isnan(per_battery), 0.0, per_battery)  # NaN: nothing succeeded
 
 
 @dataclass(frozen=True)
