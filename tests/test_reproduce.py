@@ -50,7 +50,7 @@ def _read(path):
 
 
 def _tiny_policies(tiny_policy):
-    return Policies({"c3f2-classical": tiny_policy, "c3f2-berry": tiny_policy})
+    return Policies({"c3f2-classical": tiny_policy, "c3f2-berry": tiny_policy}, bundled=False)
 
 
 @pytest.fixture(scope="module")
@@ -167,7 +167,7 @@ from pathlib import Path
 from berry_edge.experiments.reproduce import Budget, Policies, reproduce
 budget = Budget(maps=2, episodes=1, dies=1, learn_steps=(100, 150), learn_episodes=2,
                 learning_starts=32)
-policies = Policies({"c3f2-classical": sys.argv[1], "c3f2-berry": sys.argv[1]})
+policies = Policies({"c3f2-classical": sys.argv[1], "c3f2-berry": sys.argv[1]}, bundled=False)
 reproduce(["robustness", "on-device"], budget, Path(sys.argv[2]), workers=1,
           policies=policies, progress=False)
 """

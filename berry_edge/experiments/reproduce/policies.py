@@ -37,8 +37,9 @@ class Policies:
     """Name -> policy file: a file given for the name (`berry-edge reproduce --policy
     NAME=FILE`), else policies/NAME.npz of the installation."""
 
-    def __init__(self, files: Mapping[str, str] | None = None) -> None:
-        self.files = dict(files or {})
+    def __init__(self, files: Mapping[str, str] | None = None, bundled: bool = True) -> None:
+        """`bundled=False` looks only at `files` (a test's stand-in policies)."""
+        self.files, self.bundled = dict(files or {}), bundled
         for name, path in self.files.items():
             if name not in TRAIN_COMMANDS:
                 raise BerryError(f"--policy {name}=...: no table uses a policy named '{name}' "
@@ -51,6 +52,8 @@ class Policies:
         when the policy is neither shipped nor given."""
         if name in self.files:
             return self.files[name]
+        if not self.bundled:
+            return None
         try:
             resolve("policies", name, ".npz", "policy")
         except BerryError:
