@@ -6,8 +6,11 @@ import argparse
 import sys
 from pathlib import Path
 
+from berry_edge.cli.train import apply_overrides
 from berry_edge.cli.util import add_unsigned_argument, add_vdd_argument
+from berry_edge.errors import BerryError
 from berry_edge.experiments.ondevice import check_inputs, format_table, learn
+from berry_edge.experiments.ondevice_dies import format_dies_table, learn_dies
 from berry_edge.hw.chip import Chip
 from berry_edge.rl.config import LearnConfig
 from berry_edge.rl.ondevice import STATE_FILE, Diverged, Interrupted, load_run_config
@@ -26,6 +29,11 @@ bit errors are added: the chip's own faults are the perturbation.
 At the end it evaluates, on the same die and the same missions, the on-device policy, the
 offline BERRY policy at --vdd and the classical policy at nominal 1 V, and prints the paper's
 on-device table. Ctrl-C saves a checkpoint; continue with --resume RUN_DIR.
+
+--dies K learns on dies --die .. --die + K - 1, each its own UAV and run directory
+(RUN_DIR/die-D), on --workers processes, and prints the table over the dies: per die the
+offline and on-device success on that die's missions with their paired difference, and the
+mean with the spread. --resume continues such a job die by die.
 """
 
 
@@ -37,6 +45,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--chip", default=d.chip, help=f"chip name or profile YAML (default {d.chip})")
     add_vdd_argument(p)
     p.add_argument("--die", type=int, default=d.die, help="the die / fault map (default 0)")
+    p.add_argument("--dies", type=int, default=d.dies,
+                   help="learn on this many dies from --die on, side by side (default 1)")
+    p.add_argument("--workers", type=int,
+                   help="processes for --dies (default: one per core)")
+    p.add_argument("--guard-window", type=int, default=d.guard_window,
+                   help="missions per window of the self-judging learner: weights frozen per "
+                        "window, the best kept by a one-sided test on the UAV's own "
+                        f"missions, rollback when worse (default {d.guard_window}: off)")
+    p.add_argument("--write-verify", action="store_true",
+                   help="stuck-aware write-verify of every weight write-back (learning and "
+                        "every row of the table)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override any other learning config field, e.g. --set lr=3e-5")
     p.add_argument("--steps", type=int, default=d.steps,
                    help=f"on-device learning steps (default {d.steps})")
     p.add_argument("--episodes", type=int, default=d.eval_episodes,
@@ -60,6 +81,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _learn(args: argparse.Namespace) -> int:
+    if args.workers is not None and args.workers < 1:
+        raise BerryError(f"--workers must be >= 1, got {args.workers}")
     if args.resume:
         out = Path(args.resume)
         cfg = load_run_config(out)
@@ -68,14 +91,20 @@ def _learn(args: argparse.Namespace) -> int:
         cfg = LearnConfig(chip=args.chip, vdd_rel=vdd, die=args.die, steps=args.steps,
                           eval_episodes=args.episodes, init_from=args.init_from,
                           baseline=args.baseline, world=args.world, uav=args.uav, seed=args.seed,
-                          unsigned_activations=args.unsigned_activations)
+                          unsigned_activations=args.unsigned_activations, dies=args.dies,
+                          guard_window=args.guard_window, write_verify=args.write_verify)
+        cfg = apply_overrides(cfg, args.set).validate()
         check_inputs(cfg)
-        out = prepare_run_dir(args.out or f"runs/learn-{Path(args.chip).stem}-{vdd:.2f}-die"
-                              f"{args.die}", args.force)
+        dies = f"dies{args.die}-{args.die + cfg.dies - 1}" if cfg.dies > 1 else f"die{args.die}"
+        out = prepare_run_dir(args.out or f"runs/learn-{Path(args.chip).stem}-{vdd:.2f}-{dies}",
+                              args.force)
     try:
+        if cfg.dies > 1:
+            return _learn_dies(cfg, out, args)
         report = learn(cfg, out, resume=bool(args.resume), progress=not args.no_progress)
     except Interrupted:
-        print(f"berry-edge: interrupted; state saved in {out / STATE_FILE}\n"
+        saved = out / "die-*" / STATE_FILE if cfg.dies > 1 else out / STATE_FILE
+        print(f"berry-edge: interrupted; state saved in {saved}\n"
               f"resume with: berry-edge learn --resume {out}", file=sys.stderr)
         return 130
     except Diverged as exc:
@@ -87,4 +116,17 @@ def _learn(args: argparse.Namespace) -> int:
           "missions)")
     print(format_table(report["rows"]))
     print(f"\nrun directory: {out} (report.json, table.txt, metrics.csv, learning.png)")
+    return 0
+
+
+def _learn_dies(cfg: LearnConfig, out: Path, args: argparse.Namespace) -> int:
+    report = learn_dies(cfg, out, resume=bool(args.resume), workers=args.workers,
+                        progress=not args.no_progress)
+    decoding = ", unsigned activation decoding" if cfg.unsigned_activations else ""
+    print(f"on-device learning on {cfg.dies} dies of {report['chip']} at {cfg.vdd_rel:g} Vmin, "
+          f"{report['uav']}{decoding}, {report['eval_missions']} missions per die and policy "
+          "(each die's rows on its own missions)")
+    print(format_dies_table(report))
+    print(f"\nrun directory: {out} (report.json, table.txt, learning.png; die-D/: each die's "
+          "run)")
     return 0

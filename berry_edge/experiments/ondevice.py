@@ -17,6 +17,7 @@ accelerator's own processing energy.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -25,6 +26,7 @@ from berry_edge.errors import BerryError
 from berry_edge.experiments.evaluate import Case, run_all, summarize, validate_case
 from berry_edge.hw.chip import Chip
 from berry_edge.hw.energy import learning_compute_energy_J
+from berry_edge.hw.protection import Protection
 from berry_edge.rl.config import LearnConfig
 from berry_edge.rl.ondevice import check_learning_inputs, learn_on_device
 from berry_edge.rl.plots import plot_on_device
@@ -44,35 +46,42 @@ def check_inputs(cfg: LearnConfig) -> Chip:
 
 
 def learn(cfg: LearnConfig, out_dir: Path, resume: bool = False,
-          progress: bool = True) -> dict[str, Any]:
+          progress: bool = True, workers: int | None = None) -> dict[str, Any]:
     """Learns on the device for cfg.steps steps, then evaluates the on-device, offline-BERRY
     and nominal classical policies on the same die and missions and writes the report.
 
     `resume` continues an interrupted run in `out_dir`, which must have been started with
     `cfg`, hold a checkpoint and not be finished yet (a BerryError otherwise: a finished
-    run's report is never overwritten)."""
+    run's report is never overwritten). `workers` runs the table's evaluations (default:
+    one process per core)."""
     if resume and (out_dir / REPORT_FILE).is_file():
         raise BerryError(f"{out_dir} has already finished ({REPORT_FILE} is there)")
     chip = check_inputs(cfg)
     learned = learn_on_device(cfg, out_dir, resume, progress)
-    report = on_device_table(cfg, chip, learned.path, learned.counters)
+    report = on_device_table(cfg, chip, learned.path, learned.counters, workers)
     report["learning_wall_time_s"] = round(learned.wall_time_s, 1)
+    if learned.guard is not None:
+        report["guard"] = learned.guard
     write_report(out_dir, report)
     return report
 
 
 def on_device_table(cfg: LearnConfig, chip: Chip, policy_path: Path,
-                    counters: dict[str, float]) -> dict[str, Any]:
+                    counters: dict[str, float], workers: int | None = None) -> dict[str, Any]:
     """The paper's on-device table on this die: on-device vs offline BERRY at vdd, and the
-    classical policy at nominal, all on the same die and the same missions."""
+    classical policy at nominal, all on the same die and the same missions (with
+    write-verify, both policies at vdd store their weights with it), plus the paired
+    difference of the first two."""
     base = Case(policy=str(policy_path), chip=cfg.chip, vdd_rel=cfg.vdd_rel, world=cfg.world,
                 uav=cfg.uav, episodes=cfg.eval_episodes,
                 activation_faults=cfg.activation_faults,
-                unsigned_activations=cfg.unsigned_activations)
+                unsigned_activations=cfg.unsigned_activations,
+                protection=Protection(write_verify=cfg.write_verify))
     cases = {"on_device_berry": base,
              "offline_berry": replace(base, policy=cfg.init_from),
-             "baseline": replace(base, policy=cfg.baseline, vdd_rel=chip.nominal_rel)}
-    results = run_all([(c, cfg.die) for c in cases.values()])
+             "baseline": replace(base, policy=cfg.baseline, vdd_rel=chip.nominal_rel,
+                                 protection=Protection())}
+    results = run_all([(c, cfg.die) for c in cases.values()], workers)
     rows = []
     for (mode, case), per_map in zip(cases.items(), results, strict=True):
         s = summarize(case, [per_map])
@@ -94,7 +103,20 @@ def on_device_table(cfg: LearnConfig, chip: Chip, policy_path: Path,
             "unsigned_activations": cfg.unsigned_activations,
             "learning_flight_energy_J": counters["flight_J"],
             "learning_processing_energy_J": counters["processing_J"],
+            "write_verify": cfg.write_verify,
+            "on_device_vs_offline": paired_difference(results[0], results[1]),
             "rows": rows}
+
+
+def paired_difference(a: list[dict[str, Any]], b: list[dict[str, Any]]) -> dict[str, float]:
+    """Success of policy a minus policy b on the same missions, in points, with its 95 %
+    interval (normal approximation of the mean of the per-mission differences)."""
+    d = [x["success"] - y["success"] for x, y in zip(a, b, strict=True)]
+    n = len(d)
+    mean = sum(d) / n
+    var = sum((v - mean) ** 2 for v in d) / (n - 1) if n > 1 else 0.0
+    return {"diff_points": round(100 * mean, 1),
+            "ci95_points": round(100 * 1.96 * math.sqrt(var / n), 1)}
 
 
 def learning_energies(counters: dict[str, float], vdd_volts: float, learned: bool

@@ -175,6 +175,18 @@ class LearnConfig(DQNConfig):
     unsigned_activations: bool = False
     """Decode activations that are >= 0 by design as 7-bit magnitudes, ignoring bit 7 (the
     paper: signed int8). Applies to learning and to every row of the final table."""
+    dies: int = 1
+    """Dies learning side by side (die, die + 1, ...), each its own UAV and run; the table
+    is their mean with the spread (`berry_edge.experiments.ondevice_dies`)."""
+    guard_window: int = 0
+    """Missions per window of the self-judging learner (`berry_edge.rl.guard`): weights
+    frozen per window, the best kept by a one-sided test on the UAV's own missions, rollback
+    when significantly worse; 0: off (learn and deploy the last weights)."""
+    guard_confidence: float = 0.95
+    """One-sided confidence of the guard's tests."""
+    write_verify: bool = False
+    """Stuck-aware write-verify of every weight write-back while learning and in every row
+    of the table (`berry_edge.hw.writeverify`)."""
     lr: float = 1e-4
     buffer_size: int = 20_000
     learning_starts: int = 1_000
@@ -188,4 +200,11 @@ class LearnConfig(DQNConfig):
     def validate(self) -> Self:
         if self.die < 0:
             raise BerryError(f"--die must be >= 0, got {self.die}")
+        if self.dies < 1:
+            raise BerryError(f"--dies must be >= 1, got {self.dies}")
+        if self.guard_window < 0:
+            raise BerryError(f"guard_window must be >= 0, got {self.guard_window}")
+        if not 0.5 <= self.guard_confidence < 1.0:
+            raise BerryError(f"guard_confidence must be in [0.5, 1), got "
+                             f"{self.guard_confidence}")
         return super().validate()

@@ -38,11 +38,13 @@ from tqdm import tqdm
 from berry_edge.accelerator import Accelerator
 from berry_edge.errors import BerryError
 from berry_edge.hw.chip import Chip
+from berry_edge.hw.protection import Protection
 from berry_edge.nav.env import UavNavEnv, nonnegative_observations
 from berry_edge.nn.checkpoint import save_checkpoint
 from berry_edge.nn.summary import load_policy
 from berry_edge.rl.agent import DQNAgent
 from berry_edge.rl.config import LearnConfig
+from berry_edge.rl.guard import PolicyGuard
 from berry_edge.rl.loop import Lockstep
 from berry_edge.rl.rollout import check_policy_fits
 from berry_edge.runio import atomic_path
@@ -87,6 +89,13 @@ def load_run_config(out_dir: Path) -> LearnConfig:
 
 def check_resumable(cfg: LearnConfig, out_dir: Path) -> None:
     """A run continues only with the config it was started with and from a checkpoint."""
+    check_same_config(cfg, out_dir)
+    if not (out_dir / STATE_FILE).is_file():
+        raise BerryError(f"{out_dir} has no checkpoint yet: start it again with --force")
+
+
+def check_same_config(cfg: LearnConfig, out_dir: Path) -> None:
+    """`cfg` is the config `out_dir` was started with (else one line naming a field)."""
     saved = load_run_config(out_dir)
     if saved != cfg:
         field = next(f.name for f in dataclasses.fields(cfg)
@@ -94,8 +103,6 @@ def check_resumable(cfg: LearnConfig, out_dir: Path) -> None:
         raise BerryError(f"{out_dir} was started with {field}={getattr(saved, field)!r}, not "
                          f"{getattr(cfg, field)!r}: resume it with the config in its "
                          f"{CONFIG_FILE}")
-    if not (out_dir / STATE_FILE).is_file():
-        raise BerryError(f"{out_dir} has no checkpoint yet: start it again with --force")
 
 
 def update_energy_j(acc: Accelerator, batch: int, vdd_volts: float) -> tuple[float, float]:
@@ -125,9 +132,14 @@ def stop_requests():
             signal.signal(s, h)
 
 
-def _save_state(path: Path, agent: DQNAgent, counters: dict[str, float]) -> None:
+def _save_state(path: Path, agent: DQNAgent, counters: dict[str, float],
+                guard: PolicyGuard | None = None) -> None:
     arrays = agent.state()
     arrays["progress"] = np.array(json.dumps(counters))
+    if guard is not None:
+        guard_counters, guard_arrays = guard.state()
+        arrays["guard"] = np.array(json.dumps(guard_counters))
+        arrays |= guard_arrays
     with atomic_path(path, ".npz") as tmp:
         np.savez(tmp, **arrays)
 
@@ -161,6 +173,7 @@ class OnDeviceRun:
     inference_J: float
     update_J: float
     counters: dict[str, float]
+    guard: PolicyGuard | None
 
 
 def setup_learning(cfg: LearnConfig, out_dir: Path, resume: bool = False) -> OnDeviceRun:
@@ -171,30 +184,37 @@ def setup_learning(cfg: LearnConfig, out_dir: Path, resume: bool = False) -> OnD
     chip = check_learning_inputs(cfg)
     acc = Accelerator(chip, cfg.vdd_rel, die=cfg.die, activation_faults=cfg.activation_faults,
                       unsigned_activations=cfg.unsigned_activations,
-                      nonnegative_inputs=nonnegative_observations())
+                      nonnegative_inputs=nonnegative_observations(),
+                      protection=Protection(write_verify=cfg.write_verify))
     acc.load(load_policy(cfg.init_from).astype(np.float32))
     agent = DQNAgent(acc, cfg, cfg.seed)
     env = UavNavEnv(cfg.world, cfg.uav, vdd=cfg.vdd_rel)
     inference_J, update_J = update_energy_j(acc, cfg.batch_size, chip.to_volts(cfg.vdd_rel))
     counters = {"env_step": 0, "episode": 0, "flight_J": 0.0, "processing_J": 0.0}
+    guard = (PolicyGuard(cfg.guard_window, cfg.guard_confidence) if cfg.guard_window
+             else None)
     if resume:
         state = _load_state(out_dir / STATE_FILE)
         agent.restore(state)
         counters = json.loads(str(state["progress"]))
+        if guard is not None:
+            guard.restore(json.loads(str(state["guard"])), state)
         _truncate_metrics(out_dir / METRICS_FILE, counters["episode"])
     else:
         cfg.save(out_dir / CONFIG_FILE)
         with (out_dir / METRICS_FILE).open("w", newline="") as fh:
             csv.DictWriter(fh, FIELDS).writeheader()
-    return OnDeviceRun(cfg, out_dir, chip, acc, agent, env, inference_J, update_J, counters)
+    return OnDeviceRun(cfg, out_dir, chip, acc, agent, env, inference_J, update_J, counters,
+                       guard)
 
 
 def learning_loop(run: OnDeviceRun, progress: bool = True) -> None:
     """Flies and learns until cfg.steps steps are done: one metrics row per episode (the
     last one may be cut short by the step budget), a checkpoint every
     checkpoint_every_episodes episodes, at the end and when a stop is requested (then it
-    raises `Interrupted`)."""
-    cfg, agent, counters = run.cfg, run.agent, run.counters
+    raises `Interrupted`). With the guard, updates wait while a window is open and run when
+    it closes (`berry_edge.rl.guard`)."""
+    cfg, agent, counters, guard = run.cfg, run.agent, run.counters, run.guard
     state_path = run.out_dir / STATE_FILE
     loop = Lockstep(agent, [run.env], cfg.seed, counters["env_step"], counters["episode"])
     bar = tqdm(total=cfg.steps, initial=counters["env_step"], disable=not progress,
@@ -206,12 +226,21 @@ def learning_loop(run: OnDeviceRun, progress: bool = True) -> None:
         while loop.env_step < cfg.steps:
             ended = loop.step(cfg.epsilon_at(loop.env_step, cfg.steps))
             counters["processing_J"] += run.inference_J
+            learn_now = guard is None
+            if guard is not None:
+                for episode in ended:
+                    guard.record(episode.info["success"])
+                if guard.due(agent.due_updates(loop.env_step)):
+                    guard.close(run.acc)
+                    learn_now = True
             try:
-                for update in loop.updates():
+                for update in (loop.updates() if learn_now else ()):
                     loss = update.stats.loss
                     counters["processing_J"] += run.update_J
             except FloatingPointError as exc:
                 raise Diverged(f"{exc}; the last good checkpoint is {state_path}") from None
+            if guard is not None and learn_now:
+                guard.open(loop.env_step, agent.updates)
             bar.update()
             if loop.env_step >= cfg.steps:
                 ended += loop.cut_episodes()
@@ -230,7 +259,7 @@ def learning_loop(run: OnDeviceRun, progress: bool = True) -> None:
                 counters["env_step"], counters["episode"] = loop.env_step, loop.episodes
                 if (loop.episodes % cfg.checkpoint_every_episodes == 0 or stop["stop"]
                         or loop.env_step >= cfg.steps):
-                    _save_state(state_path, agent, counters)
+                    _save_state(state_path, agent, counters, guard)
                 if stop["stop"]:
                     raise Interrupted(str(run.out_dir))
 
@@ -245,19 +274,24 @@ def save_learned_policy(run: OnDeviceRun) -> Path:
 @dataclass(frozen=True)
 class LearnedPolicy:
     """What on-device learning produced: the policy file, the progress counters (steps,
-    episodes, flight and processing energy) and the wall time of the learning."""
+    episodes, flight and processing energy), the wall time of the learning and, with the
+    guard, what it measured and deployed."""
 
     path: Path
     counters: dict[str, float]
     wall_time_s: float
+    guard: dict[str, Any] | None = None
 
 
 def learn_on_device(cfg: LearnConfig, out_dir: Path, resume: bool = False,
                     progress: bool = True) -> LearnedPolicy:
     """Sets up, learns for cfg.steps steps (continuing a saved run with `resume`) and saves
-    the learned policy."""
+    the learned policy (with the guard: the incumbent weights)."""
     run = setup_learning(cfg, out_dir, resume)
     started = time.perf_counter()
     learning_loop(run, progress)
+    if run.guard is not None:
+        run.guard.finish(run.acc)
     wall_time = time.perf_counter() - started
-    return LearnedPolicy(save_learned_policy(run), run.counters, wall_time)
+    return LearnedPolicy(save_learned_policy(run), run.counters, wall_time,
+                         run.guard.summary() if run.guard is not None else None)

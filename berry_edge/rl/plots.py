@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -75,6 +76,53 @@ def plot_on_device(run_dir: Path, window: int = 20) -> Path:
     ax.set_title(f"on-device learning: {run_dir.name}")
     fig.tight_layout()
     path = run_dir / "learning.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def binned_success(run_dir: Path, steps: int, bins: int) -> np.ndarray:
+    """Success rate of a run's learning missions per step bin (by the step each ended at);
+    NaN where no mission ended in a bin."""
+    rows = _read(run_dir / "metrics.csv")
+    out = np.full(bins, np.nan)
+    if not rows:
+        return out
+    index = np.minimum((rows["env_step"] - 1) * bins // max(steps, 1), bins - 1).astype(int)
+    for b in range(bins):
+        if (index == b).any():
+            out[b] = rows["success"][index == b].mean()
+    return out
+
+
+def plot_on_device_dies(out_dir: Path, die_dirs: list[Path], steps: int,
+                        bins: int = 12) -> Path:
+    """Per-die mean and spread (standard deviation, min-max) of the learning missions'
+    success rate over the on-device learning steps, saved as learning.png."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rates = np.array([binned_success(d, steps, bins) for d in die_dirs])
+    centers = (np.arange(bins) + 0.5) * steps / bins
+    fig, ax = plt.subplots(figsize=(7, 4))
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN bin stays NaN
+        mean, std = np.nanmean(rates, axis=0), np.nanstd(rates, axis=0)
+        low, high = np.nanmin(rates, axis=0), np.nanmax(rates, axis=0)
+    ax.fill_between(centers, low, high, color="tab:blue", alpha=0.12, label="min-max over dies")
+    ax.fill_between(centers, mean - std, mean + std, color="tab:blue", alpha=0.25,
+                    label="mean +- std over dies")
+    ax.plot(centers, mean, "o-", color="tab:blue", label=f"mean over {len(die_dirs)} dies")
+    ax.set_xlabel(f"on-device learning steps (bins of {steps // bins})")
+    ax.set_ylabel("success rate of the learning missions")
+    ax.set_ylim(0, 1)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right")
+    ax.set_title(f"on-device learning over dies: {out_dir.name}")
+    fig.tight_layout()
+    path = out_dir / "learning.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

@@ -1,0 +1,155 @@
+"""`berry-edge learn --dies K`: the main job on K dies side by side, and its table over them.
+
+One die is not evidence: per-die results swing by tens of points. Each die d of
+die .. die + K - 1 is its own UAV and its own learning run (a complete single-die run
+directory DIR/die-d: config, metrics, checkpoint, policy, report), run on the local process
+pool (`berry_edge.experiments.backends`), so a killed job resumes die by die: finished dies
+keep their report, interrupted ones continue from their checkpoint, bit for bit.
+
+The table (DIR/report.json, DIR/table.txt) has one row per die (offline BERRY and on-device
+on that die's report missions, the same missions for both, and their paired difference with
+its 95 % interval) and the mean over the dies with the spread (standard deviation over dies,
+min, max) and the number of dies made significantly worse or better. DIR/learning.png shows
+the per-die mean and spread of the learning missions' success over the steps.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from berry_edge.errors import BerryError
+from berry_edge.experiments.backends import process_pool, run_local
+from berry_edge.experiments.ondevice import REPORT_FILE, TABLE_FILE, check_inputs, learn
+from berry_edge.rl.config import LearnConfig
+from berry_edge.rl.ondevice import (
+    CONFIG_FILE,
+    STATE_FILE,
+    Interrupted,
+    check_same_config,
+)
+from berry_edge.rl.plots import plot_on_device_dies
+
+MODES = ("offline_berry", "on_device_berry", "baseline")
+
+
+def die_dir(out_dir: Path, die: int) -> Path:
+    return out_dir / f"die-{die}"
+
+
+def die_configs(cfg: LearnConfig) -> list[LearnConfig]:
+    """The single-die config of each die of the job."""
+    return [replace(cfg, die=cfg.die + k, dies=1) for k in range(cfg.dies)]
+
+
+def learn_one_die(cfg: LearnConfig, out_dir: str) -> dict[str, Any]:
+    """One die's run (a pool task): its report if it finished, else continued from its
+    checkpoint or started afresh. The table's evaluations run inline in this process."""
+    out = Path(out_dir)
+    if (out / REPORT_FILE).is_file():
+        return json.loads((out / REPORT_FILE).read_text())
+    resume = (out / CONFIG_FILE).is_file() and (out / STATE_FILE).is_file()
+    out.mkdir(parents=True, exist_ok=True)
+    return learn(cfg, out, resume=resume, progress=False, workers=1)
+
+
+def learn_dies(cfg: LearnConfig, out_dir: Path, resume: bool = False,
+               workers: int | None = None, progress: bool = True) -> dict[str, Any]:
+    """Learns on dies cfg.die .. cfg.die + cfg.dies - 1 on `workers` processes and writes
+    the table over them. `resume` continues a job started with `cfg` in `out_dir`."""
+    if resume:
+        if (out_dir / REPORT_FILE).is_file():
+            raise BerryError(f"{out_dir} has already finished ({REPORT_FILE} is there)")
+        check_resumable_job(cfg, out_dir)
+    check_inputs(cfg)
+    if not resume:
+        cfg.save(out_dir / CONFIG_FILE)
+    tasks = [(c, str(die_dir(out_dir, c.die))) for c in die_configs(cfg)]
+    reports: list[Any] = [None] * len(tasks)
+    pool = process_pool(min(workers or os.cpu_count() or 1, len(tasks))) if len(tasks) > 1 else None
+    try:
+        with tqdm(total=len(tasks), disable=not progress, unit="die",
+                  desc=f"learn {cfg.chip} {cfg.vdd_rel:g} Vmin, {cfg.dies} dies") as bar:
+            for i, report in run_local(learn_one_die, tasks, 1, pool):
+                reports[i] = report
+                bar.update()
+    except KeyboardInterrupt:
+        raise Interrupted(str(out_dir)) from None
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+    report = dies_table(cfg, reports)
+    (out_dir / REPORT_FILE).write_text(json.dumps(report, indent=2) + "\n")
+    (out_dir / TABLE_FILE).write_text(format_dies_table(report) + "\n")
+    plot_on_device_dies(out_dir, [die_dir(out_dir, c.die) for c in die_configs(cfg)],
+                        cfg.steps)
+    return report
+
+
+def check_resumable_job(cfg: LearnConfig, out_dir: Path) -> None:
+    """A job continues only with the config it was started with (its checkpoints are per
+    die)."""
+    check_same_config(cfg, out_dir)
+
+
+def _success(report: dict[str, Any], mode: str) -> float:
+    return next(r["success_rate_percent"] for r in report["rows"] if r["mode"] == mode)
+
+
+def dies_table(cfg: LearnConfig, reports: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per-die rows and the mean over the dies with the spread."""
+    dies = []
+    for r in reports:
+        paired = r["on_device_vs_offline"]
+        low, high = (paired["diff_points"] - paired["ci95_points"],
+                     paired["diff_points"] + paired["ci95_points"])
+        dies.append({"die": r["die"], **{m: _success(r, m) for m in MODES},
+                     "diff_points": paired["diff_points"], "ci95_points": paired["ci95_points"],
+                     "verdict": "worse" if high < 0 else "better" if low > 0 else "same",
+                     "deployed_window": (r["guard"]["deployed"]["start_step"]
+                                         if r.get("guard") and r["guard"]["deployed"] else None),
+                     "learning_wall_time_s": r["learning_wall_time_s"]})
+    mean = {}
+    for key in (*MODES, "diff_points"):
+        values = np.array([d[key] for d in dies], float)
+        std = float(values.std(ddof=1)) if len(values) > 1 else 0.0
+        mean[key] = {"mean": round(float(values.mean()), 1), "std": round(std, 1),
+                     "ci95": round(1.96 * std / math.sqrt(len(values)), 1),
+                     "min": float(values.min()), "max": float(values.max())}
+    return {"chip": reports[0]["chip"], "vdd_rel": cfg.vdd_rel, "uav": cfg.uav,
+            "world": cfg.world, "eval_missions": cfg.eval_episodes,
+            "unsigned_activations": cfg.unsigned_activations, "write_verify": cfg.write_verify,
+            "guard_window": cfg.guard_window, "lr": cfg.lr, "steps": cfg.steps,
+            "dies": dies, "mean": mean,
+            "dies_worse": sum(d["verdict"] == "worse" for d in dies),
+            "dies_better": sum(d["verdict"] == "better" for d in dies)}
+
+
+def format_dies_table(report: dict[str, Any]) -> str:
+    heads = ["die", "offline %", "on-device %", "diff (95 % CI)", "verdict", "baseline 1V %"]
+    cells = [[str(d["die"]), f"{d['offline_berry']:.1f}", f"{d['on_device_berry']:.1f}",
+              f"{d['diff_points']:+.1f} +- {d['ci95_points']:.1f}", d["verdict"],
+              f"{d['baseline']:.1f}"] for d in report["dies"]]
+    m = report["mean"]
+    cells.append(["mean", f"{m['offline_berry']['mean']:.1f}",
+                  f"{m['on_device_berry']['mean']:.1f}",
+                  f"{m['diff_points']['mean']:+.1f} +- {m['diff_points']['ci95']:.1f}",
+                  f"{report['dies_worse']} worse, {report['dies_better']} better",
+                  f"{m['baseline']['mean']:.1f}"])
+    cells.append(["std", f"{m['offline_berry']['std']:.1f}",
+                  f"{m['on_device_berry']['std']:.1f}", f"{m['diff_points']['std']:.1f}", "",
+                  f"{m['baseline']['std']:.1f}"])
+    widths = [max(len(h), *(len(row[i]) for row in cells)) for i, h in enumerate(heads)]
+    line = "  ".join(h.ljust(w) for h, w in zip(heads, widths, strict=True))
+    out = [line, "-" * len(line)]
+    out += ["  ".join(v.ljust(w) for v, w in zip(row, widths, strict=True)) for row in cells]
+    out.append("diff: on-device minus offline on the same missions (paired); the mean row's "
+               "interval is over dies; verdict: the paired 95 % interval excludes 0")
+    return "\n".join(out)

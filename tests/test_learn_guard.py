@@ -1,0 +1,168 @@
+"""The self-judging learner (rl/guard.py), write-verify in learn, and `learn --dies K`."""
+
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from conftest import EASY_WORLD, TINY_ARCH
+
+from berry_edge.accelerator import Accelerator
+from berry_edge.experiments.ondevice import learn
+from berry_edge.experiments.ondevice_dies import learn_dies
+from berry_edge.nn.network import Network
+from berry_edge.rl.config import LearnConfig
+from berry_edge.rl.guard import PolicyGuard, Window, z_score
+
+
+def _acc() -> Accelerator:
+    acc = Accelerator()
+    acc.load(Network(TINY_ARCH, seed=3).astype(np.float32))
+    return acc
+
+
+def _fly(guard: PolicyGuard, successes: int, missions: int) -> None:
+    for k in range(missions):
+        guard.record(k < successes)
+
+
+def _q(acc: Accelerator) -> dict[str, np.ndarray]:
+    return {k: v.copy() for k, v in acc.nets["q"].params().items()}
+
+
+def _perturb(acc: Accelerator, by: float) -> None:
+    for v in acc.nets["q"].params().values():
+        v += by
+    acc.write_back("q")
+
+
+def test_z_score_is_the_pooled_two_proportion_statistic():
+    a, b = Window(0, 0, 18, 20), Window(0, 0, 10, 20)
+    pooled = 28 / 40
+    expected = (0.9 - 0.5) / np.sqrt(pooled * (1 - pooled) * (2 / 20))
+    assert z_score(a, b) == pytest.approx(expected)
+    assert z_score(b, a) == pytest.approx(-expected)
+    assert z_score(Window(0, 0, 20, 20), Window(0, 0, 20, 20)) == 0.0
+    assert z_score(Window(0, 0), b) == 0.0
+
+
+def test_guard_adopts_only_significantly_better_weights_and_rolls_back_worse_ones():
+    acc, guard = _acc(), PolicyGuard(window=20, confidence=0.95)
+    offline = _q(acc)
+    _fly(guard, 12, 20)  # the warm start: 60 %
+    assert not guard.due(0) and guard.due(5)
+    guard.close(acc)
+    guard.open(800, 5)
+    assert guard.incumbent.rate == 0.6
+    _perturb(acc, 0.01)
+    _fly(guard, 15, 20)  # 75 %: better, but not significantly
+    guard.close(acc)
+    assert guard.incumbent.rate == 0.6 and guard.rollbacks == 0
+    assert not np.array_equal(_q(acc)["5.W"], offline["5.W"]), "kept learning from there"
+    guard.open(1600, 10)
+    _perturb(acc, 0.01)
+    _fly(guard, 3, 20)  # 15 %: significantly worse -> back to the incumbent
+    guard.close(acc)
+    assert guard.rollbacks == 1
+    assert all(np.array_equal(v, offline[k]) for k, v in _q(acc).items())
+    guard.open(2400, 15)
+    _perturb(acc, 0.02)
+    better = _q(acc)
+    _fly(guard, 20, 20)  # 100 %: significantly better -> the new incumbent
+    guard.close(acc)
+    assert guard.incumbent == Window(2400, 15, 20, 20)
+    guard.open(3200, 20)
+    _perturb(acc, 0.5)
+    _fly(guard, 1, 4)  # the last, partial window is judged too
+    deployed = guard.finish(acc)
+    assert deployed == Window(2400, 15, 20, 20)
+    assert all(np.array_equal(v, better[k]) for k, v in _q(acc).items())
+    assert [w["missions"] for w in guard.summary()["windows"]] == [20, 20, 20, 20, 4]
+
+
+def test_guard_state_round_trips():
+    acc, guard = _acc(), PolicyGuard(window=5, confidence=0.9)
+    _fly(guard, 3, 5)
+    guard.close(acc)
+    guard.open(100, 2)
+    _fly(guard, 1, 2)
+    counters, arrays = guard.state()
+    again = PolicyGuard(window=5, confidence=0.9)
+    again.restore(json.loads(json.dumps(counters)), arrays)
+    assert again.summary() == guard.summary() and again.current == guard.current
+    assert all(np.array_equal(again.best[k], v) for k, v in guard.best.items())
+
+
+def _cfg(tiny_policy, **kw) -> LearnConfig:
+    return LearnConfig(chip="chip2", vdd_rel=0.66, init_from=tiny_policy, baseline=tiny_policy,
+                       world=EASY_WORLD, steps=1200, eval_episodes=6, learning_starts=300,
+                       **kw)
+
+
+def test_guard_and_write_verify_reach_learning_and_the_report(tiny_policy, tmp_path):
+    report = learn(_cfg(tiny_policy, guard_window=4, write_verify=True), tmp_path,
+                   progress=False)
+    guard = report["guard"]
+    assert report["write_verify"] is True
+    assert len(guard["windows"]) >= 2 and guard["deployed"] in guard["windows"]
+    assert guard["windows"][0]["updates"] == 0, "the first window flies the warm start"
+    with np.load(tmp_path / "ondevice.npz", allow_pickle=False) as learned:
+        assert any(k.startswith("param/") for k in learned.files)
+
+
+def test_guarded_run_resumes_bit_identically(tiny_policy, tmp_path):
+    cmd = [sys.executable, "-m", "berry_edge.cli", "learn", "--chip", "chip2", "--vdd", "0.66",
+           "--from", tiny_policy, "--baseline", tiny_policy, "--world", EASY_WORLD,
+           "--steps", "1600", "--episodes", "4", "--no-progress", "--guard-window", "4",
+           "--write-verify", "--set", "learning_starts=300"]
+    whole = subprocess.run([*cmd, "--out", str(tmp_path / "whole")], capture_output=True,
+                           text=True, timeout=300)
+    assert whole.returncode == 0, whole.stderr
+    cut = tmp_path / "cut"
+    proc = subprocess.Popen([*cmd, "--out", str(cut)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline:  # past a checkpoint that holds a closed window
+        if (cut / "state.npz").is_file() and len((cut / "metrics.csv").read_text()
+                                                 .splitlines()) > 25:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    resumed = subprocess.run([sys.executable, "-m", "berry_edge.cli", "learn", "--resume",
+                              str(cut), "--no-progress"], capture_output=True, text=True,
+                             timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    a, b = (json.loads((d / "report.json").read_text()) for d in (cut, tmp_path / "whole"))
+    assert a["rows"] == b["rows"] and a["guard"] == b["guard"]
+    assert (cut / "metrics.csv").read_text() == (tmp_path / "whole" / "metrics.csv").read_text()
+
+
+def test_dies_job_rows_are_the_single_die_runs_and_it_resumes_per_die(tiny_policy, tmp_path):
+    cfg = _cfg(tiny_policy, dies=2, guard_window=4)
+    job = tmp_path / "job"
+    job.mkdir()
+    report = learn_dies(cfg, job, workers=2, progress=False)
+    assert [d["die"] for d in report["dies"]] == [0, 1]
+    single = tmp_path / "die0"
+    single.mkdir()
+    one = learn(_cfg(tiny_policy, guard_window=4), single, progress=False)
+    die0 = json.loads((job / "die-0" / "report.json").read_text())
+    assert die0["rows"] == one["rows"], "die 0's row is the single-die run"
+    assert report["dies"][0]["on_device_berry"] == one["rows"][0]["success_rate_percent"]
+    rates = [d["on_device_berry"] for d in report["dies"]]
+    assert report["mean"]["on_device_berry"]["mean"] == pytest.approx(np.mean(rates), abs=0.05)
+    assert (job / "learning.png").is_file() and "mean" in (job / "table.txt").read_text()
+
+    (job / "report.json").unlink()  # as if killed while die 1 was learning
+    shutil.rmtree(job / "die-1")
+    again = learn_dies(cfg, job, resume=True, workers=1, progress=False)
+    for r in (again, report):
+        for d in r["dies"]:
+            del d["learning_wall_time_s"]
+    assert again == report
