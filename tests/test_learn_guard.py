@@ -14,9 +14,12 @@ from conftest import EASY_WORLD, TINY_ARCH
 from berry_edge.accelerator import Accelerator
 from berry_edge.experiments.ondevice import learn
 from berry_edge.experiments.ondevice_dies import learn_dies
+from berry_edge.hw.chip import Chip
+from berry_edge.hw.protection import Protection
 from berry_edge.nn.network import Network
 from berry_edge.rl.config import LearnConfig
 from berry_edge.rl.guard import PolicyGuard, Window, z_score
+from berry_edge.rl.ondevice import learning_protection
 
 
 def _acc() -> Accelerator:
@@ -104,10 +107,15 @@ def _cfg(tiny_policy, **kw) -> LearnConfig:
 
 
 def test_guard_and_write_verify_reach_learning_and_the_report(tiny_policy, tmp_path):
-    report = learn(_cfg(tiny_policy, guard_window=4, write_verify=True), tmp_path,
-                   progress=False)
+    cfg = _cfg(tiny_policy, guard_window=4, write_verify=True, remap_activations=True)
+    assert learning_protection(cfg) == Protection(write_verify=True, activation_remap=True)
+    report = learn(cfg, tmp_path, progress=False)
     guard = report["guard"]
-    assert report["write_verify"] is True
+    assert report["write_verify"] is True and report["remap_activations"] is True
+    plain = Chip.load("chip2").energy_savings(0.66)
+    savings = [r["processing_energy_savings_x"] for r in report["rows"]]
+    assert savings[0] == savings[1] < round(plain, 2), "the remap's overhead is charged at vdd"
+    assert savings[2] == 1.0, "the nominal baseline runs unprotected"
     assert len(guard["windows"]) >= 2 and guard["deployed"] in guard["windows"]
     assert guard["windows"][0]["updates"] == 0, "the first window flies the warm start"
     with np.load(tmp_path / "ondevice.npz", allow_pickle=False) as learned:
@@ -166,3 +174,20 @@ def test_dies_job_rows_are_the_single_die_runs_and_it_resumes_per_die(tiny_polic
         for d in r["dies"]:
             del d["learning_wall_time_s"]
     assert again == report
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    (["--dies", "0"], "--dies must be >= 1"),
+    (["--workers", "0"], "--workers must be >= 1"),
+    (["--guard-window", "-1"], "guard_window must be >= 0"),
+    (["--set", "guard_confidence=1.5"], "guard_confidence must be in"),
+])
+def test_bad_dies_or_guard_options_are_one_line_exit_2(tiny_policy, tmp_path, edit, message):
+    cmd = [sys.executable, "-m", "berry_edge.cli", "learn", "--from", tiny_policy,
+           "--baseline", tiny_policy, "--world", EASY_WORLD, "--out", str(tmp_path / "run"),
+           *edit]
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], result.stderr
+    assert not (tmp_path / "run").exists()

@@ -56,6 +56,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--write-verify", action="store_true",
                    help="stuck-aware write-verify of every weight write-back (learning and "
                         "every row of the table)")
+    p.add_argument("--remap-activations", action="store_true",
+                   help="stuck-aware activation buffer: each activation stored as the nearest "
+                        "code the faulty cells hold (learning and the rows at --vdd)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override any other learning config field, e.g. --set lr=3e-5")
     p.add_argument("--steps", type=int, default=d.steps,
@@ -92,7 +95,8 @@ def _learn(args: argparse.Namespace) -> int:
                           eval_episodes=args.episodes, init_from=args.init_from,
                           baseline=args.baseline, world=args.world, uav=args.uav, seed=args.seed,
                           unsigned_activations=args.unsigned_activations, dies=args.dies,
-                          guard_window=args.guard_window, write_verify=args.write_verify)
+                          guard_window=args.guard_window, write_verify=args.write_verify,
+                          remap_activations=args.remap_activations)
         cfg = apply_overrides(cfg, args.set).validate()
         check_inputs(cfg)
         dies = f"dies{args.die}-{args.die + cfg.dies - 1}" if cfg.dies > 1 else f"die{args.die}"

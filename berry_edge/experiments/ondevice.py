@@ -28,7 +28,7 @@ from berry_edge.hw.chip import Chip
 from berry_edge.hw.energy import learning_compute_energy_J
 from berry_edge.hw.protection import Protection
 from berry_edge.rl.config import LearnConfig
-from berry_edge.rl.ondevice import check_learning_inputs, learn_on_device
+from berry_edge.rl.ondevice import check_learning_inputs, learn_on_device, learning_protection
 from berry_edge.rl.plots import plot_on_device
 
 REPORT_FILE = "report.json"
@@ -70,13 +70,13 @@ def on_device_table(cfg: LearnConfig, chip: Chip, policy_path: Path,
                     counters: dict[str, float], workers: int | None = None) -> dict[str, Any]:
     """The paper's on-device table on this die: on-device vs offline BERRY at vdd, and the
     classical policy at nominal, all on the same die and the same missions (with
-    write-verify, both policies at vdd store their weights with it), plus the paired
+    protection, both policies at vdd run with it), plus the paired
     difference of the first two."""
     base = Case(policy=str(policy_path), chip=cfg.chip, vdd_rel=cfg.vdd_rel, world=cfg.world,
                 uav=cfg.uav, episodes=cfg.eval_episodes,
                 activation_faults=cfg.activation_faults,
                 unsigned_activations=cfg.unsigned_activations,
-                protection=Protection(write_verify=cfg.write_verify))
+                protection=learning_protection(cfg))
     cases = {"on_device_berry": base,
              "offline_berry": replace(base, policy=cfg.init_from),
              "baseline": replace(base, policy=cfg.baseline, vdd_rel=chip.nominal_rel,
@@ -103,7 +103,7 @@ def on_device_table(cfg: LearnConfig, chip: Chip, policy_path: Path,
             "unsigned_activations": cfg.unsigned_activations,
             "learning_flight_energy_J": counters["flight_J"],
             "learning_processing_energy_J": counters["processing_J"],
-            "write_verify": cfg.write_verify,
+            "write_verify": cfg.write_verify, "remap_activations": cfg.remap_activations,
             "on_device_vs_offline": paired_difference(results[0], results[1]),
             "rows": rows}
 

@@ -126,6 +126,7 @@ def dies_table(cfg: LearnConfig, reports: list[dict[str, Any]]) -> dict[str, Any
     return {"chip": reports[0]["chip"], "vdd_rel": cfg.vdd_rel, "uav": cfg.uav,
             "world": cfg.world, "eval_missions": cfg.eval_episodes,
             "unsigned_activations": cfg.unsigned_activations, "write_verify": cfg.write_verify,
+            "remap_activations": cfg.remap_activations,
             "guard_window": cfg.guard_window, "lr": cfg.lr, "steps": cfg.steps,
             "dies": dies, "mean": mean,
             "dies_worse": sum(d["verdict"] == "worse" for d in dies),

@@ -187,6 +187,10 @@ class LearnConfig(DQNConfig):
     write_verify: bool = False
     """Stuck-aware write-verify of every weight write-back while learning and in every row
     of the table (`berry_edge.hw.writeverify`)."""
+    remap_activations: bool = False
+    """Stuck-aware activation buffer (a march test at load; each activation stored as the
+    nearest code its cells hold) while learning and in the rows at vdd
+    (`berry_edge.hw.protection`)."""
     lr: float = 1e-4
     buffer_size: int = 20_000
     learning_starts: int = 1_000

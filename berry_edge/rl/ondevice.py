@@ -105,6 +105,11 @@ def check_same_config(cfg: LearnConfig, out_dir: Path) -> None:
                          f"{CONFIG_FILE}")
 
 
+def learning_protection(cfg: LearnConfig) -> Protection:
+    """The SRAM protection a learning run asks for (none by default, as in the paper)."""
+    return Protection(write_verify=cfg.write_verify, activation_remap=cfg.remap_activations)
+
+
 def update_energy_j(acc: Accelerator, batch: int, vdd_volts: float) -> tuple[float, float]:
     """Accelerator energy of one inference (batch 1) and of one update: three forward passes
     of the batch (Q on s', target on s', Q on s) plus the backward pass, counted as two more
@@ -185,7 +190,7 @@ def setup_learning(cfg: LearnConfig, out_dir: Path, resume: bool = False) -> OnD
     acc = Accelerator(chip, cfg.vdd_rel, die=cfg.die, activation_faults=cfg.activation_faults,
                       unsigned_activations=cfg.unsigned_activations,
                       nonnegative_inputs=nonnegative_observations(),
-                      protection=Protection(write_verify=cfg.write_verify))
+                      protection=learning_protection(cfg))
     acc.load(load_policy(cfg.init_from).astype(np.float32))
     agent = DQNAgent(acc, cfg, cfg.seed)
     env = UavNavEnv(cfg.world, cfg.uav, vdd=cfg.vdd_rel)
