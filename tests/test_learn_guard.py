@@ -54,7 +54,7 @@ def test_z_score_is_the_pooled_two_proportion_statistic():
 
 
 def test_guard_adopts_only_significantly_better_weights_and_rolls_back_worse_ones():
-    acc, guard = _acc(), PolicyGuard(window=20, confidence=0.95)
+    acc, guard = _acc(), PolicyGuard(window=20, confidence=0.95, rollback_confidence=0.95)
     offline = _q(acc)
     _fly(guard, 12, 20)  # the warm start: 60 %
     assert not guard.due(0) and guard.due(5)
@@ -88,13 +88,13 @@ def test_guard_adopts_only_significantly_better_weights_and_rolls_back_worse_one
 
 
 def test_guard_state_round_trips():
-    acc, guard = _acc(), PolicyGuard(window=5, confidence=0.9)
+    acc, guard = _acc(), PolicyGuard(window=5, confidence=0.9, rollback_confidence=0.99)
     _fly(guard, 3, 5)
     guard.close(acc)
     guard.open(100, 2)
     _fly(guard, 1, 2)
     counters, arrays = guard.state()
-    again = PolicyGuard(window=5, confidence=0.9)
+    again = PolicyGuard(window=5, confidence=0.9, rollback_confidence=0.99)
     again.restore(json.loads(json.dumps(counters)), arrays)
     assert again.summary() == guard.summary() and again.current == guard.current
     assert all(np.array_equal(again.best[k], v) for k, v in guard.best.items())
@@ -191,3 +191,19 @@ def test_bad_dies_or_guard_options_are_one_line_exit_2(tiny_policy, tmp_path, ed
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], result.stderr
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize(("rollback_confidence", "rolled_back"), [(0.95, True), (0.99, False)])
+def test_rolling_back_takes_its_own_confidence(rollback_confidence, rolled_back):
+    acc = _acc()
+    guard = PolicyGuard(window=25, confidence=0.9, rollback_confidence=rollback_confidence)
+    _fly(guard, 16, 25)
+    guard.close(acc)
+    guard.open(1000, 10)
+    _perturb(acc, 0.01)
+    learned = _q(acc)
+    _fly(guard, 9, 25)  # 36 % against 64 %: z = 1.98, between the two levels
+    assert 1.645 < z_score(guard.incumbent, guard.current) < 2.326
+    guard.close(acc)
+    assert guard.rollbacks == int(rolled_back)
+    assert np.array_equal(_q(acc)["5.W"], learned["5.W"]) != rolled_back

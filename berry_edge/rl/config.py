@@ -183,7 +183,9 @@ class LearnConfig(DQNConfig):
     frozen per window, the best kept by a one-sided test on the UAV's own missions, rollback
     when significantly worse; 0: off (learn and deploy the last weights)."""
     guard_confidence: float = 0.95
-    """One-sided confidence of the guard's tests."""
+    """One-sided confidence at which the guard adopts a window's weights as better."""
+    guard_rollback_confidence: float = 0.95
+    """One-sided confidence at which the guard rolls back from a window's weights as worse."""
     write_verify: bool = False
     """Stuck-aware write-verify of every weight write-back while learning and in every row
     of the table (`berry_edge.hw.writeverify`)."""
@@ -208,7 +210,7 @@ class LearnConfig(DQNConfig):
             raise BerryError(f"--dies must be >= 1, got {self.dies}")
         if self.guard_window < 0:
             raise BerryError(f"guard_window must be >= 0, got {self.guard_window}")
-        if not 0.5 <= self.guard_confidence < 1.0:
-            raise BerryError(f"guard_confidence must be in [0.5, 1), got "
-                             f"{self.guard_confidence}")
+        for name in ("guard_confidence", "guard_rollback_confidence"):
+            if not 0.5 <= getattr(self, name) < 1.0:
+                raise BerryError(f"{name} must be in [0.5, 1), got {getattr(self, name)}")
         return super().validate()

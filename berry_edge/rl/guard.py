@@ -12,8 +12,9 @@ the held-out report maps. `PolicyGuard` learns in windows:
   at once and the next window flies the new weights;
 - a closed window's weights become the *incumbent* only if a one-sided two-proportion z-test
   says they beat the incumbent's window at `confidence`; if the test says they are worse at
-  the same level, learning rolls back to the incumbent's weights (Q and target) and goes on
-  from there;
+  `rollback_confidence`, learning rolls back to the incumbent's weights (Q and target) and
+  goes on from there. Learning often dips before it recovers, so rolling back takes
+  stronger evidence than adopting;
 - at the end the incumbent is the policy deployed. It starts as the offline weights, so
   without significant evidence of improvement the die keeps its offline policy.
 
@@ -67,15 +68,13 @@ class PolicyGuard:
 
     window: int
     confidence: float
+    rollback_confidence: float
     current: Window = field(default_factory=lambda: Window(0, 0))
     incumbent: Window | None = None
     closed: list[Window] = field(default_factory=list)
     rollbacks: int = 0
     best: dict[str, np.ndarray] = field(default_factory=dict)
 
-    @property
-    def z(self) -> float:
-        return NormalDist().inv_cdf(self.confidence)
 
     def record(self, success: bool) -> None:
         """A learning mission flown with the current window's weights."""
@@ -91,10 +90,11 @@ class PolicyGuard:
         or rolls the accelerator's networks back to the incumbent's."""
         cand = self.current
         self.closed.append(cand)
-        if self.incumbent is None or z_score(cand, self.incumbent) > self.z:
+        if (self.incumbent is None
+                or z_score(cand, self.incumbent) > NormalDist().inv_cdf(self.confidence)):
             self.incumbent = cand
             self.best = _copy_masters(acc)
-        elif z_score(self.incumbent, cand) > self.z:
+        elif z_score(self.incumbent, cand) > NormalDist().inv_cdf(self.rollback_confidence):
             _set_masters(acc, self.best)
             self.rollbacks += 1
 
@@ -131,6 +131,7 @@ class PolicyGuard:
     def summary(self) -> dict[str, Any]:
         """What the guard measured and chose (for report.json)."""
         return {"window_missions": self.window, "confidence": self.confidence,
+                "rollback_confidence": self.rollback_confidence,
                 "windows": [asdict(w) for w in self.closed], "rollbacks": self.rollbacks,
                 "deployed": asdict(self.incumbent) if self.incumbent else None}
 

@@ -196,8 +196,8 @@ def setup_learning(cfg: LearnConfig, out_dir: Path, resume: bool = False) -> OnD
     env = UavNavEnv(cfg.world, cfg.uav, vdd=cfg.vdd_rel)
     inference_J, update_J = update_energy_j(acc, cfg.batch_size, chip.to_volts(cfg.vdd_rel))
     counters = {"env_step": 0, "episode": 0, "flight_J": 0.0, "processing_J": 0.0}
-    guard = (PolicyGuard(cfg.guard_window, cfg.guard_confidence) if cfg.guard_window
-             else None)
+    guard = (PolicyGuard(cfg.guard_window, cfg.guard_confidence,
+                         cfg.guard_rollback_confidence) if cfg.guard_window else None)
     if resume:
         state = _load_state(out_dir / STATE_FILE)
         agent.restore(state)
