@@ -88,8 +88,13 @@ def learn_dies(cfg: LearnConfig, out_dir: Path, resume: bool = False,
     report = dies_table(cfg, reports)
     (out_dir / REPORT_FILE).write_text(json.dumps(report, indent=2) + "\n")
     (out_dir / TABLE_FILE).write_text(format_dies_table(report) + "\n")
+    mean = report["mean"]
     plot_on_device_dies(out_dir, [die_dir(out_dir, c.die) for c in die_configs(cfg)],
-                        cfg.steps)
+                        cfg.steps, {
+                            "offline, report missions (mean)":
+                                mean["offline_berry"]["mean"] / 100,
+                            "on-device, report missions (mean)":
+                                mean["on_device_berry"]["mean"] / 100})
     return report
 
 

@@ -96,9 +96,10 @@ def binned_success(run_dir: Path, steps: int, bins: int) -> np.ndarray:
 
 
 def plot_on_device_dies(out_dir: Path, die_dirs: list[Path], steps: int,
-                        bins: int = 12) -> Path:
+                        references: dict[str, float] | None = None, bins: int = 12) -> Path:
     """Per-die mean and spread (standard deviation, min-max) of the learning missions'
-    success rate over the on-device learning steps, saved as learning.png."""
+    success rate over the on-device learning steps, and `references` (label: success
+    rate, e.g. the report missions' means) as dashed lines, saved as learning.png."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -107,7 +108,7 @@ def plot_on_device_dies(out_dir: Path, die_dirs: list[Path], steps: int,
     rates = np.array([binned_success(d, steps, bins) for d in die_dirs])
     centers = (np.arange(bins) + 0.5) * steps / bins
     fig, ax = plt.subplots(figsize=(7, 4))
-    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+    with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN bin stays NaN
         mean, std = np.nanmean(rates, axis=0), np.nanstd(rates, axis=0)
         low, high = np.nanmin(rates, axis=0), np.nanmax(rates, axis=0)
@@ -115,11 +116,14 @@ def plot_on_device_dies(out_dir: Path, die_dirs: list[Path], steps: int,
     ax.fill_between(centers, mean - std, mean + std, color="tab:blue", alpha=0.25,
                     label="mean +- std over dies")
     ax.plot(centers, mean, "o-", color="tab:blue", label=f"mean over {len(die_dirs)} dies")
+    for (label, rate), color in zip((references or {}).items(), ("tab:gray", "tab:green"),
+                                    strict=False):
+        ax.axhline(rate, ls="--", color=color, label=label)
     ax.set_xlabel(f"on-device learning steps (bins of {steps // bins})")
     ax.set_ylabel("success rate of the learning missions")
     ax.set_ylim(0, 1)
     ax.grid(alpha=0.3)
-    ax.legend(loc="lower right")
+    ax.legend(loc="upper left", fontsize=7, ncol=2)
     ax.set_title(f"on-device learning over dies: {out_dir.name}")
     fig.tight_layout()
     path = out_dir / "learning.png"
