@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from berry_edge.cli.train import apply_overrides
 from berry_edge.cli.util import (
     add_unsigned_argument,
     add_vdd_argument,
@@ -16,6 +17,7 @@ from berry_edge.cli.util import (
 )
 from berry_edge.errors import BerryError
 from berry_edge.experiments.ondevice import check_inputs, format_table, learn
+from berry_edge.experiments.ondevice_dies import format_dies_table, learn_dies
 from berry_edge.hw.chip import Chip
 from berry_edge.interrupts import Stopped
 from berry_edge.rl.config import LearnConfig
@@ -41,6 +43,11 @@ bit errors are added: the chip's own faults are the perturbation.
 At the end it evaluates, on the same die and the same missions, the on-device policy, the
 offline BERRY policy at --vdd and the classical policy at nominal 1 V, and prints the paper's
 on-device table. Ctrl-C saves a checkpoint; continue with --resume RUN_DIR.
+
+--dies K learns on dies --die .. --die + K - 1, each its own UAV and run directory
+(RUN_DIR/die-D), on --workers processes, and prints the table over the dies: per die the
+offline and on-device success on that die's missions with their paired difference, and the
+mean with the spread. --resume continues such a job die by die.
 """
 
 
@@ -52,6 +59,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--chip", default=d.chip, help=f"chip name or profile YAML (default {d.chip})")
     add_vdd_argument(p)
     p.add_argument("--die", type=int, default=d.die, help="the die / fault map (default 0)")
+    p.add_argument("--dies", type=int, default=d.dies,
+                   help="learn on this many dies from --die on, side by side (default 1)")
+    p.add_argument("--guard-window", type=int, default=d.guard_window,
+                   help="missions per window of the self-judging learner: weights frozen per "
+                        "window, the best kept by a one-sided test on the UAV's own "
+                        f"missions, rollback when worse (default {d.guard_window}: off)")
+    p.add_argument("--write-verify", action="store_true",
+                   help="stuck-aware write-verify of every weight write-back (learning and "
+                        "every row of the table)")
+    p.add_argument("--remap-activations", action="store_true",
+                   help="stuck-aware activation buffer: each activation stored as the nearest "
+                        "code the faulty cells hold (learning and the rows at --vdd)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override any other learning config field, e.g. --set lr=3e-5")
     p.add_argument("--steps", type=int, default=d.steps,
                    help=f"on-device learning steps (default {d.steps})")
     p.add_argument("--episodes", type=int, default=d.eval_episodes,
@@ -71,8 +92,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "but --workers and --no-progress are ignored)")
     add_unsigned_argument(p)
     p.add_argument("--workers", type=worker_count, default=None,
-                   help="processes of the final evaluation, also with --resume (default: all "
-                        "cores)")
+                   help="processes for the dies of --dies and for the final evaluation, also "
+                        "with --resume (default: all cores)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_learn)
 
@@ -89,12 +110,18 @@ def _learn(args: argparse.Namespace) -> int:
         cfg = LearnConfig(chip=args.chip, vdd_rel=vdd, die=args.die, steps=args.steps,
                           eval_episodes=args.episodes, init_from=args.init_from,
                           baseline=args.baseline, world=args.world, uav=args.uav, seed=args.seed,
-                          unsigned_activations=args.unsigned_activations)
+                          unsigned_activations=args.unsigned_activations, dies=args.dies,
+                          guard_window=args.guard_window, write_verify=args.write_verify,
+                          remap_activations=args.remap_activations)
+        cfg = apply_overrides(cfg, args.set).validate()
         check_inputs(cfg)
-        out = Path(args.out or f"runs/learn-{Path(args.chip).stem}-{vdd:.2f}-die{args.die}")
+        dies = f"dies{args.die}-{args.die + cfg.dies - 1}" if cfg.dies > 1 else f"die{args.die}"
+        out = Path(args.out or f"runs/learn-{Path(args.chip).stem}-{vdd:.2f}-{dies}")
         out = prepare_run_dir(out, args.force, command_line(["learn", "--resume", str(out)]))
         warn_if_no_updates(cfg.steps, cfg.learning_starts)
     try:
+        if cfg.dies > 1:
+            return _learn_dies(cfg, out, args)
         report = learn(cfg, out, resume=bool(args.resume), progress=not args.no_progress,
                        workers=args.workers)
     except (Interrupted, Stopped):
@@ -114,6 +141,10 @@ def _learn(args: argparse.Namespace) -> int:
 
 def interrupted_message(argv: list[str], out: Path, cfg: LearnConfig) -> str:
     """What an interrupted `learn` saved and the command that continues it."""
+    resume = f"resume with: {command_line(['learn', '--resume', str(out)])}"
+    if cfg.dies > 1:
+        return (f"berry-edge: interrupted; each die's run keeps its last checkpoint in "
+                f"{out / 'die-D' / STATE_FILE}\n{resume}")
     progress = checkpoint_progress(out)
     if progress is None:
         return ("berry-edge: interrupted before the first checkpoint; nothing to resume\n"
@@ -125,3 +156,16 @@ def interrupted_message(argv: list[str], out: Path, cfg: LearnConfig) -> str:
                   f"{int(progress['episode'])})")
     return (f"berry-edge: interrupted {phase.format(out / STATE_FILE)}\n"
             f"resume with: {command_line(['learn', '--resume', str(out)])}")
+
+
+def _learn_dies(cfg: LearnConfig, out: Path, args: argparse.Namespace) -> int:
+    report = learn_dies(cfg, out, resume=bool(args.resume), workers=args.workers,
+                        progress=not args.no_progress)
+    decoding = ", unsigned activation decoding" if cfg.unsigned_activations else ""
+    print(f"on-device learning on {cfg.dies} dies of {report['chip']} at {cfg.vdd_rel:g} Vmin, "
+          f"{report['uav']}{decoding}, {report['eval_missions']} missions per die and policy "
+          "(each die's rows on its own missions)")
+    print(format_dies_table(report))
+    print(f"\nrun directory: {out} (report.json, table.txt, learning.png; die-D/: each die's "
+          "run)")
+    return 0

@@ -26,8 +26,9 @@ from berry_edge.errors import BerryError
 from berry_edge.experiments.evaluate import Case, run_all, summarize, validate_case
 from berry_edge.hw.chip import Chip
 from berry_edge.hw.energy import learning_compute_energy_J
+from berry_edge.hw.protection import Protection
 from berry_edge.rl.config import LearnConfig
-from berry_edge.rl.ondevice import check_learning_inputs, learn_on_device
+from berry_edge.rl.ondevice import check_learning_inputs, learn_on_device, learning_protection
 from berry_edge.rl.plots import plot_on_device
 from berry_edge.runio import write_text_atomic
 
@@ -60,6 +61,8 @@ def learn(cfg: LearnConfig, out_dir: Path, resume: bool = False,
     learned = learn_on_device(cfg, out_dir, resume, progress)
     report = on_device_table(cfg, chip, learned.path, learned.counters, progress, workers)
     report["learning_wall_time_s"] = round(learned.wall_time_s, 1)
+    if learned.guard is not None:
+        report["guard"] = learned.guard
     write_report(out_dir, report)
     return report
 
@@ -68,14 +71,18 @@ def on_device_table(cfg: LearnConfig, chip: Chip, policy_path: Path,
                     counters: dict[str, float], progress: bool = False,
                     workers: int | None = None) -> dict[str, Any]:
     """The paper's on-device table on this die: on-device vs offline BERRY at vdd, and the
-    classical policy at nominal, all on the same die and the same missions."""
+    classical policy at nominal, all on the same die and the same missions (with
+    protection, both policies at vdd run with it), plus the paired
+    difference of the first two."""
     base = Case(policy=str(policy_path), chip=cfg.chip, vdd_rel=cfg.vdd_rel, world=cfg.world,
                 uav=cfg.uav, episodes=cfg.eval_episodes,
                 activation_faults=cfg.activation_faults,
-                unsigned_activations=cfg.unsigned_activations)
+                unsigned_activations=cfg.unsigned_activations,
+                protection=learning_protection(cfg))
     cases = {"on_device_berry": base,
              "offline_berry": replace(base, policy=cfg.init_from),
-             "baseline": replace(base, policy=cfg.baseline, vdd_rel=chip.nominal_rel)}
+             "baseline": replace(base, policy=cfg.baseline, vdd_rel=chip.nominal_rel,
+                                 protection=Protection())}
     results = run_all([(c, cfg.die) for c in cases.values()], workers, progress=progress,
                       desc=f"evaluate {len(cases)} policies x {cfg.eval_episodes} missions")
     rows = []
@@ -100,7 +107,20 @@ def on_device_table(cfg: LearnConfig, chip: Chip, policy_path: Path,
             "unsigned_activations": cfg.unsigned_activations,
             "learning_flight_energy_J": counters["flight_J"],
             "learning_processing_energy_J": counters["processing_J"],
+            "write_verify": cfg.write_verify, "remap_activations": cfg.remap_activations,
+            "on_device_vs_offline": paired_difference(results[0], results[1]),
             "rows": rows}
+
+
+def paired_difference(a: list[dict[str, Any]], b: list[dict[str, Any]]) -> dict[str, float]:
+    """Success of policy a minus policy b on the same missions, in points, with its 95 %
+    interval (normal approximation of the mean of the per-mission differences)."""
+    d = [x["success"] - y["success"] for x, y in zip(a, b, strict=True)]
+    n = len(d)
+    mean = sum(d) / n
+    var = sum((v - mean) ** 2 for v in d) / (n - 1) if n > 1 else 0.0
+    return {"diff_points": round(100 * mean, 1),
+            "ci95_points": round(100 * 1.96 * math.sqrt(var / n), 1)}
 
 
 def learning_energies(counters: dict[str, float], vdd_volts: float, learned: bool

@@ -85,7 +85,7 @@ def learn_die(task: LearnTask) -> dict[str, Any]:
         resume = (out / STATE_FILE).is_file()
         if not resume:  # nothing to continue: start afresh
             prepare_run_dir(out, force=True)
-        report = learn(task.cfg, out, resume=resume, progress=False)
+        report = learn(task.cfg, out, resume=resume, progress=False, workers=1)
     report.pop("learning_wall_time_s", None)  # the one number a resumed run cannot repeat
     with (out / METRICS_FILE).open() as fh:
         curve = [[int(r["env_step"]), int(r["success"])] for r in csv.DictReader(fh)]
