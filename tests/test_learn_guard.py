@@ -178,7 +178,7 @@ def test_dies_job_rows_are_the_single_die_runs_and_it_resumes_per_die(tiny_polic
 
 @pytest.mark.parametrize(("edit", "message"), [
     (["--dies", "0"], "--dies must be >= 1"),
-    (["--workers", "0"], "--workers must be >= 1"),
+    (["--workers", "0"], "argument --workers: must be from 1 to"),
     (["--guard-window", "-1"], "guard_window must be >= 0"),
     (["--set", "guard_confidence=1.5"], "guard_confidence must be in"),
 ])

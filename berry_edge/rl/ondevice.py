@@ -203,7 +203,7 @@ def learning_loop(run: OnDeviceRun, progress: bool = True) -> None:
     loop = Lockstep(agent, [run.env], cfg.seed, counters["env_step"], counters["episode"])
     bar = tqdm(total=cfg.steps, initial=counters["env_step"], disable=not progress,
                unit="step", desc=f"learn {run.chip.name} {cfg.vdd_rel:g} Vmin die {cfg.die}")
-    loss = float("nan")
+    loss = counters.get("last_loss", float("nan"))  # a resumed run goes on from its last loss
     spent, started = counters.get("wall_time_s", 0.0), time.perf_counter()
     with (handle_signals(defer=True), (run.out_dir / METRICS_FILE).open("a", newline="") as fh,
           bar):
@@ -242,6 +242,7 @@ def learning_loop(run: OnDeviceRun, progress: bool = True) -> None:
                     "processing_energy_J": counters["processing_J"], "loss": loss})
                 fh.flush()
                 counters["env_step"], counters["episode"] = loop.env_step, loop.episodes
+                counters["last_loss"] = loss
                 if (loop.episodes % cfg.checkpoint_every_episodes == 0 or requested()
                         or loop.env_step >= cfg.steps):
                     counters["wall_time_s"] = round(spent + time.perf_counter() - started, 3)
