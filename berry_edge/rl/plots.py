@@ -71,14 +71,8 @@ def plot_on_device(run_dir: Path, window: int = 20) -> Path:
         energy.set_ylabel("learning energy (J)", color="tab:red")
     ax.set_xlabel("on-device learning steps")
     ax.set_ylabel("success rate", color="tab:blue")
-    ax.set_ylim(0, 1)
-    ax.grid(alpha=0.3)
-    ax.set_title(f"on-device learning: {run_dir.name}")
-    fig.tight_layout()
-    path = run_dir / "learning.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save_success_axes(fig, ax, f"on-device learning: {run_dir.name}",
+                              run_dir / "learning.png")
 
 
 def binned_success(run_dir: Path, steps: int, bins: int) -> np.ndarray:
@@ -121,12 +115,19 @@ def plot_on_device_dies(out_dir: Path, die_dirs: list[Path], steps: int,
         ax.axhline(rate, ls="--", color=color, label=label)
     ax.set_xlabel(f"on-device learning steps (bins of {steps // bins})")
     ax.set_ylabel("success rate of the learning missions")
+    ax.legend(loc="upper left", fontsize=7, ncol=2)
+    return _save_success_axes(fig, ax, f"on-device learning over dies: {out_dir.name}",
+                              out_dir / "learning.png")
+
+
+def _save_success_axes(fig, ax, title: str, path: Path) -> Path:
+    """A success-rate figure's common ending: 0..1 axis, grid, title, saved, closed."""
+    import matplotlib.pyplot as plt
+
     ax.set_ylim(0, 1)
     ax.grid(alpha=0.3)
-    ax.legend(loc="upper left", fontsize=7, ncol=2)
-    ax.set_title(f"on-device learning over dies: {out_dir.name}")
+    ax.set_title(title)
     fig.tight_layout()
-    path = out_dir / "learning.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
