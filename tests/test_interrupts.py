@@ -33,10 +33,11 @@ def signal_self(signum: int = signal.SIGINT):
 
 
 def test_first_signal_raises_stopped_where_the_program_is():
+    before = signal.getsignal(signal.SIGINT)  # SIG_IGN when started in the background
     with pytest.raises(Stopped) as info, handle_signals():
         os.kill(os.getpid(), signal.SIGTERM)
     assert info.value.exit_code == 143
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+    assert signal.getsignal(signal.SIGINT) is before  # restored
 
 
 def test_a_deferring_loop_sees_the_request_and_the_block_around_it_stops_after_it():
