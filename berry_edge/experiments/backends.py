@@ -45,6 +45,9 @@ def end_pool(pool: ProcessPoolExecutor) -> None:
         p.terminate()
     for p in processes:
         p.join(timeout=5)
+        if p.is_alive():  # still starting up or stuck on a loaded machine: SIGKILL
+            p.kill()
+            p.join(timeout=5)
 
 
 def run_local(fn: Callable, tasks: Sequence[Task], workers: int | None = None,
