@@ -64,7 +64,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--guard-window", type=int, default=d.guard_window,
                    help="missions per window of the self-judging learner: weights frozen per "
                         "window, the best kept by a one-sided test on the UAV's own "
-                        f"missions, rollback when worse (default {d.guard_window}: off)")
+                        f"missions, rollback when worse (default {d.guard_window}; 0: off)")
     p.add_argument("--write-verify", action="store_true",
                    help="stuck-aware write-verify of every weight write-back (learning and "
                         "every row of the table)")

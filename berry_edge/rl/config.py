@@ -181,14 +181,18 @@ class LearnConfig(DQNConfig):
     dies: int = 1
     """Dies learning side by side (die, die + 1, ...), each its own UAV and run; the table
     is their mean with the spread (`berry_edge.experiments.ondevice_dies`)."""
-    guard_window: int = 0
+    guard_window: int = 25
     """Missions per window of the self-judging learner (`berry_edge.rl.guard`): weights
     frozen per window, the best kept by a one-sided test on the UAV's own missions, rollback
-    when significantly worse; 0: off (learn and deploy the last weights)."""
-    guard_confidence: float = 0.95
+    when significantly worse; 0: off (learn and deploy the last weights). On by default
+    since it never left a die significantly worse over 44 die runs (README, over many
+    dies), where the unguarded learner did (die 0 at 0.68 Vmin: 71 -> 50 %)."""
+    guard_confidence: float = 0.9
     """One-sided confidence at which the guard adopts a window's weights as better."""
-    guard_rollback_confidence: float = 0.95
-    """One-sided confidence at which the guard rolls back from a window's weights as worse."""
+    guard_rollback_confidence: float = 0.99
+    """One-sided confidence at which the guard rolls back from a window's weights as worse
+    (stronger than adopting: learning often dips before it recovers, and 25 missions
+    resolve only about +-19 points)."""
     write_verify: bool = False
     """Stuck-aware write-verify of every weight write-back while learning and in every row
     of the table (`berry_edge.hw.writeverify`)."""

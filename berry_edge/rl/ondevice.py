@@ -245,6 +245,10 @@ def learning_loop(run: OnDeviceRun, progress: bool = True) -> None:
                 counters["last_loss"] = loss
                 if (loop.episodes % cfg.checkpoint_every_episodes == 0 or requested()
                         or loop.env_step >= cfg.steps):
+                    if not all(np.isfinite(w).all() for w in run.acc.nets["q"].params()
+                               .values()):  # a step can overflow before a loss shows it
+                        raise Diverged(f"the weights are no longer finite; the last good "
+                                       f"checkpoint is {state_path}")
                     counters["wall_time_s"] = round(spent + time.perf_counter() - started, 3)
                     _save_state(state_path, agent, counters, guard)
                 if requested():
