@@ -29,7 +29,8 @@ class QTensor:
 
 
 @numba.njit(cache=True, nogil=True)
-def _peak_bits_nb(bits):
+def peak_bits_nb(bits):
+    """max over int32 float bit patterns with the sign bit cleared (max |x| as bits)."""
     top = np.int32(0)
     for k in range(bits.size):
         v = bits[k] & np.int32(0x7FFFFFFF)
@@ -46,7 +47,7 @@ def peak_magnitude(w: np.ndarray) -> float:
         return 0.0
     if w.dtype != np.float32:
         return float(np.max(np.abs(w)))
-    top = int(_peak_bits_nb(np.ascontiguousarray(w).reshape(-1).view(np.int32)))
+    top = int(peak_bits_nb(np.ascontiguousarray(w).reshape(-1).view(np.int32)))
     return math.nan if top > 0x7F800000 else float(np.int32(top).view(np.float32))
 
 

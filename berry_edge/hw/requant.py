@@ -14,7 +14,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from berry_edge.hw.quant import QMAX
+from berry_edge.hw.quant import QMAX, peak_bits_nb
 
 
 @numba.njit(cache=True, nogil=True)
@@ -88,13 +88,9 @@ def _quantize_nb(flat, codes, scales):
     bits, peak_bits = flat.view(np.int32), np.empty(1, np.int32)
     for b in range(flat.shape[0]):
         row, out = flat[b], codes[b]
-        # max |x| over the float32 bit patterns with the sign cleared: integers in the
-        # order of the values (NaNs above infinity), and an integer max vectorises where a
-        # float one does not (3.6x faster, the same peak)
-        top = np.int32(0)
-        for k in range(row.size):
-            v = bits[b, k] & np.int32(0x7FFFFFFF)
-            top = v if v > top else top
+        # max |x| as an integer max over the sign-cleared float32 bits (`quant.peak_magnitude`:
+        # vectorises where a float max does not, 3.6x faster, the same peak)
+        top = peak_bits_nb(bits[b])
         peak_bits[0] = top
         peak = peak_bits.view(np.float32)[0]
         if top > np.int32(0x7F800000):  # a NaN: numpy's max is NaN, which gives scale 1
