@@ -48,6 +48,11 @@ def end_pool(pool: ProcessPoolExecutor) -> None:
         if p.is_alive():  # still starting up or stuck on a loaded machine: SIGKILL
             p.kill()
             p.join(timeout=5)
+    # the pool's manager thread reaps the same processes; when both wait, one of them gets
+    # the exit status and the other's `is_alive` can still say True: let it finish
+    manager = getattr(pool, "_executor_manager_thread", None)
+    if manager is not None:
+        manager.join(timeout=5)
 
 
 def run_local(fn: Callable, tasks: Sequence[Task], workers: int | None = None,
