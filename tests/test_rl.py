@@ -1,5 +1,6 @@
 """The DQN pieces and a short training run that demonstrably learns."""
 
+import csv
 import json
 
 import numpy as np
@@ -252,3 +253,20 @@ def test_unsigned_decoding_without_activation_errors_is_refused():
                 TrainConfig(mode="berry", unsigned_activations=True)):
         with pytest.raises(BerryError, match="perturb-activations"):
             cfg.validate()
+
+
+def test_berry_run_never_keeps_a_warmup_checkpoint(monkeypatch, tmp_path, tiny_policy):
+    import berry_edge.rl.train as train_module
+
+    rates = iter([0.9, 0.9, 0.5, 0.6, 0.4, 0.4, 0.4, 0.4])
+    monkeypatch.setattr(train_module, "selection_success", lambda acc, cfg: (next(rates), 0.0))
+    cfg = TrainConfig(mode="berry", init_from=tiny_policy, world=EASY_WORLD, steps=160,
+                      learning_starts=96, batch_size=8, eval_every=4, berry_warmup_updates=8,
+                      seed=3)
+    summary = train(cfg, tmp_path / "run", progress=False)
+    with (tmp_path / "run" / "eval.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert summary["updates"] >= 16
+    assert [(int(r["update"]), r["best"]) for r in rows[:4]] == [
+        (4, "0"), (8, "0"), (12, "1"), (16, "1")]
+    assert summary["best_selection_success"] == 0.6

@@ -4,8 +4,9 @@ The loop reads as the algorithm (CleanRL's dqn.py is the model): act epsilon-gre
 lock-step environments, store n-step transitions, and every `train_frequency` env steps take
 one update (`berry_edge.rl.update.dqn_update`: clean pass, plus BERRY's perturbed pass);
 copy the Q network into the target every `target_update` updates; evaluate on held-out
-selection maps every `eval_every` updates and keep the best checkpoint. Acting, storing and
-the update schedule are `berry_edge.rl.loop.Lockstep`, shared with on-device learning.
+selection maps every `eval_every` updates and keep the best checkpoint (in berry mode, the
+best after the classical warm-up). Acting, storing and the update schedule are
+`berry_edge.rl.loop.Lockstep`, shared with on-device learning.
 
 The run directory holds config.json (resolved), metrics.csv (one row per episode), eval.csv,
 learning_curve.png, last.npz, best.npz and state.npz: the resumable checkpoint, written
@@ -49,6 +50,14 @@ STATE_FILE = "state.npz"
 
 class Interrupted(Exception):
     """Ctrl-C or SIGTERM: the run saved its state and can be resumed."""
+
+
+def selectable(cfg: TrainConfig, updates: int) -> bool:
+    """Whether the weights after `updates` updates may become best.npz. A BERRY run's
+    classical warm-up is not BERRY training: its checkpoints are evaluated (eval.csv) but
+    never kept, or a warm-up checkpoint that scores a point higher would ship a "BERRY"
+    policy without one BERRY update (it happened with the C5F4 recipe)."""
+    return cfg.mode != "berry" or updates > cfg.berry_warmup_updates
 
 
 def initial_network(cfg: TrainConfig) -> Network:
@@ -163,7 +172,7 @@ def train(cfg: TrainConfig, out_dir: Path, progress: bool = True,
                     checkpoint |= agent.updates % cfg.checkpoint_every == 0
                     if agent.updates % cfg.eval_every == 0:
                         rate, mean_return = selection_success(acc, cfg)
-                        is_best = rate > run["best"]
+                        is_best = rate > run["best"] and selectable(cfg, agent.updates)
                         if is_best:
                             run["best"] = rate
                             save_checkpoint(out_dir / "best.npz", net, **meta)
@@ -185,7 +194,7 @@ def train(cfg: TrainConfig, out_dir: Path, progress: bool = True,
         eval_csv.close()
 
     best = run["best"]
-    if best < 0:  # no evaluation happened during the run: the final weights are the best
+    if best < 0:  # no selectable evaluation in the run: the final weights are the best
         save_checkpoint(out_dir / "best.npz", net, **meta)
     plot_learning_curve(out_dir)
     return {"out_dir": str(out_dir), "env_steps": loop.env_step, "updates": agent.updates,
