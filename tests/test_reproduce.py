@@ -245,3 +245,16 @@ def test_the_readme_quotes_the_committed_index_as_the_command_wrote_it():
                       readme, re.S).group(1)
     assert block.splitlines() == [line for line in index.splitlines() if line.startswith("|")]
     assert "SMOKE RUN" in index and "Command: `berry-edge reproduce all --quick" in index
+
+
+def test_the_index_sums_the_wall_time_of_every_invocation(tiny_policy, tmp_path):
+    policies = Policies({"c3f2-classical": tiny_policy, "c3f2-berry": tiny_policy})
+    for _ in range(2):  # the second invocation finds every task done
+        reproduce(["robustness", "flight-chain"], TINY_BUDGET, tmp_path, policies=policies,
+                  progress=False, command="cmd")
+    rows = _read(tmp_path / "invocations.csv")
+    assert [r["command"] for r in rows] == ["cmd", "cmd"]
+    assert int(rows[0]["tasks_run"]) > 0 and rows[1]["tasks_run"] == "0"
+    total = sum(float(r["wall_time_s"]) for r in rows)
+    assert f"Wall time: {total:.0f} s" in (tmp_path / "report.md").read_text()
+    assert "over 2 invocations" in (tmp_path / "report.md").read_text()

@@ -25,9 +25,11 @@ from berry_edge.experiments.reproduce.runner import (
     TASKS_DIR,
     Task,
     execute,
+    finished_tasks,
     key_of,
     learn_task,
     load_result,
+    record_invocation,
 )
 from berry_edge.experiments.reproduce.stats import Missions, Resampler
 from berry_edge.experiments.reproduce.tables import TABLES, Plan, Results
@@ -80,17 +82,20 @@ def reproduce(tables: Sequence[str], budget: Budget, out: Path, workers: int = 1
     plans = {name: TABLES[name].plan(budget, policies) for name in tables}
     _validate(plans)
     client = connect_dask(scheduler) if scheduler is not None else None
-    started = time.perf_counter()
+    started, finished_before = time.perf_counter(), finished_tasks(out / TASKS_DIR)
     try:
         tasks = {key_of(t): t for name in tables for t in _tasks(plans[name], budget, out)}
-        ran = execute(list(tasks.values()), out / TASKS_DIR, workers, client, progress)
+        execute(list(tasks.values()), out / TASKS_DIR, workers, client, progress)
     finally:
         if isinstance(scheduler, str):
             client.close()
+        invocations = record_invocation(out, time.perf_counter() - started,
+                                        finished_tasks(out / TASKS_DIR) - finished_before,
+                                        workers, command)
     outcomes = []
     for name in tables:
         res, per_map = _results(plans[name], budget, out)
         outcomes.append(write_table(TABLES[name], res, per_map, out / name, command))
     if len(tables) > 1:
-        write_index(outcomes, out, budget.label, command, time.perf_counter() - started, ran)
+        write_index(outcomes, out, budget.label, command, invocations)
     return outcomes

@@ -139,13 +139,24 @@ def summary_lines(outcomes: list[Outcome], root: Path) -> list[str]:
     return lines
 
 
+def wall_time_line(invocations: list[dict[str, str]]) -> str:
+    """The run's wall time summed over the invocations that built the output directory."""
+    total = sum(float(r["wall_time_s"]) for r in invocations)
+    tasks = sum(int(r["tasks_run"]) for r in invocations)
+    last = invocations[-1]
+    line = (f"Wall time: {total:.0f} s ({total / 60:.1f} min), {tasks} tasks run, over "
+            f"{len(invocations)} invocation{'s' * (len(invocations) > 1)} of this output "
+            f"directory (invocations.csv)")
+    if len(invocations) > 1:
+        line += f"; the last one {float(last['wall_time_s']):.0f} s, {last['tasks_run']} tasks"
+    return line + "."
+
+
 def write_index(outcomes: list[Outcome], root: Path, label: str, command: str,
-                wall_time_s: float, tasks_run: int) -> Path:
+                invocations: list[dict[str, str]]) -> Path:
     lines = ["# The BERRY paper (DAC 2023), reproduced by berry-edge", "",
              f"{'**' + label + '.**' if label.startswith('SMOKE') else 'Budget: ' + label + '.'}",
-             "", f"Command: `{command}`", "",
-             f"Wall time of this invocation: {wall_time_s:.0f} s ({tasks_run} tasks run; "
-             "tasks finished by an earlier invocation are not counted).", "", INTERVALS, "",
+             "", f"Command: `{command}`", "", wall_time_line(invocations), "", INTERVALS, "",
              *summary_lines(outcomes, root), ""]
     _write_text(root / REPORT, "\n".join(lines))
     return root / REPORT

@@ -14,8 +14,10 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
+import os
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -27,9 +29,11 @@ from berry_edge.experiments.ondevice import REPORT_FILE, learn
 from berry_edge.experiments.sweep import task_id
 from berry_edge.rl.config import LearnConfig
 from berry_edge.rl.ondevice import METRICS_FILE, STATE_FILE
-from berry_edge.runio import atomic_path, prepare_run_dir
+from berry_edge.runio import atomic_path, prepare_run_dir, write_csv
 
 TASKS_DIR, RUNS_DIR = "tasks", "runs"
+INVOCATIONS_FILE = "invocations.csv"
+"""One row per invocation of the same output directory: a run killed and re-run adds up."""
 LEARN_STEP_COST = 0.07
 """A learning step's wall time in evaluation missions (measured: 6,000 steps take about as
 long as 420 missions flown two per map), for the progress bar's ETA."""
@@ -137,3 +141,25 @@ def execute(tasks: Sequence[Task], store: Path, workers: int, client: Any = None
             if pool is not None:
                 pool.shutdown(cancel_futures=True)
     return len(todo)
+
+
+def finished_tasks(store: Path) -> int:
+    """How many task records `store` holds."""
+    if not store.is_dir():
+        return 0
+    return sum(1 for e in os.scandir(store) if e.name.endswith(".json"))
+
+
+def record_invocation(out: Path, wall_time_s: float, tasks_run: int, workers: int,
+                      command: str) -> list[dict[str, str]]:
+    """Appends this invocation to out/invocations.csv; returns all its rows."""
+    path = out / INVOCATIONS_FILE
+    rows = []
+    if path.is_file():
+        with path.open(newline="") as f:
+            rows = list(csv.DictReader(f))
+    rows.append({"finished_utc": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+                 "wall_time_s": f"{wall_time_s:.1f}", "tasks_run": str(tasks_run),
+                 "workers": str(workers), "command": command})
+    write_csv(path, rows)
+    return rows
