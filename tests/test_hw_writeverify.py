@@ -9,11 +9,13 @@ import numpy as np
 import pytest
 
 from berry_edge.hw.chip import Chip
+from berry_edge.hw.quant import QTensor
 from berry_edge.hw.sram import SRAM
 from berry_edge.hw.writeverify import (
     MAX_ROUNDS,
     nearest_codes,
     nearest_codes_reference,
+    steer_masters,
     write_verify,
 )
 
@@ -85,3 +87,46 @@ def test_on_a_faulty_die_it_stores_the_nearest_code_the_cells_hold(chip_name, vd
 def test_write_verify_refuses_an_ecc_sram():
     with pytest.raises(ValueError):
         write_verify(SRAM(16, ecc="secded72"), 0, np.zeros(16, np.int8))
+
+
+@pytest.mark.parametrize("rate", [1.0, 0.25])
+def test_steering_moves_only_the_masters_the_cells_could_not_store(rate):
+    w = np.array([0.10, -0.20, 0.05, 0.30], np.float32)
+    intended = QTensor(np.array([10, -20, 5, 30], np.int8), 0.01)
+    held = np.array([10, -24, 5, -1], np.int8)  # bytes 1 and 3 hold other codes
+    before = w.copy()
+    assert steer_masters(w, intended, held, rate) == 2
+    np.testing.assert_array_equal(w[[0, 2]], before[[0, 2]])
+    np.testing.assert_allclose(w[[1, 3]], before[[1, 3]] + rate * (
+        np.array([-0.24, -0.01], np.float32) - before[[1, 3]]), rtol=1e-6)
+
+
+def test_a_steered_learner_loads_masters_equal_to_what_the_die_holds():
+    from berry_edge.accelerator import Accelerator
+    from berry_edge.errors import BerryError
+    from berry_edge.hw.protection import Protection
+    from berry_edge.nn.network import Network
+    from berry_edge.nn.policies import ARCHITECTURES
+
+    net = Network(ARCHITECTURES["c3f2"](), seed=2)
+    original = Network(ARCHITECTURES["c3f2"](), seed=2)  # load takes `net` as the masters
+    acc = Accelerator(Chip.load("chip2"), 0.66, die=1, steer_masters=1.0,
+                      protection=Protection(write_verify=True))
+    acc.load(net)
+    moved = 0
+    for i, layer in enumerate(acc.nets["q"].layers):
+        if "W" not in layer.params:
+            continue
+        w, scale = layer.params["W"], acc.scales["q"][i]
+        held = acc.read_weights("q", i)
+        changed = w != original.layers[i].params["W"]
+        moved += int(changed.sum())
+        # a steered master is the value its cells hold; the others are untouched
+        np.testing.assert_array_equal(w[changed],
+                                      held[changed].astype(np.float32) * np.float32(scale))
+    assert moved > 0
+    with pytest.raises(BerryError, match="write-verify"):
+        Accelerator(Chip.load("chip2"), 0.66, steer_masters=0.5)
+    with pytest.raises(BerryError, match=r"\[0, 1\]"):
+        Accelerator(Chip.load("chip2"), 0.66, steer_masters=2.0,
+                    protection=Protection(write_verify=True))

@@ -1,17 +1,20 @@
 """The self-judging learner (rl/guard.py), write-verify in learn, and `learn --dies K`."""
 
+import hashlib
 import json
 import shutil
 import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
 from conftest import EASY_WORLD, TINY_ARCH
 
 from berry_edge.accelerator import Accelerator
+from berry_edge.errors import BerryError
 from berry_edge.experiments.ondevice import learn
 from berry_edge.experiments.ondevice_dies import learn_dies
 from berry_edge.hw.chip import Chip
@@ -126,7 +129,7 @@ def test_guarded_run_resumes_bit_identically(tiny_policy, tmp_path):
     cmd = [sys.executable, "-m", "berry_edge.cli", "learn", "--chip", "chip2", "--vdd", "0.66",
            "--from", tiny_policy, "--baseline", tiny_policy, "--world", EASY_WORLD,
            "--steps", "1600", "--episodes", "4", "--no-progress", "--guard-window", "4",
-           "--write-verify", "--set", "learning_starts=300"]
+           "--write-verify", "--steer-masters", "1", "--set", "learning_starts=300"]
     whole = subprocess.run([*cmd, "--out", str(tmp_path / "whole")], capture_output=True,
                            text=True, timeout=300)
     assert whole.returncode == 0, whole.stderr
@@ -207,3 +210,24 @@ def test_rolling_back_takes_its_own_confidence(rollback_confidence, rolled_back)
     guard.close(acc)
     assert guard.rollbacks == int(rolled_back)
     assert np.array_equal(_q(acc)["5.W"], learned["5.W"]) != rolled_back
+
+
+@pytest.mark.parametrize("kw, message", [
+    ({"steer_masters": 0.5}, "needs --write-verify"),
+    ({"steer_masters": 1.5, "write_verify": True}, r"must be in \[0, 1\]"),
+    ({"steer_masters": float("nan"), "write_verify": True}, r"must be in \[0, 1\]")])
+def test_steering_needs_write_verify_and_a_rate_in_0_1(kw, message):
+    with pytest.raises(BerryError, match=message):
+        LearnConfig(**kw).validate()
+
+
+def test_steering_leaves_the_ids_of_stored_learning_tasks_alone():
+    from berry_edge.experiments.reproduce.runner import learn_id
+
+    cfg = LearnConfig()
+    fields = cfg.to_dict()
+    del fields["steer_masters"]
+    before = "learn-" + hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()
+    assert learn_id(cfg) == before[:26]
+    steered = replace(cfg, write_verify=True, steer_masters=1.0)
+    assert learn_id(steered) != learn_id(replace(cfg, write_verify=True))

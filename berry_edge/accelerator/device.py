@@ -66,7 +66,12 @@ from berry_edge.hw.chip import Chip
 from berry_edge.hw.protection import NO_PROTECTION, Protection
 from berry_edge.hw.sram import SRAM, cell_bytes
 from berry_edge.hw.systolic import DEFAULT_ARRAY, ArrayConfig, NetworkCost, network_cost
-from berry_edge.hw.writeverify import WriteVerifyStats, nearest_codes, write_verify
+from berry_edge.hw.writeverify import (
+    WriteVerifyStats,
+    nearest_codes,
+    steer_masters,
+    write_verify,
+)
 from berry_edge.nn.network import Network, Obs
 
 NETWORKS = ("q", "target")
@@ -112,7 +117,9 @@ class Accelerator:
     (e.g. `berry_edge.nav.env.nonnegative_observations()`); it defaults to none, so a network
     input stays signed unless named. The decode masks are built by `load`. `protection` adds
     SECDED ECC to the weight and/or activation SRAM and write-verify to the weight writes
-    (`berry_edge.hw.protection`).
+    (`berry_edge.hw.protection`). With write-verify, `steer_masters` > 0 moves the master
+    weights of every byte whose cells could not hold the intended code that fraction of the
+    way to the value the cells hold, at each write-back (`hw.writeverify.steer_masters`).
     """
 
     def __init__(self, chip: Chip | None = None, vdd: float | None = None, die: int = 0, *,
@@ -120,9 +127,14 @@ class Accelerator:
                  weight_offset: int = 0, activation_faults: bool = True,
                  unsigned_activations: bool = False,
                  nonnegative_inputs: Collection[str] = (),
-                 protection: Protection = NO_PROTECTION) -> None:
+                 protection: Protection = NO_PROTECTION, steer_masters: float = 0.0) -> None:
         if weight_offset < 0:
             raise BerryError(f"weight offset must be >= 0, got {weight_offset}")
+        if not 0.0 <= steer_masters <= 1.0:
+            raise BerryError(f"steer_masters must be in [0, 1], got {steer_masters}")
+        if steer_masters and not protection.write_verify:
+            raise BerryError("steering the master weights needs write-verify (its read-backs "
+                             "are what tell the device which bits are stuck)")
         self.chip, self.die, self.array = chip, int(die), array
         self.quant_config = quant_config if quant_config is not None else QuantConfig()
         self.weight_offset = int(weight_offset)
@@ -130,6 +142,7 @@ class Accelerator:
         self.unsigned_activations = unsigned_activations
         self.nonnegative_inputs = tuple(nonnegative_inputs)
         self.protection = protection
+        self.steer_masters = steer_masters
         self.write_verify_stats = WriteVerifyStats()
         self._act_stuck: tuple[np.ndarray, np.ndarray] | None = None
         self.decode_masks: dict[int, np.ndarray] = {}
@@ -203,19 +216,25 @@ class Accelerator:
         for which in self.nets:
             self.write_back(which)
 
-    def write_back(self, which: str = "q") -> None:
-        """Re-quantizes the master weights of `which` (new scales from the clean weights)
-        and writes the codes to the weight SRAM, where faulty cells keep their stuck bits
-        (with write-verify: settled on the nearest codes the cells hold, its cost summed in
-        `write_verify_stats`)."""
+    def write_back(self, which: str = "q", scales: dict[int, float] | None = None) -> None:
+        """Re-quantizes the master weights of `which` (new scales from the clean weights, or
+        the given per-layer `scales`) and writes the codes to the weight SRAM, where faulty
+        cells keep their stuck bits (with write-verify: settled on the nearest codes the
+        cells hold, its cost summed in `write_verify_stats`, and the masters steered toward
+        them by `steer_masters`). A resumed learner passes the scales it saved: steered
+        masters would give other scales than the masters they were steered from."""
         self._check_loaded(which)
         net = self.nets[which]
         self.scales[which] = {}
         for i, (addr, _) in self.layout[which].items():
             w = net.layers[i].params["W"]
-            q = quant.quantize(w, clip=self.quant_config.layer_clip(w))
+            q = (quant.quantize(w, clip=self.quant_config.layer_clip(w)) if scales is None
+                 else quant.quantize(w, scale=scales[i]))
             if self.protection.write_verify:
-                self.write_verify_stats.add(write_verify(self.weight_sram, addr, q.codes)[1])
+                held, stats = write_verify(self.weight_sram, addr, q.codes)
+                self.write_verify_stats.add(stats)
+                if self.steer_masters:
+                    steer_masters(w, q, held, self.steer_masters)
             else:
                 self.weight_sram.write(addr, q.codes)
             self.scales[which][i] = q.scale

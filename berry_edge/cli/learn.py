@@ -68,6 +68,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--write-verify", action="store_true",
                    help="stuck-aware write-verify of every weight write-back (learning and "
                         "every row of the table)")
+    p.add_argument("--steer-masters", type=float, default=d.steer_masters, metavar="RATE",
+                   help="with --write-verify: move the master weights the cells cannot store "
+                        "this fraction of the way to what the cells hold at every write-back "
+                        "(1: onto it; default 0: off)")
     p.add_argument("--remap-activations", action="store_true",
                    help="stuck-aware activation buffer: each activation stored as the nearest "
                         "code the faulty cells hold (learning and the rows at --vdd)")
@@ -112,6 +116,7 @@ def _learn(args: argparse.Namespace) -> int:
                           baseline=args.baseline, world=args.world, uav=args.uav, seed=args.seed,
                           unsigned_activations=args.unsigned_activations, dies=args.dies,
                           guard_window=args.guard_window, write_verify=args.write_verify,
+                          steer_masters=args.steer_masters,
                           remap_activations=args.remap_activations)
         cfg = apply_overrides(cfg, args.set).validate()
         check_inputs(cfg)

@@ -15,6 +15,14 @@ Only the bytes that mismatched are rewritten and read again; `WriteVerifyStats` 
 extra reads and writes (the first write is the ordinary one), which the energy model charges.
 Fault-free, the first read-back matches and the stored codes are the intended ones.
 
+The read-backs also tell a learner which weights the cells cannot follow: `steer_masters`
+moves those master weights toward the values the cells hold, so the next gradient step
+starts from the weight the die computes with instead of from a master the cells cannot
+store (which otherwise drifts on: the gradient of a weight the cells hold at the wrong value
+keeps pushing it, and its drift can move the layer's scale). The cost: a weight whose next
+code is not storable stays pinned at the nearest code that is, rather than drifting across
+the gap to the storable codes beyond it.
+
 `nearest_codes` is a numba kernel; `nearest_codes_reference` its plain-numpy twin.
 """
 
@@ -25,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from berry_edge.hw.quant import QTensor
 from berry_edge.hw.sram import SRAM, as_bytes
 
 MAX_ROUNDS = 9
@@ -123,3 +132,16 @@ def write_verify(sram: SRAM, addr: int, codes: np.ndarray) -> tuple[np.ndarray, 
         stats.extra_reads += bad.size
         stats.rounds += 1
     return held.view(np.int8), stats
+
+
+def steer_masters(w: np.ndarray, intended: QTensor, held: np.ndarray, rate: float) -> int:
+    """Moves the master weights `w` (float, in place) of the bytes whose held code differs
+    from the intended one `rate` of the way to the value the cells hold (held code x scale;
+    1: onto it). Returns how many weights moved."""
+    flat = w.reshape(-1)
+    miss = np.flatnonzero(held.reshape(-1) != intended.codes.reshape(-1))
+    if miss.size:
+        target = held.reshape(-1)[miss].astype(np.float32) * np.float32(intended.scale)
+        flat[miss] = target if rate == 1.0 else flat[miss] + np.float32(rate) * (
+            target - flat[miss])
+    return int(miss.size)

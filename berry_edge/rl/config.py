@@ -196,6 +196,11 @@ class LearnConfig(DQNConfig):
     write_verify: bool = False
     """Stuck-aware write-verify of every weight write-back while learning and in every row
     of the table (`berry_edge.hw.writeverify`)."""
+    steer_masters: float = 0.0
+    """With write-verify: at each write-back, the master weights the cells could not store
+    move this fraction of the way to the values the cells hold (1: onto them; 0: off), so
+    learning starts each step from the weights the die computes with
+    (`berry_edge.hw.writeverify.steer_masters`)."""
     remap_activations: bool = False
     """Stuck-aware activation buffer (a march test at load; each activation stored as the
     nearest code its cells hold) while learning and in the rows at vdd
@@ -219,6 +224,11 @@ class LearnConfig(DQNConfig):
             raise BerryError(f"--dies must be >= 1, got {self.dies}")
         if self.guard_window < 0:
             raise BerryError(f"guard_window must be >= 0, got {self.guard_window}")
+        if not 0.0 <= self.steer_masters <= 1.0:
+            raise BerryError(f"steer_masters must be in [0, 1], got {self.steer_masters}")
+        if self.steer_masters and not self.write_verify:
+            raise BerryError("steer_masters needs --write-verify (its read-backs tell the "
+                             "device which bits are stuck)")
         for name in ("guard_confidence", "guard_rollback_confidence"):
             if not 0.5 <= getattr(self, name) < 1.0:
                 raise BerryError(f"{name} must be in [0.5, 1), got {getattr(self, name)}")

@@ -165,7 +165,7 @@ def setup_learning(cfg: LearnConfig, out_dir: Path, resume: bool = False) -> OnD
     acc = Accelerator(chip, cfg.vdd_rel, die=cfg.die, activation_faults=cfg.activation_faults,
                       unsigned_activations=cfg.unsigned_activations,
                       nonnegative_inputs=nonnegative_observations(),
-                      protection=learning_protection(cfg))
+                      protection=learning_protection(cfg), steer_masters=cfg.steer_masters)
     acc.load(load_policy(cfg.init_from).astype(np.float32))
     agent = DQNAgent(acc, cfg, cfg.seed)
     env = UavNavEnv(cfg.world, cfg.uav, vdd=cfg.vdd_rel)

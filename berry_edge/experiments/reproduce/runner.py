@@ -50,8 +50,17 @@ class LearnTask:
 Task = tuple[Case | LearnTask, int]
 
 
+ADDED_LEARN_FIELDS = {"steer_masters": 0.0}
+"""LearnConfig fields added after reproduce's first runs: left out of a learning task's id
+at these defaults, so a stored task keeps its id."""
+
+
 def learn_id(cfg: LearnConfig) -> str:
-    blob = json.dumps(cfg.to_dict(), sort_keys=True)
+    fields = cfg.to_dict()
+    for name, default in ADDED_LEARN_FIELDS.items():
+        if fields[name] == default:
+            del fields[name]
+    blob = json.dumps(fields, sort_keys=True)
     return "learn-" + hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 
