@@ -258,3 +258,45 @@ def test_the_index_sums_the_wall_time_of_every_invocation(tiny_policy, tmp_path)
     total = sum(float(r["wall_time_s"]) for r in rows)
     assert f"Wall time: {total:.0f} s" in (tmp_path / "report.md").read_text()
     assert "over 2 invocations" in (tmp_path / "report.md").read_text()
+
+
+def test_the_readme_quotes_reproduce_outputs_verbatim():
+    """Every table line the README quotes from a committed report is a line of that report
+    (blocks `<!-- quoted: PATH -->` .. `<!-- /quoted -->`), so no quoted number is typed."""
+    readme = (ROOT / "README.md").read_text()
+    blocks = re.findall(r"<!-- quoted: (\S+) -->\n(.*?)<!-- /quoted -->", readme, re.S)
+    assert blocks, "the README quotes the paper's tables from results/paper"
+    for path, block in blocks:
+        source = set((ROOT / path).read_text().splitlines())
+        quoted = [line for line in block.splitlines() if line.startswith("|")]
+        assert quoted, path
+        missing = [line for line in quoted if line not in source]
+        assert not missing, (path, missing[:2])
+
+
+def test_on_device_flight_energy_is_the_mean_over_successful_missions_of_all_dies():
+    from types import SimpleNamespace
+
+    from berry_edge.experiments.reproduce.budget import PAPER_LEARN_STEPS
+    from berry_edge.experiments.reproduce.tables import compare_on_device
+
+    def row(mode, die):
+        # offline: die 1 never succeeds (no flight energy), die 0 succeeds 3 times in 4
+        success = {"offline_berry": (75.0, 0.0), "on_device_berry": (50.0, 100.0),
+                   "baseline": (100.0, 100.0)}[mode][die]
+        return {"mode": mode, "success_rate_percent": success, "learning_steps": 10,
+                "flight_energy_J": None if success == 0 else 100.0 + 100 * die,
+                "missions": 1.0, "learning_compute_J": 1.0, "processing_energy_savings_x": 1.0}
+
+    modes = ("on_device_berry", "offline_berry", "baseline")
+    learned = {f"{steps} steps @{vdd} die {die}": {"report": {"rows": [row(m, die)
+                                                                       for m in modes]}}
+               for steps in PAPER_LEARN_STEPS for vdd in ("0.77", "0.70") for die in (0, 1)}
+    res = SimpleNamespace(budget=replace(TINY_BUDGET, dies=2, learn_episodes=4),
+                          learned=learned)
+    flight = {r.section: r for r in compare_on_device(res) if r.quantity == "flight energy J"}
+    offline = flight["offline_berry 0 steps @0.70"]
+    assert offline.ours == 100.0 and "1 without one" in offline.reason
+    # on-device: die 0 (100 J) succeeds half as often as die 1 (200 J)
+    assert flight["on_device_berry 6000 steps @0.70"].ours == pytest.approx(
+        (50 * 100 + 100 * 200) / 150)

@@ -486,8 +486,10 @@ def compare_on_device(res: Results) -> list[Comparison]:
                                 res.missing_note("c3f2-classical", "c3f2-berry")))
             continue
         values = on_device_values(res, ref, ours)
-        spread = (f"over {len(values)} dies: sd {np.std(values, ddof=1):.3g}, "
-                  f"{values.min():.4g} to {values.max():.4g}" if len(values) > 1 else "1 die")
+        defined = values[np.isfinite(values)]
+        spread = (f"over {len(defined)} dies: sd {np.std(defined, ddof=1):.3g}, "
+                  f"{defined.min():.4g} to {defined.max():.4g}" if len(defined) > 1
+                  else f"{len(defined)} die")
         note = spread
         if column == "processing_energy_savings_x":
             rows.append(modelled(section, quantity, ref[column], float(values.mean()), 0.01,
@@ -502,6 +504,16 @@ def compare_on_device(res: Results) -> list[Comparison]:
             continue
         estimate = resampler.estimate(lambda idx, v=values: v[idx].mean(axis=1))
         method = "bootstrap over dies"
+        if column == "flight_energy_J":
+            # the mean over the successful missions of all dies (as over maps): each die
+            # weighted by its successes, so a die without one (no flight energy) counts 0
+            weight = on_device_values(res, ref, "success_rate_percent")
+            v = np.where(np.isfinite(values), values, 0.0)
+            estimate = resampler.estimate(
+                lambda idx, w=weight, v=v: (w[idx] * v[idx]).sum(axis=1) / w[idx].sum(axis=1))
+            note += "; the mean over the successful missions of all dies"
+            if len(defined) < len(values):
+                note += f" ({len(values) - len(defined)} without one)"
         if column == "success_rate_percent":
             missions = res.budget.learn_episodes  # per die: pooled for the Wilson floor
             estimate = at_least_wilson(estimate, round(float(values.sum()) * missions / 100),
