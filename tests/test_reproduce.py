@@ -238,13 +238,19 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(args, message, tmp_path
     assert [p.name for p in tmp_path.iterdir()] == ["a-file"]
 
 
-def test_the_readme_quotes_the_committed_index_as_the_command_wrote_it():
-    index = (ROOT / "results" / "paper-quick" / "report.md").read_text()
+def test_the_readme_quotes_the_committed_indexes_as_the_command_wrote_them():
     readme = (ROOT / "README.md").read_text()
-    block = re.search(r"<!-- reproduce-summary[^>]*-->\n(.*?)<!-- /reproduce-summary -->",
-                      readme, re.S).group(1)
-    assert block.splitlines() == [line for line in index.splitlines() if line.startswith("|")]
-    assert "SMOKE RUN" in index and "Command: `berry-edge reproduce all --quick" in index
+    blocks = dict(re.findall(r"<!-- reproduce-summary: (\S+)[^>]*-->\n(.*?)"
+                             r"<!-- /reproduce-summary -->", readme, re.S))
+    assert set(blocks) == {"results/paper/report.md", "results/paper-quick/report.md"}
+    for path, block in blocks.items():
+        index = (ROOT / path).read_text()
+        assert block.splitlines() == [line for line in index.splitlines()
+                                      if line.startswith("|")], path
+    quick, full = ((ROOT / "results" / name / "report.md").read_text()
+                   for name in ("paper-quick", "paper"))
+    assert "SMOKE RUN" in quick and "Command: `berry-edge reproduce all --quick" in quick
+    assert "SMOKE" not in full and "Budget: 500 maps x 2 missions per case" in full
 
 
 def test_the_index_sums_the_wall_time_of_every_invocation(tiny_policy, tmp_path):
