@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from berry_edge.accelerator import Accelerator, QuantConfig, unsigned_decode_masks
-from berry_edge.accelerator.steps import GemmCache, ReluCache
+from berry_edge.accelerator.steps import STEPS, GemmCache, PassContext, ReluCache, fused_stage
 from berry_edge.errors import BerryError
 from berry_edge.hw import quant
 from berry_edge.hw.biterrors import FreshBitErrors, Site
@@ -306,3 +306,32 @@ def test_weight_reads_are_kept_only_while_the_sram_is_unchanged(chip):
                           .reshape(shape))
     acc.vdd = 0.64  # more stuck cells: the kept read is stale
     assert acc.read_weights("q", 7) is not again
+
+
+@pytest.mark.parametrize("errors", [None, FreshBitErrors(0.05, 3, pass_key=2, activations=True)])
+def test_fused_output_stages_equal_the_layer_by_layer_pass(chip, errors):
+    """`forward_layers` runs a GEMM's ReLU (and a convolution's max-pool) in its output
+    stage: the same output, the same caches and the same gradients as each layer's own
+    step in turn, on a faulty die with bit errors too."""
+    acc = Accelerator(chip, vdd=0.7)
+    net = Network(TINY, seed=4)
+    acc.load(net)
+    obs = _obs(3, seed=5)
+    assert [fused_stage(net, i) for i in (0, 3, 7, 9)] == [
+        ("relu", "maxpool2d"), ("relu",), ("relu",), ()]
+    y, cache = acc.forward(obs, "q", errors)
+    ctx = PassContext(acc, "q", net, obs, net.check_obs(obs), errors)
+    x, layer_caches = obs["depth"], []
+    for i, layer in enumerate(net.layers):
+        x, layer_cache = STEPS[layer.kind].forward(ctx, i, layer, x)
+        layer_caches.append(layer_cache)
+    np.testing.assert_array_equal(y, x)
+    assert [type(c) for c in cache.layers] == [type(c) for c in layer_caches]
+    for fused, plain in zip(cache.layers, layer_caches, strict=True):
+        for name, value in vars(plain).items():
+            np.testing.assert_array_equal(getattr(fused, name), value)
+    dq = np.random.default_rng(6).standard_normal(y.shape).astype(np.float32)
+    fused_grads = acc.backward(cache, dq)
+    cache.layers[:] = layer_caches
+    for name, g in acc.backward(cache, dq).items():
+        np.testing.assert_array_equal(fused_grads[name], g)

@@ -73,6 +73,36 @@ def test_dequantize_accumulators_equals_twin(seed):
         got, requant.dequantize_accumulators_reference(acc, x_scale, w_scale, bias, pixels))
 
 
+@pytest.mark.parametrize("seed", range(40))
+def test_dequantize_relu_pool_equals_twin(seed):
+    """The fused output stage (dequantize, bias, ReLU, max-pool) equals its twin, which is
+    the unfused chain, on values with many zeros, ties and (through an infinite input
+    scale) infinities and NaNs (0 x inf)."""
+    rng = np.random.default_rng(seed)
+    batch, n, height, width = (int(v) for v in rng.integers(1, 8, 4))
+    pool = int(rng.integers(0, 4))
+    acc = rng.integers(-300, 300, (batch * height * width, n)).astype(np.int32)
+    acc[rng.random(acc.shape) < 0.2] = 0
+    x_scale = rng.random(batch).astype(np.float32) * 0.1
+    if seed % 5 == 1:
+        x_scale[0] = np.inf
+    bias = rng.standard_normal(n).astype(np.float32)
+    bias[rng.random(n) < 0.3] = 0.0
+    w_scale = float(rng.random() * 0.01)
+    with np.errstate(invalid="ignore"):
+        got = requant.dequantize_relu_pool(acc, x_scale, w_scale, bias, (height, width), pool)
+        want = requant.dequantize_relu_pool_reference(acc, x_scale, w_scale, bias,
+                                                      (height, width), pool)
+    for g, w in zip(got, want, strict=True):
+        if w is None:
+            assert g is None and not pool
+            continue
+        assert g.shape == w.shape and g.dtype == w.dtype
+        np.testing.assert_array_equal(g, w)
+    with pytest.raises(ValueError, match="do not match"):
+        requant.dequantize_relu_pool(acc, x_scale, w_scale, bias, (height + 1, width), pool)
+
+
 @pytest.mark.parametrize("seed", range(30))
 def test_quantize_per_sample_equals_twin(seed):
     rng = np.random.default_rng(seed)

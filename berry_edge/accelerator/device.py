@@ -16,7 +16,8 @@ rounding) -> int8 codes -> activation SRAM -> im2col -> int8 x int8 -> int32 GEM
 (x_scale * w_scale), add the bias; ReLU, max-pool, flatten and the goal concatenation run in
 the output stage before the next requantization (so the goal shares the features' scale).
 The last layer's dequantized outputs are the Q-values. What each layer kind does, and what it
-keeps for the backward pass, is one table: `berry_edge.accelerator.steps.STEPS`.
+keeps for the backward pass, is one table: `berry_edge.accelerator.steps.STEPS` (a GEMM's
+ReLU and max-pool run fused in its output stage: `steps.forward_layers`).
 
 The three uses and their calls::
 
@@ -58,7 +59,12 @@ from typing import Any
 
 import numpy as np
 
-from berry_edge.accelerator.steps import STEPS, LayerCache, PassContext, unsigned_decode_masks
+from berry_edge.accelerator.steps import (
+    LayerCache,
+    PassContext,
+    forward_layers,
+    unsigned_decode_masks,
+)
 from berry_edge.errors import BerryError
 from berry_edge.hw import quant
 from berry_edge.hw.biterrors import Corruptor
@@ -303,9 +309,9 @@ class Accelerator:
         ctx = PassContext(self, which, net, obs, net.check_obs(obs), errors)
         cache = ForwardCache(which)
         x = np.asarray(obs[net.arch["input"]], dtype=np.float32)
-        for i, layer in enumerate(net.layers):
-            x, layer_cache = STEPS[layer.kind].forward(ctx, i, layer, x)
-            cache.layers.append(layer_cache)
+        while len(cache.layers) < len(net.layers):
+            x, layer_caches = forward_layers(ctx, len(cache.layers), x)
+            cache.layers += layer_caches
         return x, cache
 
     def q_values(self, obs: Obs, which: str = "q") -> np.ndarray:

@@ -13,7 +13,9 @@ their weight codes are read from the weight SRAM, bit errors may act on both
 (`berry_edge.hw.biterrors.Corruptor`), the int8 x int8 -> int32 GEMM runs in the numba
 kernels and the accumulators are dequantized with the bias added. ReLU, max-pool, flatten
 and the goal concatenation run in the output stage before the next requantization (so the
-goal shares the features' scale).
+goal shares the features' scale). A GEMM's ReLU, and a convolution's max-pool after it, run
+in the GEMM's output stage in one pass (`forward_layers`, the fused
+`requant.dequantize_relu_pool`), with the same numbers and caches as their own steps.
 """
 
 from __future__ import annotations
@@ -27,7 +29,12 @@ import numpy as np
 from berry_edge.hw import quant
 from berry_edge.hw.biterrors import ACTIVATIONS, WEIGHTS, Corruptor, Site
 from berry_edge.hw.kernels import gemm_int8
-from berry_edge.hw.requant import dequantize_accumulators, dequantize_rows, quantize_per_sample
+from berry_edge.hw.requant import (
+    dequantize_accumulators,
+    dequantize_relu_pool,
+    dequantize_rows,
+    quantize_per_sample,
+)
 from berry_edge.nn import functional as F
 from berry_edge.nn.layers import Concat, Conv2d, Layer, Linear, MaxPool2d
 from berry_edge.nn.network import Network, Obs
@@ -166,27 +173,78 @@ class PassContext:
         return w
 
 
-def _conv_forward(ctx: PassContext, i: int, layer: Conv2d, x: np.ndarray
-                  ) -> tuple[np.ndarray, ConvCache]:
+def _conv_gemm(ctx: PassContext, i: int, layer: Conv2d, x: np.ndarray
+               ) -> tuple[np.ndarray, ConvCache]:
+    """The int32 accumulators (B * OH * OW, O) of a convolution, and its cache."""
     codes, xs = ctx.input_codes(i, x)
     w = ctx.weight_codes(i)
     ws = ctx.acc.scales[ctx.which][i]
     cols = F.im2col(codes, layer.kernel, layer.stride, layer.padding)
+    return (gemm_int8(cols, w.reshape(w.shape[0], -1)),
+            ConvCache(i, cols, xs, w, ws, codes.shape, layer.stride, layer.padding))
+
+
+def _linear_gemm(ctx: PassContext, i: int, layer: Linear, x: np.ndarray
+                 ) -> tuple[np.ndarray, LinearCache]:
+    """The int32 accumulators (B, out) of a linear layer, and its cache."""
+    codes, xs = ctx.input_codes(i, x)
+    w = ctx.weight_codes(i)
+    return gemm_int8(codes, w), LinearCache(i, codes, xs, w, ctx.acc.scales[ctx.which][i],
+                                            codes.shape)
+
+
+def _conv_forward(ctx: PassContext, i: int, layer: Conv2d, x: np.ndarray
+                  ) -> tuple[np.ndarray, ConvCache]:
+    acc_rows, cache = _conv_gemm(ctx, i, layer, x)
     out_shape = (ctx.batch, *ctx.net.shapes[i + 1])
-    pixels = out_shape[2] * out_shape[3]
-    acc_rows = gemm_int8(cols, w.reshape(w.shape[0], -1))
-    y = dequantize_accumulators(acc_rows, xs, ws, layer.params["b"], pixels)
-    return y.reshape(out_shape), ConvCache(i, cols, xs, w, ws, codes.shape, layer.stride,
-                                           layer.padding)
+    y = dequantize_accumulators(acc_rows, cache.a_scale, cache.w_scale, layer.params["b"],
+                                out_shape[2] * out_shape[3])
+    return y.reshape(out_shape), cache
 
 
 def _linear_forward(ctx: PassContext, i: int, layer: Linear, x: np.ndarray
                     ) -> tuple[np.ndarray, LinearCache]:
-    codes, xs = ctx.input_codes(i, x)
-    w = ctx.weight_codes(i)
-    ws = ctx.acc.scales[ctx.which][i]
-    y = dequantize_accumulators(gemm_int8(codes, w), xs, ws, layer.params["b"])[:, :, 0]
-    return y, LinearCache(i, codes, xs, w, ws, codes.shape)
+    acc_rows, cache = _linear_gemm(ctx, i, layer, x)
+    y = dequantize_accumulators(acc_rows, cache.a_scale, cache.w_scale, layer.params["b"])
+    return y[:, :, 0], cache
+
+
+_GEMMS = {"conv2d": _conv_gemm, "linear": _linear_gemm}
+
+
+def fused_stage(net: Network, i: int) -> tuple[str, ...]:
+    """The kinds of the layers after GEMM layer i that its output stage runs in one pass
+    (`requant.dequantize_relu_pool`): its ReLU, and for a convolution the max-pool after
+    it; () for a GEMM without a ReLU after it, or a layer that is not a GEMM."""
+    kinds = [layer.kind for layer in net.layers[i:i + 3]]
+    if kinds[0] not in _GEMMS or kinds[1:2] != ["relu"]:
+        return ()
+    return ("relu", "maxpool2d") if kinds[0] == "conv2d" and kinds[2:] == ["maxpool2d"] else (
+        "relu",)
+
+
+def forward_layers(ctx: PassContext, i: int, x: np.ndarray
+                   ) -> tuple[np.ndarray, list[LayerCache]]:
+    """Layer i of a device pass, and the ReLU and max-pool its output stage runs with it
+    (`fused_stage`): the output of the last layer run, and one cache per layer run. The
+    same numbers as running each layer's `STEPS` forward in turn."""
+    layer = ctx.net.layers[i]
+    fused = fused_stage(ctx.net, i)
+    if not fused:
+        y, cache = STEPS[layer.kind].forward(ctx, i, layer, x)
+        return y, [cache]
+    acc_rows, gemm_cache = _GEMMS[layer.kind](ctx, i, layer, x)
+    out_shape = ctx.net.shapes[i + 1]
+    hw = tuple(out_shape[1:]) if len(out_shape) == 3 else (1, 1)
+    pool = ctx.net.layers[i + 2].kernel if len(fused) == 2 else 0
+    y, positive, argmax = dequantize_relu_pool(acc_rows, gemm_cache.a_scale,
+                                               gemm_cache.w_scale, layer.params["b"], hw, pool)
+    shape = (ctx.batch, *out_shape)
+    caches: list[LayerCache] = [gemm_cache, ReluCache(i + 1, positive.reshape(shape))]
+    if pool:
+        caches.append(MaxPoolCache(i + 2, argmax, shape, pool))
+        return y, caches
+    return y.reshape(shape), caches
 
 
 def _relu_forward(ctx: PassContext, i: int, layer: Layer, x: np.ndarray
