@@ -329,7 +329,8 @@ def test_fused_output_stages_equal_the_layer_by_layer_pass(chip, errors):
     assert [type(c) for c in cache.layers] == [type(c) for c in layer_caches]
     for fused, plain in zip(cache.layers, layer_caches, strict=True):
         for name, value in vars(plain).items():
-            np.testing.assert_array_equal(getattr(fused, name), value)
+            if name != "channels_last":  # a memory layout, not a value
+                np.testing.assert_array_equal(getattr(fused, name), value)
     dq = np.random.default_rng(6).standard_normal(y.shape).astype(np.float32)
     fused_grads = acc.backward(cache, dq)
     cache.layers[:] = layer_caches

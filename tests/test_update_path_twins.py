@@ -53,8 +53,11 @@ def test_maxpool_forward_and_backward_equal_twins(seed):
         np.testing.assert_array_equal(y, y_ref)
         np.testing.assert_array_equal(idx, idx_ref)
     dy = rng.standard_normal(y.shape).astype(np.float32)
-    np.testing.assert_array_equal(F.maxpool_backward(dy, idx, shape, kernel),
-                                  F.maxpool_backward_reference(dy, idx, shape, kernel))
+    want = F.maxpool_backward_reference(dy, idx, shape, kernel)
+    np.testing.assert_array_equal(F.maxpool_backward(dy, idx, shape, kernel), want)
+    channels_last = F.maxpool_backward(dy, idx, shape, kernel, channels_last=True)
+    np.testing.assert_array_equal(channels_last, want)
+    assert channels_last.transpose(0, 2, 3, 1).flags.c_contiguous
 
 
 @pytest.mark.parametrize("seed", range(30))

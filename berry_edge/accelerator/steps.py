@@ -103,6 +103,7 @@ class ConvCache(GemmCache):
 class ReluCache:
     index: int
     positive: np.ndarray
+    """x > 0; after a fused output stage, a view of the GEMM's (sample, pixel, channel) rows."""
 
     def backward(self, dy: np.ndarray, grads: Grads, need_dx: bool = True) -> np.ndarray:
         return dy * self.positive
@@ -114,9 +115,13 @@ class MaxPoolCache:
     argmax: np.ndarray
     x_shape: tuple[int, ...]
     kernel: int
+    channels_last: bool = False
+    """dx laid out as the GEMM rows before it (after a fused output stage: the ReLU's mask
+    is, so the ReLU's and the convolution's backward pass run over contiguous memory)."""
 
     def backward(self, dy: np.ndarray, grads: Grads, need_dx: bool = True) -> np.ndarray:
-        return F.maxpool_backward(dy, self.argmax, self.x_shape, self.kernel)
+        return F.maxpool_backward(dy, self.argmax, self.x_shape, self.kernel,
+                                  self.channels_last)
 
 
 @dataclass(frozen=True)
@@ -242,7 +247,7 @@ def forward_layers(ctx: PassContext, i: int, x: np.ndarray
     shape = (ctx.batch, *out_shape)
     caches: list[LayerCache] = [gemm_cache, ReluCache(i + 1, positive.reshape(shape))]
     if pool:
-        caches.append(MaxPoolCache(i + 2, argmax, shape, pool))
+        caches.append(MaxPoolCache(i + 2, argmax, shape, pool, channels_last=True))
         return y, caches
     return y.reshape(shape), caches
 

@@ -256,8 +256,9 @@ def _maxpool_backward_nb(dy, idx, kernel, dx):
 
 
 def maxpool_backward(dy: np.ndarray, idx: np.ndarray, x_shape: tuple[int, ...],
-                     kernel: int) -> np.ndarray:
-    """Routes each window's gradient to its winner; other inputs get zero."""
+                     kernel: int, channels_last: bool = False) -> np.ndarray:
+    """Routes each window's gradient to its winner; other inputs get zero. `channels_last`:
+    dx (B, C, H, W) is a view of a (B, H, W, C) array (the layout of a GEMM's rows)."""
     if not _numba_can(dy):
         return maxpool_backward_reference(dy, idx, x_shape, kernel)
     b, c, h, w = x_shape
@@ -265,7 +266,10 @@ def maxpool_backward(dy: np.ndarray, idx: np.ndarray, x_shape: tuple[int, ...],
     _check_shape("idx", idx.shape, dy.shape)
     if idx.size and not 0 <= idx.min() <= idx.max() < kernel * kernel:
         raise IndexError(f"max-pool winner indices must be in [0, {kernel * kernel})")
-    dx = np.zeros(x_shape, dtype=dy.dtype)
+    if channels_last:
+        dx = np.zeros((b, h, w, c), dtype=dy.dtype).transpose(0, 3, 1, 2)
+    else:
+        dx = np.zeros(x_shape, dtype=dy.dtype)
     _maxpool_backward_nb(dy, idx, kernel, dx)
     return dx
 
