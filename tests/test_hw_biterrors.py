@@ -76,6 +76,25 @@ def test_fresh_pattern_per_pass_and_site_and_reproducible():
     assert not np.array_equal(both(data, act), data)
 
 
+def test_fresh_weight_pattern_of_a_repeated_read_is_kept():
+    """The second read of the same read-only weight codes gets the first read's flipped
+    codes back; other codes (even equal ones), writeable codes and other sites are flipped
+    afresh, with the same pattern."""
+    codes = np.random.default_rng(1).integers(-127, 128, 50_000).astype(np.int8)
+    codes.flags.writeable = False
+    site = Site("q", "weights", 1, 3)
+    berr = FreshBitErrors(0.02, seed=4, pass_key=9)
+    first = berr(codes, site)
+    assert berr(codes, site) is first and not first.flags.writeable
+    want = flip_random_bits_reference(codes, 0.02, 4, berr.stream(site))
+    np.testing.assert_array_equal(first, want)
+    writeable = codes.copy()
+    again = berr(writeable, site)
+    assert again is not first
+    np.testing.assert_array_equal(again, want)
+    assert berr(codes, Site("target", "weights", 1, 3)) is not first
+
+
 def test_zero_rate_changes_nothing_and_bad_rates_raise():
     data = np.arange(256, dtype=np.uint8)
     assert np.array_equal(flip_random_bits(data, 0.0, seed=1), data)

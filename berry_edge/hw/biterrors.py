@@ -223,6 +223,7 @@ class FreshBitErrors:
         _check_rate(p)
         self.p, self.seed, self.pass_key = float(p), int(seed), int(pass_key)
         self.weights, self.activations = weights, activations
+        self._last: dict[Site, tuple[np.ndarray, np.ndarray]] = {}
 
     def stream(self, site: Site) -> int:
         kind = (_ACTIVATION_STREAM if site.buffer == ACTIVATIONS
@@ -232,7 +233,17 @@ class FreshBitErrors:
     def __call__(self, codes: np.ndarray, site: Site) -> np.ndarray:
         if not (self.weights if site.buffer == WEIGHTS else self.activations):
             return codes
-        return flip_random_bits(codes, self.p, self.seed, self.stream(site))
+        if site.buffer != WEIGHTS:
+            return flip_random_bits(codes, self.p, self.seed, self.stream(site))
+        # the online passes on s' and on s read the same read-only weight codes: the same
+        # pattern, so the flipped codes of the first read serve the second
+        last = self._last.get(site)
+        if last is not None and last[0] is codes and not codes.flags.writeable:
+            return last[1]
+        flipped = flip_random_bits(codes, self.p, self.seed, self.stream(site))
+        flipped.flags.writeable = False
+        self._last[site] = (codes, flipped)
+        return flipped
 
 
 class PersistentBitErrors:
