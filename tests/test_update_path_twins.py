@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from berry_edge.accelerator import output_stage
 from berry_edge.hw import quant, requant
 from berry_edge.nn import functional as F
 
@@ -93,8 +94,8 @@ def test_dequantize_relu_pool_equals_twin(seed):
     bias[rng.random(n) < 0.3] = 0.0
     w_scale = float(rng.random() * 0.01)
     with np.errstate(invalid="ignore"):
-        got = requant.dequantize_relu_pool(acc, x_scale, w_scale, bias, (height, width), pool)
-        want = requant.dequantize_relu_pool_reference(acc, x_scale, w_scale, bias,
+        got = output_stage.dequantize_relu_pool(acc, x_scale, w_scale, bias, (height, width), pool)
+        want = output_stage.dequantize_relu_pool_reference(acc, x_scale, w_scale, bias,
                                                       (height, width), pool)
     for g, w in zip(got, want, strict=True):
         if w is None:
@@ -103,7 +104,7 @@ def test_dequantize_relu_pool_equals_twin(seed):
         assert g.shape == w.shape and g.dtype == w.dtype
         np.testing.assert_array_equal(g, w)
     with pytest.raises(ValueError, match="do not match"):
-        requant.dequantize_relu_pool(acc, x_scale, w_scale, bias, (height + 1, width), pool)
+        output_stage.dequantize_relu_pool(acc, x_scale, w_scale, bias, (height + 1, width), pool)
 
 
 @pytest.mark.parametrize("seed", range(30))

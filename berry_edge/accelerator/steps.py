@@ -15,7 +15,7 @@ kernels and the accumulators are dequantized with the bias added. ReLU, max-pool
 and the goal concatenation run in the output stage before the next requantization (so the
 goal shares the features' scale). A GEMM's ReLU, and a convolution's max-pool after it, run
 in the GEMM's output stage in one pass (`forward_layers`, the fused
-`requant.dequantize_relu_pool`), with the same numbers and caches as their own steps.
+`output_stage.dequantize_relu_pool`), with the same numbers and caches as their own steps.
 """
 
 from __future__ import annotations
@@ -26,15 +26,11 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
+from berry_edge.accelerator.output_stage import dequantize_relu_pool
 from berry_edge.hw import quant
 from berry_edge.hw.biterrors import ACTIVATIONS, WEIGHTS, Corruptor, Site
 from berry_edge.hw.kernels import gemm_int8
-from berry_edge.hw.requant import (
-    dequantize_accumulators,
-    dequantize_relu_pool,
-    dequantize_rows,
-    quantize_per_sample,
-)
+from berry_edge.hw.requant import dequantize_accumulators, dequantize_rows, quantize_per_sample
 from berry_edge.nn import functional as F
 from berry_edge.nn.layers import Concat, Conv2d, Layer, Linear, MaxPool2d
 from berry_edge.nn.network import Network, Obs
@@ -219,7 +215,7 @@ _GEMMS = {"conv2d": _conv_gemm, "linear": _linear_gemm}
 
 def fused_stage(net: Network, i: int) -> tuple[str, ...]:
     """The kinds of the layers after GEMM layer i that its output stage runs in one pass
-    (`requant.dequantize_relu_pool`): its ReLU, and for a convolution the max-pool after
+    (`output_stage.dequantize_relu_pool`): its ReLU, and for a convolution the max-pool after
     it; () for a GEMM without a ReLU after it, or a layer that is not a GEMM."""
     kinds = [layer.kind for layer in net.layers[i:i + 3]]
     if kinds[0] not in _GEMMS or kinds[1:2] != ["relu"]:

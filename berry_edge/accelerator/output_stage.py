@@ -1,0 +1,133 @@
+"""The fused output stage of a GEMM layer followed by a ReLU (and a max-pool): one pass.
+
+`dequantize_relu_pool` turns a layer's int32 GEMM rows into its ReLU'd (and max-pooled)
+float32 output, with the ReLU's mask and the pool's winners for the backward pass: what
+`hw.requant.dequantize_accumulators`, `np.maximum(y, 0)`, `y > 0` and
+`nn.functional.maxpool_forward` compute one after the other, without the float tensors in
+between (the first convolution of C3F2: 0.61 -> 0.25 ms). A numba kernel next to its
+plain-numpy twin, the unfused chain, which a test holds bit-equal.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+from numba import uint64 as u64
+
+from berry_edge.hw.requant import dequantize_accumulators_reference
+from berry_edge.nn.functional import maxpool_forward_reference
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _relu_rows(acc, b, pixels, scale, bias, positive, relu):
+    # one sample's GEMM rows (pixel, channel), flat: dequantize, bias, x > 0,
+    # np.maximum(x, 0); unsigned offsets (no wraparound checks: the loop vectorises)
+    n = bias.size
+    for p in range(pixels):
+        row, here = (u64(b) * u64(pixels) + u64(p)) * u64(n), u64(p) * u64(n)
+        for ch in range(n):
+            y = np.float32(acc[row + u64(ch)]) * scale + bias[ch]
+            positive[row + u64(ch)] = y > 0
+            relu[here + u64(ch)] = np.float32(0.0) if y < 0 else y
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _pool_rows(relu, n, width, kernel, b, out, idx, best, arg):
+    # max-pool of one sample's flat (pixel, channel) rows, all channels at once, with
+    # numpy's argmax rules (`functional._pool_windows`: the first maximum, the first NaN
+    # wins); unsigned offsets as in `_relu_rows`
+    oh, ow = out.shape[2], out.shape[3]
+    of, xf = out[b].reshape(-1), idx[b].reshape(-1)
+    for i in range(oh):
+        for j in range(ow):
+            first = u64(i * kernel * width + j * kernel) * u64(n)
+            for ch in range(n):
+                best[ch] = relu[first + u64(ch)]
+                arg[ch] = 0
+            for r in range(kernel):
+                for s in range(kernel):
+                    p = u64((i * kernel + r) * width + j * kernel + s) * u64(n)
+                    for ch in range(n):
+                        v, top = relu[p + u64(ch)], best[ch]
+                        win = (v > top) | ((v != v) & (top == top))
+                        best[ch] = v if win else top
+                        arg[ch] = r * kernel + s if win else arg[ch]
+            for ch in range(n):
+                at = u64(ch) * u64(oh * ow) + u64(i * ow + j)
+                of[at] = best[ch]
+                xf[at] = arg[ch]
+
+
+@numba.njit(cache=True, nogil=True)
+def _relu_nb(acc, row_scale, w_scale, bias, positive, out):
+    batch, n, pixels = out.shape
+    relu = np.empty(pixels * n, np.float32)  # one sample, in L1
+    for b in range(batch):
+        _relu_rows(acc, b, pixels, row_scale[b] * w_scale, bias, positive, relu)
+        plane = out[b].reshape(-1)
+        for p in range(pixels):
+            for ch in range(n):
+                plane[u64(ch) * u64(pixels) + u64(p)] = relu[u64(p) * u64(n) + u64(ch)]
+
+
+@numba.njit(cache=True, nogil=True)
+def _relu_pool_nb(acc, row_scale, w_scale, bias, width, kernel, positive, out, idx):
+    batch, n, pixels = out.shape[0], out.shape[1], acc.size // bias.size // out.shape[0]
+    relu = np.empty(pixels * n, np.float32)  # one sample, in L1
+    best, arg = np.empty(n, np.float32), np.empty(n, np.intp)
+    for b in range(batch):
+        _relu_rows(acc, b, pixels, row_scale[b] * w_scale, bias, positive, relu)
+        if kernel == 2:  # the policies' pool, unrolled at compile time
+            _pool_rows(relu, n, width, 2, b, out, idx, best, arg)
+        else:
+            _pool_rows(relu, n, width, kernel, b, out, idx, best, arg)
+
+
+def dequantize_relu_pool(acc: np.ndarray, x_scale: np.ndarray, w_scale: float,
+                         bias: np.ndarray, out_hw: tuple[int, int], pool: int = 0
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """A GEMM layer's output stage with its ReLU, and the max-pool after it, in one pass.
+
+    `acc`, `x_scale`, `w_scale` and `bias` are those of `dequantize_accumulators`, the layer's
+    output is (B, N, *out_hw). Returns the output (ReLU'd, then max-pooled with kernel `pool`
+    if `pool` > 0), the ReLU's x > 0 mask (B, N, *out_hw) and the pool's winner indices (None
+    without a pool): what `dequantize_accumulators`, `np.maximum(y, 0)`, `y > 0` and
+    `functional.maxpool_forward` give, without the float tensors in between. The mask is a
+    view of the GEMM's (sample, pixel, channel) layout, in which the kernel writes it.
+    """
+    batch = len(x_scale)
+    height, width = out_hw
+    if (acc.ndim != 2 or acc.shape[0] != batch * height * width
+            or bias.shape != (acc.shape[1],) or pool < 0):
+        raise ValueError(f"accumulators {acc.shape}, {batch} x-scales x {out_hw} pixels, bias "
+                         f"{bias.shape} and pool {pool} do not match")
+    n = acc.shape[1]
+    args = (np.ascontiguousarray(acc, dtype=np.int32).reshape(-1), x_scale.astype(np.float32),
+            np.float32(w_scale), np.ascontiguousarray(bias, dtype=np.float32))
+    positive = np.empty(acc.shape, dtype=np.bool_)
+    mask = positive.reshape(batch, height, width, n).transpose(0, 3, 1, 2)
+    if not pool:
+        out = np.empty((batch, n, height * width), dtype=np.float32)
+        _relu_nb(*args, positive.reshape(-1), out)
+        return out.reshape(batch, n, height, width), mask, None
+    out = np.empty((batch, n, height // pool, width // pool), dtype=np.float32)
+    idx = np.empty(out.shape, dtype=np.intp)
+    if out.size:
+        _relu_pool_nb(*args, width, pool, positive.reshape(-1), out, idx)
+    else:
+        _relu_nb(*args, positive.reshape(-1),
+                 np.empty((batch, n, height * width), dtype=np.float32))
+    return out, mask, idx
+
+
+def dequantize_relu_pool_reference(acc: np.ndarray, x_scale: np.ndarray, w_scale: float,
+                                   bias: np.ndarray, out_hw: tuple[int, int], pool: int = 0
+                                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Plain-numpy twin of `dequantize_relu_pool`."""
+    y = dequantize_accumulators_reference(acc, x_scale, w_scale, bias, out_hw[0] * out_hw[1])
+    y = y.reshape(len(x_scale), -1, *out_hw)
+    relu = np.maximum(y, 0)
+    if not pool:
+        return relu, y > 0, None
+    out, idx = maxpool_forward_reference(relu, pool)
+    return out, y > 0, idx
