@@ -213,3 +213,16 @@ def test_peak_magnitude_equals_numpy(seed):
     w[0] = np.nan
     assert np.isnan(quant.peak_magnitude(w))
     assert quant.peak_magnitude(w.astype(np.float64)[1:]) == float(np.max(np.abs(w[1:])))
+
+
+@pytest.mark.parametrize("shape", [(4, 16, 22, 22), (3, 32, 9, 9), (2, 64, 4, 4)])
+def test_conv_backward_dw_is_the_matmul_bit_for_bit(shape):
+    """`conv_backward` takes dw with `np.dot` (it releases the GIL where `@` did not): the
+    same BLAS product as `@`, bit for bit, on the policies' convolution shapes."""
+    rng = np.random.default_rng(shape[1])
+    dy = rng.standard_normal(shape).astype(np.float32)
+    cols = rng.standard_normal((shape[0] * shape[2] * shape[3], 25)).astype(np.float32)
+    w = np.zeros((shape[1], 1, 5, 5), np.float32)
+    _, dw, _ = F.conv_backward(dy, cols, w, (shape[0], 1, 48, 48), 2, 0, need_dx=False)
+    rows = F.nchw_to_gemm_rows(dy)
+    np.testing.assert_array_equal(dw, (rows.T @ cols).reshape(w.shape))

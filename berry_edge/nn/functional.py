@@ -174,10 +174,12 @@ def conv_backward(dy: np.ndarray, cols: np.ndarray, w: np.ndarray, x_shape: tupl
     """Gradients of a convolution given its output gradient `dy` (B, O, OH, OW).
 
     `cols` are the im2col windows of the input that was used, `w` (O, C, R, S) the weights
-    that were used. Returns (dx or None, dw, db).
+    that were used. Returns (dx or None, dw, db). dw is `np.dot`: the same BLAS call and bits
+    as `@`, which held the GIL all along for the first convolution's (16 x 15488) @
+    (15488 x 25) and so stalled BERRY's other pass.
     """
     rows = nchw_to_gemm_rows(dy)
-    dw = (rows.T @ cols).reshape(w.shape)
+    dw = np.dot(rows.T, cols).reshape(w.shape)
     db = rows.sum(axis=0)
     dx = None
     if need_dx:
