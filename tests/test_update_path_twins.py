@@ -108,6 +108,29 @@ def test_dequantize_relu_pool_equals_twin(seed):
 
 
 @pytest.mark.parametrize("seed", range(30))
+def test_gemm_relu_pool_equals_twin(seed):
+    """The int8 GEMM and the fused output stage in one call equal the unfused numpy chain,
+    on shapes that take the one-call VNNI path and shapes that fall back to two calls."""
+    rng = np.random.default_rng(seed)
+    batch, height, width = (int(v) for v in rng.integers(1, 8, 3))
+    n, k = int(rng.integers(1, 40)), int(rng.integers(1, 80))
+    pool = int(rng.integers(0, 3))
+    a = rng.integers(-128, 128, (batch * height * width, k)).astype(np.int8)
+    bt = rng.integers(-128, 128, (n, k)).astype(np.int8)
+    x_scale = rng.random(batch).astype(np.float32) * 0.1
+    bias = rng.standard_normal(n).astype(np.float32)
+    args = (a, bt, x_scale, float(rng.random() * 0.01), bias, (height, width), pool)
+    got = output_stage.gemm_relu_pool(*args)
+    want = output_stage.gemm_relu_pool_reference(*args)
+    for g, w in zip(got, want, strict=True):
+        if w is None:
+            assert g is None and not pool
+            continue
+        assert g.shape == w.shape and g.dtype == w.dtype
+        np.testing.assert_array_equal(g, w)
+
+
+@pytest.mark.parametrize("seed", range(30))
 def test_quantize_per_sample_equals_twin(seed):
     rng = np.random.default_rng(seed)
     shape = tuple(int(v) for v in rng.integers(1, 7, int(rng.integers(2, 5))))

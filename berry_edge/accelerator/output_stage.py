@@ -4,8 +4,11 @@
 float32 output, with the ReLU's mask and the pool's winners for the backward pass: what
 `hw.requant.dequantize_accumulators`, `np.maximum(y, 0)`, `y > 0` and
 `nn.functional.maxpool_forward` compute one after the other, without the float tensors in
-between (the first convolution of C3F2: 0.61 -> 0.25 ms). A numba kernel next to its
-plain-numpy twin, the unfused chain, which a test holds bit-equal.
+between (the first convolution of C3F2: 0.61 -> 0.25 ms). `gemm_relu_pool` runs the layer's int8
+GEMM and this stage in one numba call: each call of a `nogil` kernel hands the GIL over,
+and in BERRY's two passes on two threads every hand-over may wait for the other thread.
+Numba kernels next to their plain-numpy twins, the unfused chains, which tests hold
+bit-equal.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ import numba
 import numpy as np
 from numba import uint64 as u64
 
+from berry_edge.hw.kernels import _gemm_int8_vnni, _use_vnni, gemm_int8, gemm_int8_reference
 from berry_edge.hw.requant import dequantize_accumulators_reference
 from berry_edge.nn.functional import maxpool_forward_reference
 
@@ -131,3 +135,52 @@ def dequantize_relu_pool_reference(acc: np.ndarray, x_scale: np.ndarray, w_scale
         return relu, y > 0, None
     out, idx = maxpool_forward_reference(relu, pool)
     return out, y > 0, idx
+
+
+@numba.njit(cache=True, nogil=True)
+def _gemm_relu_pool_nb(a, bt, acc, row_scale, w_scale, bias, width, pool, positive, out, idx):
+    _gemm_int8_vnni(a, bt, acc)
+    flat = acc.reshape(-1)
+    if pool:
+        _relu_pool_nb(flat, row_scale, w_scale, bias, width, pool, positive, out, idx)
+    else:
+        _relu_nb(flat, row_scale, w_scale, bias, positive,
+                 out.reshape(out.shape[0], out.shape[1], -1))
+
+
+def gemm_relu_pool(a: np.ndarray, bt: np.ndarray, x_scale: np.ndarray, w_scale: float,
+                   bias: np.ndarray, out_hw: tuple[int, int], pool: int = 0
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """`dequantize_relu_pool` of the int8 GEMM `hw.kernels.gemm_int8(a, bt)`, in one numba
+    call where the VNNI kernel runs (else the two calls)."""
+    m, k = a.shape
+    n = bt.shape[0]
+    batch = len(x_scale)
+    height, width = out_hw
+    if (pool < 0 or m != batch * height * width or bt.ndim != 2 or bt.shape[1] != k
+            or a.dtype != np.int8 or bt.dtype != np.int8 or bias.shape != (n,)
+            or not (m and n and k and _use_vnni(m, k, n))
+            or (pool and min(height, width) < pool)):
+        return dequantize_relu_pool(gemm_int8(a, bt), x_scale, w_scale, bias, out_hw, pool)
+    acc = np.empty((m, n), dtype=np.int32)
+    positive = np.empty((m, n), dtype=np.bool_)
+    if pool:
+        out = np.empty((batch, n, height // pool, width // pool), dtype=np.float32)
+        idx = np.empty(out.shape, dtype=np.intp)
+    else:
+        out, idx = np.empty((batch, n, height, width), dtype=np.float32), None
+    _gemm_relu_pool_nb(np.ascontiguousarray(a), np.ascontiguousarray(bt), acc,
+                       x_scale.astype(np.float32), np.float32(w_scale),
+                       np.ascontiguousarray(bias, dtype=np.float32), width, pool,
+                       positive.reshape(-1), out,
+                       idx if pool else np.empty((0, 0, 0, 0), dtype=np.intp))
+    return out, positive.reshape(batch, height, width, n).transpose(0, 3, 1, 2), idx
+
+
+def gemm_relu_pool_reference(a: np.ndarray, bt: np.ndarray, x_scale: np.ndarray,
+                             w_scale: float, bias: np.ndarray, out_hw: tuple[int, int],
+                             pool: int = 0
+                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Plain-numpy twin of `gemm_relu_pool`."""
+    return dequantize_relu_pool_reference(gemm_int8_reference(a, bt), x_scale, w_scale, bias,
+                                          out_hw, pool)

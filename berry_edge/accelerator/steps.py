@@ -14,8 +14,9 @@ their weight codes are read from the weight SRAM, bit errors may act on both
 kernels and the accumulators are dequantized with the bias added. ReLU, max-pool, flatten
 and the goal concatenation run in the output stage before the next requantization (so the
 goal shares the features' scale). A GEMM's ReLU, and a convolution's max-pool after it, run
-in the GEMM's output stage in one pass (`forward_layers`, the fused
-`output_stage.dequantize_relu_pool`), with the same numbers and caches as their own steps.
+in the GEMM's output stage in one pass, the GEMM and that stage in one kernel call
+(`forward_layers`, `output_stage.gemm_relu_pool`), with the same numbers and caches as
+their own steps.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from berry_edge.accelerator.output_stage import dequantize_relu_pool
+from berry_edge.accelerator.output_stage import gemm_relu_pool
 from berry_edge.hw import quant
 from berry_edge.hw.biterrors import ACTIVATIONS, WEIGHTS, Corruptor, Site
 from berry_edge.hw.kernels import gemm_int8
@@ -174,48 +175,48 @@ class PassContext:
         return w
 
 
-def _conv_gemm(ctx: PassContext, i: int, layer: Conv2d, x: np.ndarray
-               ) -> tuple[np.ndarray, ConvCache]:
-    """The int32 accumulators (B * OH * OW, O) of a convolution, and its cache."""
+def _conv_operands(ctx: PassContext, i: int, layer: Conv2d, x: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, ConvCache]:
+    """The GEMM operands of a convolution (im2col rows, weights (O, C*R*S)) and its cache."""
     codes, xs = ctx.input_codes(i, x)
     w = ctx.weight_codes(i)
     ws = ctx.acc.scales[ctx.which][i]
     cols = F.im2col(codes, layer.kernel, layer.stride, layer.padding)
-    return (gemm_int8(cols, w.reshape(w.shape[0], -1)),
+    return (cols, w.reshape(w.shape[0], -1),
             ConvCache(i, cols, xs, w, ws, codes.shape, layer.stride, layer.padding))
 
 
-def _linear_gemm(ctx: PassContext, i: int, layer: Linear, x: np.ndarray
-                 ) -> tuple[np.ndarray, LinearCache]:
-    """The int32 accumulators (B, out) of a linear layer, and its cache."""
+def _linear_operands(ctx: PassContext, i: int, layer: Linear, x: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, LinearCache]:
+    """The GEMM operands of a linear layer (input codes, weights) and its cache."""
     codes, xs = ctx.input_codes(i, x)
     w = ctx.weight_codes(i)
-    return gemm_int8(codes, w), LinearCache(i, codes, xs, w, ctx.acc.scales[ctx.which][i],
-                                            codes.shape)
+    return codes, w, LinearCache(i, codes, xs, w, ctx.acc.scales[ctx.which][i], codes.shape)
 
 
 def _conv_forward(ctx: PassContext, i: int, layer: Conv2d, x: np.ndarray
                   ) -> tuple[np.ndarray, ConvCache]:
-    acc_rows, cache = _conv_gemm(ctx, i, layer, x)
+    a, bt, cache = _conv_operands(ctx, i, layer, x)
     out_shape = (ctx.batch, *ctx.net.shapes[i + 1])
-    y = dequantize_accumulators(acc_rows, cache.a_scale, cache.w_scale, layer.params["b"],
-                                out_shape[2] * out_shape[3])
+    y = dequantize_accumulators(gemm_int8(a, bt), cache.a_scale, cache.w_scale,
+                                layer.params["b"], out_shape[2] * out_shape[3])
     return y.reshape(out_shape), cache
 
 
 def _linear_forward(ctx: PassContext, i: int, layer: Linear, x: np.ndarray
                     ) -> tuple[np.ndarray, LinearCache]:
-    acc_rows, cache = _linear_gemm(ctx, i, layer, x)
-    y = dequantize_accumulators(acc_rows, cache.a_scale, cache.w_scale, layer.params["b"])
+    a, bt, cache = _linear_operands(ctx, i, layer, x)
+    y = dequantize_accumulators(gemm_int8(a, bt), cache.a_scale, cache.w_scale,
+                                layer.params["b"])
     return y[:, :, 0], cache
 
 
-_GEMMS = {"conv2d": _conv_gemm, "linear": _linear_gemm}
+_GEMMS = {"conv2d": _conv_operands, "linear": _linear_operands}
 
 
 def fused_stage(net: Network, i: int) -> tuple[str, ...]:
     """The kinds of the layers after GEMM layer i that its output stage runs in one pass
-    (`output_stage.dequantize_relu_pool`): its ReLU, and for a convolution the max-pool after
+    (`output_stage.gemm_relu_pool`): its ReLU, and for a convolution the max-pool after
     it; () for a GEMM without a ReLU after it, or a layer that is not a GEMM."""
     kinds = [layer.kind for layer in net.layers[i:i + 3]]
     if kinds[0] not in _GEMMS or kinds[1:2] != ["relu"]:
@@ -234,12 +235,12 @@ def forward_layers(ctx: PassContext, i: int, x: np.ndarray
     if not fused:
         y, cache = STEPS[layer.kind].forward(ctx, i, layer, x)
         return y, [cache]
-    acc_rows, gemm_cache = _GEMMS[layer.kind](ctx, i, layer, x)
+    a, bt, gemm_cache = _GEMMS[layer.kind](ctx, i, layer, x)
     out_shape = ctx.net.shapes[i + 1]
     hw = tuple(out_shape[1:]) if len(out_shape) == 3 else (1, 1)
     pool = ctx.net.layers[i + 2].kernel if len(fused) == 2 else 0
-    y, positive, argmax = dequantize_relu_pool(acc_rows, gemm_cache.a_scale,
-                                               gemm_cache.w_scale, layer.params["b"], hw, pool)
+    y, positive, argmax = gemm_relu_pool(a, bt, gemm_cache.a_scale, gemm_cache.w_scale,
+                                         layer.params["b"], hw, pool)
     shape = (ctx.batch, *out_shape)
     caches: list[LayerCache] = [gemm_cache, ReluCache(i + 1, positive.reshape(shape))]
     if pool:
