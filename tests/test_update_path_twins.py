@@ -130,6 +130,32 @@ def test_gemm_relu_pool_equals_twin(seed):
         np.testing.assert_array_equal(g, w)
 
 
+@pytest.mark.parametrize("seed", range(40))
+def test_conv_relu_pool_equals_twin(seed):
+    """im2col, the int8 GEMM and the fused output stage in one call equal the numpy chain
+    (im2col rows included), on one-call shapes and on the fallbacks (kernel size 4, no
+    VNNI path, an empty pool)."""
+    rng, shape, kernel, stride, padding = _shapes(seed)
+    if seed % 4:
+        kernel = (2, 3, 5)[seed % 3]
+        shape = (*shape[:2], max(shape[2], kernel), max(shape[3], kernel))
+    codes = rng.integers(-128, 128, shape).astype(np.int8)
+    n = int(rng.integers(1, 20))
+    bt = rng.integers(-128, 128, (n, shape[1] * kernel * kernel)).astype(np.int8)
+    x_scale = rng.random(shape[0]).astype(np.float32) * 0.1
+    bias = rng.standard_normal(n).astype(np.float32)
+    args = (codes, kernel, stride, padding, bt, x_scale, float(rng.random() * 0.01), bias,
+            int(rng.integers(0, 3)))
+    got = output_stage.conv_relu_pool(*args)
+    want = output_stage.conv_relu_pool_reference(*args)
+    for g, w in zip(got, want, strict=True):
+        if w is None:
+            assert g is None
+            continue
+        assert g.shape == w.shape and g.dtype == w.dtype
+        np.testing.assert_array_equal(g, w)
+
+
 @pytest.mark.parametrize("seed", range(30))
 def test_quantize_per_sample_equals_twin(seed):
     rng = np.random.default_rng(seed)

@@ -5,7 +5,8 @@ float32 output, with the ReLU's mask and the pool's winners for the backward pas
 `hw.requant.dequantize_accumulators`, `np.maximum(y, 0)`, `y > 0` and
 `nn.functional.maxpool_forward` compute one after the other, without the float tensors in
 between (the first convolution of C3F2: 0.61 -> 0.25 ms). `gemm_relu_pool` runs the layer's int8
-GEMM and this stage in one numba call: each call of a `nogil` kernel hands the GIL over,
+GEMM and this stage in one numba call, `conv_relu_pool` a convolution's im2col too: each
+call of a `nogil` kernel hands the GIL over,
 and in BERRY's two passes on two threads every hand-over may wait for the other thread.
 Numba kernels next to their plain-numpy twins, the unfused chains, which tests hold
 bit-equal.
@@ -19,6 +20,7 @@ from numba import uint64 as u64
 
 from berry_edge.hw.kernels import _gemm_int8_vnni, _use_vnni, gemm_int8, gemm_int8_reference
 from berry_edge.hw.requant import dequantize_accumulators_reference
+from berry_edge.nn import functional as F
 from berry_edge.nn.functional import maxpool_forward_reference
 
 
@@ -184,3 +186,51 @@ def gemm_relu_pool_reference(a: np.ndarray, bt: np.ndarray, x_scale: np.ndarray,
     """Plain-numpy twin of `gemm_relu_pool`."""
     return dequantize_relu_pool_reference(gemm_int8_reference(a, bt), x_scale, w_scale, bias,
                                           out_hw, pool)
+
+
+@numba.njit(cache=True, nogil=True)
+def _conv_relu_pool_nb(xp, kernel, stride, oh, ow, cols, bt, acc, row_scale, w_scale, bias,
+                       pool, positive, out, idx):
+    F._im2col_nb(xp, kernel, stride, oh, ow, cols)
+    _gemm_relu_pool_nb(cols, bt, acc, row_scale, w_scale, bias, ow, pool, positive, out, idx)
+
+
+def conv_relu_pool(codes: np.ndarray, kernel: int, stride: int, padding: int, bt: np.ndarray,
+                   x_scale: np.ndarray, w_scale: float, bias: np.ndarray, pool: int = 0
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """A convolution's im2col rows of its int8 input `codes` (B, C, H, W), then
+    `gemm_relu_pool` of them with the weights `bt` (O, C*R*S): (cols, *that result), in one
+    numba call where the numba im2col and the VNNI kernel run (else in turn)."""
+    batch = codes.shape[0]
+    oh, ow = F._output_hw(codes.shape, kernel, stride, padding)
+    m, k, n = batch * oh * ow, codes.shape[1] * kernel * kernel, bt.shape[0]
+    if (kernel not in F._UNROLLED_KERNELS or codes.dtype != np.int8 or bt.dtype != np.int8
+            or bt.shape != (n, k) or bias.shape != (n,) or len(x_scale) != batch
+            or pool < 0 or (pool and min(oh, ow) < pool)
+            or not (m and n and k and _use_vnni(m, k, n))):
+        cols = F.im2col(codes, kernel, stride, padding)
+        return (cols, *gemm_relu_pool(cols, bt, x_scale, w_scale, bias, (oh, ow), pool))
+    cols = np.empty((m, k), dtype=np.int8)
+    acc = np.empty((m, n), dtype=np.int32)
+    positive = np.empty((m, n), dtype=np.bool_)
+    if pool:
+        out = np.empty((batch, n, oh // pool, ow // pool), dtype=np.float32)
+        idx = np.empty(out.shape, dtype=np.intp)
+    else:
+        out, idx = np.empty((batch, n, oh, ow), dtype=np.float32), None
+    _conv_relu_pool_nb(np.ascontiguousarray(F._pad(codes, padding)), kernel, stride, oh, ow,
+                       cols, np.ascontiguousarray(bt), acc, x_scale.astype(np.float32),
+                       np.float32(w_scale), np.ascontiguousarray(bias, dtype=np.float32),
+                       pool, positive.reshape(-1), out,
+                       idx if pool else np.empty((0, 0, 0, 0), dtype=np.intp))
+    return cols, out, positive.reshape(batch, oh, ow, n).transpose(0, 3, 1, 2), idx
+
+
+def conv_relu_pool_reference(codes: np.ndarray, kernel: int, stride: int, padding: int,
+                             bt: np.ndarray, x_scale: np.ndarray, w_scale: float,
+                             bias: np.ndarray, pool: int = 0
+                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """Plain-numpy twin of `conv_relu_pool`."""
+    cols = F.im2col_reference(codes, kernel, stride, padding)
+    out_hw = F._output_hw(codes.shape, kernel, stride, padding)
+    return (cols, *gemm_relu_pool_reference(cols, bt, x_scale, w_scale, bias, out_hw, pool))

@@ -14,9 +14,9 @@ their weight codes are read from the weight SRAM, bit errors may act on both
 kernels and the accumulators are dequantized with the bias added. ReLU, max-pool, flatten
 and the goal concatenation run in the output stage before the next requantization (so the
 goal shares the features' scale). A GEMM's ReLU, and a convolution's max-pool after it, run
-in the GEMM's output stage in one pass, the GEMM and that stage in one kernel call
-(`forward_layers`, `output_stage.gemm_relu_pool`), with the same numbers and caches as
-their own steps.
+in the GEMM's output stage in one pass, with the GEMM (and a convolution's im2col) in the
+same kernel call (`forward_layers`, `output_stage.conv_relu_pool` and `gemm_relu_pool`),
+with the same numbers and caches as their own steps.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from berry_edge.accelerator.output_stage import gemm_relu_pool
+from berry_edge.accelerator.output_stage import conv_relu_pool, gemm_relu_pool
 from berry_edge.hw import quant
 from berry_edge.hw.biterrors import ACTIVATIONS, WEIGHTS, Corruptor, Site
 from berry_edge.hw.kernels import gemm_int8
@@ -175,49 +175,36 @@ class PassContext:
         return w
 
 
-def _conv_operands(ctx: PassContext, i: int, layer: Conv2d, x: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray, ConvCache]:
-    """The GEMM operands of a convolution (im2col rows, weights (O, C*R*S)) and its cache."""
+def _conv_forward(ctx: PassContext, i: int, layer: Conv2d, x: np.ndarray
+                  ) -> tuple[np.ndarray, ConvCache]:
     codes, xs = ctx.input_codes(i, x)
     w = ctx.weight_codes(i)
     ws = ctx.acc.scales[ctx.which][i]
     cols = F.im2col(codes, layer.kernel, layer.stride, layer.padding)
-    return (cols, w.reshape(w.shape[0], -1),
-            ConvCache(i, cols, xs, w, ws, codes.shape, layer.stride, layer.padding))
-
-
-def _linear_operands(ctx: PassContext, i: int, layer: Linear, x: np.ndarray
-                     ) -> tuple[np.ndarray, np.ndarray, LinearCache]:
-    """The GEMM operands of a linear layer (input codes, weights) and its cache."""
-    codes, xs = ctx.input_codes(i, x)
-    w = ctx.weight_codes(i)
-    return codes, w, LinearCache(i, codes, xs, w, ctx.acc.scales[ctx.which][i], codes.shape)
-
-
-def _conv_forward(ctx: PassContext, i: int, layer: Conv2d, x: np.ndarray
-                  ) -> tuple[np.ndarray, ConvCache]:
-    a, bt, cache = _conv_operands(ctx, i, layer, x)
     out_shape = (ctx.batch, *ctx.net.shapes[i + 1])
-    y = dequantize_accumulators(gemm_int8(a, bt), cache.a_scale, cache.w_scale,
-                                layer.params["b"], out_shape[2] * out_shape[3])
-    return y.reshape(out_shape), cache
+    pixels = out_shape[2] * out_shape[3]
+    acc_rows = gemm_int8(cols, w.reshape(w.shape[0], -1))
+    y = dequantize_accumulators(acc_rows, xs, ws, layer.params["b"], pixels)
+    return y.reshape(out_shape), ConvCache(i, cols, xs, w, ws, codes.shape, layer.stride,
+                                           layer.padding)
 
 
 def _linear_forward(ctx: PassContext, i: int, layer: Linear, x: np.ndarray
                     ) -> tuple[np.ndarray, LinearCache]:
-    a, bt, cache = _linear_operands(ctx, i, layer, x)
-    y = dequantize_accumulators(gemm_int8(a, bt), cache.a_scale, cache.w_scale,
-                                layer.params["b"])
-    return y[:, :, 0], cache
+    codes, xs = ctx.input_codes(i, x)
+    w = ctx.weight_codes(i)
+    ws = ctx.acc.scales[ctx.which][i]
+    y = dequantize_accumulators(gemm_int8(codes, w), xs, ws, layer.params["b"])[:, :, 0]
+    return y, LinearCache(i, codes, xs, w, ws, codes.shape)
 
 
-_GEMMS = {"conv2d": _conv_operands, "linear": _linear_operands}
+_GEMMS = ("conv2d", "linear")
 
 
 def fused_stage(net: Network, i: int) -> tuple[str, ...]:
     """The kinds of the layers after GEMM layer i that its output stage runs in one pass
-    (`output_stage.gemm_relu_pool`): its ReLU, and for a convolution the max-pool after
-    it; () for a GEMM without a ReLU after it, or a layer that is not a GEMM."""
+    (`output_stage.conv_relu_pool`, `gemm_relu_pool`): its ReLU, and for a convolution the
+    max-pool after it; () for a GEMM without a ReLU after it, or a layer that is not a GEMM."""
     kinds = [layer.kind for layer in net.layers[i:i + 3]]
     if kinds[0] not in _GEMMS or kinds[1:2] != ["relu"]:
         return ()
@@ -235,13 +222,20 @@ def forward_layers(ctx: PassContext, i: int, x: np.ndarray
     if not fused:
         y, cache = STEPS[layer.kind].forward(ctx, i, layer, x)
         return y, [cache]
-    a, bt, gemm_cache = _GEMMS[layer.kind](ctx, i, layer, x)
-    out_shape = ctx.net.shapes[i + 1]
-    hw = tuple(out_shape[1:]) if len(out_shape) == 3 else (1, 1)
     pool = ctx.net.layers[i + 2].kernel if len(fused) == 2 else 0
-    y, positive, argmax = gemm_relu_pool(a, bt, gemm_cache.a_scale, gemm_cache.w_scale,
-                                         layer.params["b"], hw, pool)
-    shape = (ctx.batch, *out_shape)
+    codes, xs = ctx.input_codes(i, x)
+    w = ctx.weight_codes(i)
+    ws = ctx.acc.scales[ctx.which][i]
+    gemm_cache: LayerCache
+    if layer.kind == "conv2d":
+        cols, y, positive, argmax = conv_relu_pool(
+            codes, layer.kernel, layer.stride, layer.padding, w.reshape(w.shape[0], -1), xs,
+            ws, layer.params["b"], pool)
+        gemm_cache = ConvCache(i, cols, xs, w, ws, codes.shape, layer.stride, layer.padding)
+    else:
+        y, positive, argmax = gemm_relu_pool(codes, w, xs, ws, layer.params["b"], (1, 1))
+        gemm_cache = LinearCache(i, codes, xs, w, ws, codes.shape)
+    shape = (ctx.batch, *ctx.net.shapes[i + 1])
     caches: list[LayerCache] = [gemm_cache, ReluCache(i + 1, positive.reshape(shape))]
     if pool:
         caches.append(MaxPoolCache(i + 2, argmax, shape, pool, channels_last=True))
