@@ -22,7 +22,7 @@ import numpy as np
 
 from berry_edge.accelerator import Accelerator
 from berry_edge.blas import available_cores
-from berry_edge.hw.biterrors import Corruptor, FreshBitErrors
+from berry_edge.hw.biterrors import WEIGHTS, Corruptor, FreshBitErrors, Site
 from berry_edge.nn.losses import huber_loss
 from berry_edge.nn.optim import Adam, clip_grad_norm
 
@@ -88,6 +88,15 @@ def _pass_thread() -> ThreadPoolExecutor | None:
     return ThreadPoolExecutor(1, "berry-perturbed-pass") if available_cores() > 1 else None
 
 
+def _draw_target_errors(acc: Accelerator, errors: FreshBitErrors) -> None:
+    """The target network's weight errors of the perturbed pass, drawn on this thread while
+    the perturbed pass runs its first forward (on Q): that pass then finds the flipped codes
+    kept (`FreshBitErrors` returns them for the same read), so the two threads finish
+    closer together; the same codes whichever thread draws them."""
+    for i, k in acc.gemm_number.items():
+        errors(acc.read_weights("target", i), Site("target", WEIGHTS, k, i))
+
+
 def _step(acc, opt, batch, update, delta, max_grad_norm, weight_clip_std, berry_p,
           perturb_activations, seed) -> UpdateStats:
     perturbed = None
@@ -97,6 +106,8 @@ def _step(acc, opt, batch, update, delta, max_grad_norm, weight_clip_std, berry_
         thread = _pass_thread() if acc.chip is None else None
         perturbed = (thread.submit(_perturbed_pass, acc, batch, delta, errors) if thread
                      else None)
+        if perturbed is not None:
+            _draw_target_errors(acc, errors)
     loss, q_mean, grads = td_pass(acc, batch, delta)
     if berry_p is not None:
         p_loss, p_q, p_grads = (perturbed.result() if perturbed is not None
