@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from berry_edge.accelerator import output_stage
 from berry_edge.hw import quant, requant
 from berry_edge.nn import functional as F
 
@@ -53,8 +54,11 @@ def test_maxpool_forward_and_backward_equal_twins(seed):
         np.testing.assert_array_equal(y, y_ref)
         np.testing.assert_array_equal(idx, idx_ref)
     dy = rng.standard_normal(y.shape).astype(np.float32)
-    np.testing.assert_array_equal(F.maxpool_backward(dy, idx, shape, kernel),
-                                  F.maxpool_backward_reference(dy, idx, shape, kernel))
+    want = F.maxpool_backward_reference(dy, idx, shape, kernel)
+    np.testing.assert_array_equal(F.maxpool_backward(dy, idx, shape, kernel), want)
+    channels_last = F.maxpool_backward(dy, idx, shape, kernel, channels_last=True)
+    np.testing.assert_array_equal(channels_last, want)
+    assert channels_last.transpose(0, 2, 3, 1).flags.c_contiguous
 
 
 @pytest.mark.parametrize("seed", range(30))
@@ -71,6 +75,85 @@ def test_dequantize_accumulators_equals_twin(seed):
     assert got.dtype == np.float32 and got.flags.c_contiguous
     np.testing.assert_array_equal(
         got, requant.dequantize_accumulators_reference(acc, x_scale, w_scale, bias, pixels))
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_dequantize_relu_pool_equals_twin(seed):
+    """The fused output stage (dequantize, bias, ReLU, max-pool) equals its twin, which is
+    the unfused chain, on values with many zeros, ties and (through an infinite input
+    scale) infinities and NaNs (0 x inf)."""
+    rng = np.random.default_rng(seed)
+    batch, n, height, width = (int(v) for v in rng.integers(1, 8, 4))
+    pool = int(rng.integers(0, 4))
+    acc = rng.integers(-300, 300, (batch * height * width, n)).astype(np.int32)
+    acc[rng.random(acc.shape) < 0.2] = 0
+    x_scale = rng.random(batch).astype(np.float32) * 0.1
+    if seed % 5 == 1:
+        x_scale[0] = np.inf
+    bias = rng.standard_normal(n).astype(np.float32)
+    bias[rng.random(n) < 0.3] = 0.0
+    w_scale = float(rng.random() * 0.01)
+    with np.errstate(invalid="ignore"):
+        got = output_stage.dequantize_relu_pool(acc, x_scale, w_scale, bias, (height, width), pool)
+        want = output_stage.dequantize_relu_pool_reference(acc, x_scale, w_scale, bias,
+                                                      (height, width), pool)
+    for g, w in zip(got, want, strict=True):
+        if w is None:
+            assert g is None and not pool
+            continue
+        assert g.shape == w.shape and g.dtype == w.dtype
+        np.testing.assert_array_equal(g, w)
+    with pytest.raises(ValueError, match="do not match"):
+        output_stage.dequantize_relu_pool(acc, x_scale, w_scale, bias, (height + 1, width), pool)
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_gemm_relu_pool_equals_twin(seed):
+    """The int8 GEMM and the fused output stage in one call equal the unfused numpy chain,
+    on shapes that take the one-call VNNI path and shapes that fall back to two calls."""
+    rng = np.random.default_rng(seed)
+    batch, height, width = (int(v) for v in rng.integers(1, 8, 3))
+    n, k = int(rng.integers(1, 40)), int(rng.integers(1, 80))
+    pool = int(rng.integers(0, 3))
+    a = rng.integers(-128, 128, (batch * height * width, k)).astype(np.int8)
+    bt = rng.integers(-128, 128, (n, k)).astype(np.int8)
+    x_scale = rng.random(batch).astype(np.float32) * 0.1
+    bias = rng.standard_normal(n).astype(np.float32)
+    args = (a, bt, x_scale, float(rng.random() * 0.01), bias, (height, width), pool)
+    got = output_stage.gemm_relu_pool(*args)
+    want = output_stage.gemm_relu_pool_reference(*args)
+    for g, w in zip(got, want, strict=True):
+        if w is None:
+            assert g is None and not pool
+            continue
+        assert g.shape == w.shape and g.dtype == w.dtype
+        np.testing.assert_array_equal(g, w)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_conv_relu_pool_equals_twin(seed):
+    """im2col, the int8 GEMM and the fused output stage in one call equal the numpy chain
+    (im2col rows included), on one-call shapes and on the fallbacks (kernel size 4, no
+    VNNI path, an empty pool)."""
+    rng, shape, kernel, stride, padding = _shapes(seed)
+    if seed % 4:
+        kernel = (2, 3, 5)[seed % 3]
+        shape = (*shape[:2], max(shape[2], kernel), max(shape[3], kernel))
+    codes = rng.integers(-128, 128, shape).astype(np.int8)
+    n = int(rng.integers(1, 20))
+    bt = rng.integers(-128, 128, (n, shape[1] * kernel * kernel)).astype(np.int8)
+    x_scale = rng.random(shape[0]).astype(np.float32) * 0.1
+    bias = rng.standard_normal(n).astype(np.float32)
+    args = (codes, kernel, stride, padding, bt, x_scale, float(rng.random() * 0.01), bias,
+            int(rng.integers(0, 3)))
+    got = output_stage.conv_relu_pool(*args)
+    want = output_stage.conv_relu_pool_reference(*args)
+    for g, w in zip(got, want, strict=True):
+        if w is None:
+            assert g is None
+            continue
+        assert g.shape == w.shape and g.dtype == w.dtype
+        np.testing.assert_array_equal(g, w)
 
 
 @pytest.mark.parametrize("seed", range(30))
@@ -179,3 +262,16 @@ def test_peak_magnitude_equals_numpy(seed):
     w[0] = np.nan
     assert np.isnan(quant.peak_magnitude(w))
     assert quant.peak_magnitude(w.astype(np.float64)[1:]) == float(np.max(np.abs(w[1:])))
+
+
+@pytest.mark.parametrize("shape", [(4, 16, 22, 22), (3, 32, 9, 9), (2, 64, 4, 4)])
+def test_conv_backward_dw_is_the_matmul_bit_for_bit(shape):
+    """`conv_backward` takes dw with `np.dot` (it releases the GIL where `@` did not): the
+    same BLAS product as `@`, bit for bit, on the policies' convolution shapes."""
+    rng = np.random.default_rng(shape[1])
+    dy = rng.standard_normal(shape).astype(np.float32)
+    cols = rng.standard_normal((shape[0] * shape[2] * shape[3], 25)).astype(np.float32)
+    w = np.zeros((shape[1], 1, 5, 5), np.float32)
+    _, dw, _ = F.conv_backward(dy, cols, w, (shape[0], 1, 48, 48), 2, 0, need_dx=False)
+    rows = F.nchw_to_gemm_rows(dy)
+    np.testing.assert_array_equal(dw, (rows.T @ cols).reshape(w.shape))

@@ -13,7 +13,10 @@ their weight codes are read from the weight SRAM, bit errors may act on both
 (`berry_edge.hw.biterrors.Corruptor`), the int8 x int8 -> int32 GEMM runs in the numba
 kernels and the accumulators are dequantized with the bias added. ReLU, max-pool, flatten
 and the goal concatenation run in the output stage before the next requantization (so the
-goal shares the features' scale).
+goal shares the features' scale). A GEMM's ReLU, and a convolution's max-pool after it, run
+in the GEMM's output stage in one pass, with the GEMM (and a convolution's im2col) in the
+same kernel call (`forward_layers`, `output_stage.conv_relu_pool` and `gemm_relu_pool`),
+with the same numbers and caches as their own steps.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
+from berry_edge.accelerator.output_stage import conv_relu_pool, gemm_relu_pool
 from berry_edge.hw import quant
 from berry_edge.hw.biterrors import ACTIVATIONS, WEIGHTS, Corruptor, Site
 from berry_edge.hw.kernels import gemm_int8
@@ -96,6 +100,7 @@ class ConvCache(GemmCache):
 class ReluCache:
     index: int
     positive: np.ndarray
+    """x > 0; after a fused output stage, a view of the GEMM's (sample, pixel, channel) rows."""
 
     def backward(self, dy: np.ndarray, grads: Grads, need_dx: bool = True) -> np.ndarray:
         return dy * self.positive
@@ -107,9 +112,13 @@ class MaxPoolCache:
     argmax: np.ndarray
     x_shape: tuple[int, ...]
     kernel: int
+    channels_last: bool = False
+    """dx laid out as the GEMM rows before it (after a fused output stage: the ReLU's mask
+    is, so the ReLU's and the convolution's backward pass run over contiguous memory)."""
 
     def backward(self, dy: np.ndarray, grads: Grads, need_dx: bool = True) -> np.ndarray:
-        return F.maxpool_backward(dy, self.argmax, self.x_shape, self.kernel)
+        return F.maxpool_backward(dy, self.argmax, self.x_shape, self.kernel,
+                                  self.channels_last)
 
 
 @dataclass(frozen=True)
@@ -187,6 +196,51 @@ def _linear_forward(ctx: PassContext, i: int, layer: Linear, x: np.ndarray
     ws = ctx.acc.scales[ctx.which][i]
     y = dequantize_accumulators(gemm_int8(codes, w), xs, ws, layer.params["b"])[:, :, 0]
     return y, LinearCache(i, codes, xs, w, ws, codes.shape)
+
+
+_GEMMS = ("conv2d", "linear")
+
+
+def fused_stage(net: Network, i: int) -> tuple[str, ...]:
+    """The kinds of the layers after GEMM layer i that its output stage runs in one pass
+    (`output_stage.conv_relu_pool`, `gemm_relu_pool`): its ReLU, and for a convolution the
+    max-pool after it; () for a GEMM without a ReLU after it, or a layer that is not a GEMM."""
+    kinds = [layer.kind for layer in net.layers[i:i + 3]]
+    if kinds[0] not in _GEMMS or kinds[1:2] != ["relu"]:
+        return ()
+    return ("relu", "maxpool2d") if kinds[0] == "conv2d" and kinds[2:] == ["maxpool2d"] else (
+        "relu",)
+
+
+def forward_layers(ctx: PassContext, i: int, x: np.ndarray
+                   ) -> tuple[np.ndarray, list[LayerCache]]:
+    """Layer i of a device pass, and the ReLU and max-pool its output stage runs with it
+    (`fused_stage`): the output of the last layer run, and one cache per layer run. The
+    same numbers as running each layer's `STEPS` forward in turn."""
+    layer = ctx.net.layers[i]
+    fused = fused_stage(ctx.net, i)
+    if not fused:
+        y, cache = STEPS[layer.kind].forward(ctx, i, layer, x)
+        return y, [cache]
+    pool = ctx.net.layers[i + 2].kernel if len(fused) == 2 else 0
+    codes, xs = ctx.input_codes(i, x)
+    w = ctx.weight_codes(i)
+    ws = ctx.acc.scales[ctx.which][i]
+    gemm_cache: LayerCache
+    if layer.kind == "conv2d":
+        cols, y, positive, argmax = conv_relu_pool(
+            codes, layer.kernel, layer.stride, layer.padding, w.reshape(w.shape[0], -1), xs,
+            ws, layer.params["b"], pool)
+        gemm_cache = ConvCache(i, cols, xs, w, ws, codes.shape, layer.stride, layer.padding)
+    else:
+        y, positive, argmax = gemm_relu_pool(codes, w, xs, ws, layer.params["b"], (1, 1))
+        gemm_cache = LinearCache(i, codes, xs, w, ws, codes.shape)
+    shape = (ctx.batch, *ctx.net.shapes[i + 1])
+    caches: list[LayerCache] = [gemm_cache, ReluCache(i + 1, positive.reshape(shape))]
+    if pool:
+        caches.append(MaxPoolCache(i + 2, argmax, shape, pool, channels_last=True))
+        return y, caches
+    return y.reshape(shape), caches
 
 
 def _relu_forward(ctx: PassContext, i: int, layer: Layer, x: np.ndarray
