@@ -77,6 +77,17 @@ def test_dequantize_accumulators_equals_twin(seed):
         got, requant.dequantize_accumulators_reference(acc, x_scale, w_scale, bias, pixels))
 
 
+def _assert_outputs_equal(got: tuple, want: tuple, pool: int) -> None:
+    """A fused kernel's outputs equal its twin's: same shapes, dtypes and bits (no pool
+    indices without a pool)."""
+    for g, w in zip(got, want, strict=True):
+        if w is None:
+            assert g is None and not pool
+            continue
+        assert g.shape == w.shape and g.dtype == w.dtype
+        np.testing.assert_array_equal(g, w)
+
+
 @pytest.mark.parametrize("seed", range(40))
 def test_dequantize_relu_pool_equals_twin(seed):
     """The fused output stage (dequantize, bias, ReLU, max-pool) equals its twin, which is
@@ -97,12 +108,7 @@ def test_dequantize_relu_pool_equals_twin(seed):
         got = output_stage.dequantize_relu_pool(acc, x_scale, w_scale, bias, (height, width), pool)
         want = output_stage.dequantize_relu_pool_reference(acc, x_scale, w_scale, bias,
                                                       (height, width), pool)
-    for g, w in zip(got, want, strict=True):
-        if w is None:
-            assert g is None and not pool
-            continue
-        assert g.shape == w.shape and g.dtype == w.dtype
-        np.testing.assert_array_equal(g, w)
+    _assert_outputs_equal(got, want, pool)
     with pytest.raises(ValueError, match="do not match"):
         output_stage.dequantize_relu_pool(acc, x_scale, w_scale, bias, (height + 1, width), pool)
 
@@ -122,12 +128,7 @@ def test_gemm_relu_pool_equals_twin(seed):
     args = (a, bt, x_scale, float(rng.random() * 0.01), bias, (height, width), pool)
     got = output_stage.gemm_relu_pool(*args)
     want = output_stage.gemm_relu_pool_reference(*args)
-    for g, w in zip(got, want, strict=True):
-        if w is None:
-            assert g is None and not pool
-            continue
-        assert g.shape == w.shape and g.dtype == w.dtype
-        np.testing.assert_array_equal(g, w)
+    _assert_outputs_equal(got, want, pool)
 
 
 @pytest.mark.parametrize("seed", range(40))

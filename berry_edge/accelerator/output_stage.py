@@ -150,6 +150,23 @@ def _gemm_relu_pool_nb(a, bt, acc, row_scale, w_scale, bias, width, pool, positi
                  out.reshape(out.shape[0], out.shape[1], -1))
 
 
+_NO_INDEX = np.empty((0, 0, 0, 0), dtype=np.intp)
+"""The pool-index argument of the kernels when there is no pool."""
+
+
+def _stage_buffers(batch: int, n: int, height: int, width: int, pool: int
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """The int32 accumulators, the ReLU mask, the output and (with a pool) its argmax
+    indices of a fused layer with `n` output channels on a height x width map."""
+    m = batch * height * width
+    acc = np.empty((m, n), dtype=np.int32)
+    positive = np.empty((m, n), dtype=np.bool_)
+    if not pool:
+        return acc, positive, np.empty((batch, n, height, width), dtype=np.float32), None
+    out = np.empty((batch, n, height // pool, width // pool), dtype=np.float32)
+    return acc, positive, out, np.empty(out.shape, dtype=np.intp)
+
+
 def gemm_relu_pool(a: np.ndarray, bt: np.ndarray, x_scale: np.ndarray, w_scale: float,
                    bias: np.ndarray, out_hw: tuple[int, int], pool: int = 0
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -164,18 +181,11 @@ def gemm_relu_pool(a: np.ndarray, bt: np.ndarray, x_scale: np.ndarray, w_scale: 
             or not (m and n and k and _use_vnni(m, k, n))
             or (pool and min(height, width) < pool)):
         return dequantize_relu_pool(gemm_int8(a, bt), x_scale, w_scale, bias, out_hw, pool)
-    acc = np.empty((m, n), dtype=np.int32)
-    positive = np.empty((m, n), dtype=np.bool_)
-    if pool:
-        out = np.empty((batch, n, height // pool, width // pool), dtype=np.float32)
-        idx = np.empty(out.shape, dtype=np.intp)
-    else:
-        out, idx = np.empty((batch, n, height, width), dtype=np.float32), None
+    acc, positive, out, idx = _stage_buffers(batch, n, height, width, pool)
     _gemm_relu_pool_nb(np.ascontiguousarray(a), np.ascontiguousarray(bt), acc,
                        x_scale.astype(np.float32), np.float32(w_scale),
                        np.ascontiguousarray(bias, dtype=np.float32), width, pool,
-                       positive.reshape(-1), out,
-                       idx if pool else np.empty((0, 0, 0, 0), dtype=np.intp))
+                       positive.reshape(-1), out, _NO_INDEX if idx is None else idx)
     return out, positive.reshape(batch, height, width, n).transpose(0, 3, 1, 2), idx
 
 
@@ -211,18 +221,11 @@ def conv_relu_pool(codes: np.ndarray, kernel: int, stride: int, padding: int, bt
         cols = F.im2col(codes, kernel, stride, padding)
         return (cols, *gemm_relu_pool(cols, bt, x_scale, w_scale, bias, (oh, ow), pool))
     cols = np.empty((m, k), dtype=np.int8)
-    acc = np.empty((m, n), dtype=np.int32)
-    positive = np.empty((m, n), dtype=np.bool_)
-    if pool:
-        out = np.empty((batch, n, oh // pool, ow // pool), dtype=np.float32)
-        idx = np.empty(out.shape, dtype=np.intp)
-    else:
-        out, idx = np.empty((batch, n, oh, ow), dtype=np.float32), None
+    acc, positive, out, idx = _stage_buffers(batch, n, oh, ow, pool)
     _conv_relu_pool_nb(np.ascontiguousarray(F._pad(codes, padding)), kernel, stride, oh, ow,
                        cols, np.ascontiguousarray(bt), acc, x_scale.astype(np.float32),
                        np.float32(w_scale), np.ascontiguousarray(bias, dtype=np.float32),
-                       pool, positive.reshape(-1), out,
-                       idx if pool else np.empty((0, 0, 0, 0), dtype=np.intp))
+                       pool, positive.reshape(-1), out, _NO_INDEX if idx is None else idx)
     return cols, out, positive.reshape(batch, oh, ow, n).transpose(0, 3, 1, 2), idx
 
 
