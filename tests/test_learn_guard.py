@@ -231,3 +231,33 @@ def test_steering_leaves_the_ids_of_stored_learning_tasks_alone():
     assert learn_id(cfg) == before[:26]
     steered = replace(cfg, write_verify=True, steer_masters=1.0)
     assert learn_id(steered) != learn_id(replace(cfg, write_verify=True))
+
+
+@pytest.mark.parametrize("rate", [0.5, 1.0])
+def test_steered_weights_restore_to_the_same_masters_and_cells(rate):
+    """A checkpoint's masters and scales give back the same masters and the same stored
+    codes, and so does the guard's snapshot: restoring steers nothing again."""
+    from berry_edge.rl.agent import DQNAgent
+    from berry_edge.rl.guard import _copy_masters, _set_masters
+
+    def steered_agent():
+        acc = Accelerator(Chip.load("chip2"), 0.64, die=1, steer_masters=rate,
+                          protection=Protection(write_verify=True))
+        acc.load(Network(TINY_ARCH, seed=4))
+        return DQNAgent(acc, LearnConfig(write_verify=True, steer_masters=rate), seed=0)
+
+    agent = steered_agent()
+    agent.acc.write_back("q")  # a second steered write-back, as after an update
+    state = {k: v.copy() for k, v in agent.state().items()}
+    again = steered_agent()
+    again.restore(state)
+    for which in ("q", "target"):
+        mine, theirs = agent.acc.nets[which].params(), again.acc.nets[which].params()
+        assert all(np.array_equal(mine[k], theirs[k]) for k in mine), which
+    cells = agent.acc.weight_sram.read(0, agent.acc.weight_sram.size)
+    assert np.array_equal(cells, again.acc.weight_sram.read(0, again.acc.weight_sram.size))
+    snapshot = _copy_masters(again.acc)
+    _set_masters(again.acc, snapshot)
+    assert all(np.array_equal(snapshot[f"q/{k}"], v)
+               for k, v in again.acc.nets["q"].params().items())
+    assert np.array_equal(cells, again.acc.weight_sram.read(0, again.acc.weight_sram.size))

@@ -227,10 +227,13 @@ class Accelerator:
         the given per-layer `scales`) and writes the codes to the weight SRAM, where faulty
         cells keep their stuck bits (with write-verify: settled on the nearest codes the
         cells hold, its cost summed in `write_verify_stats`, and the masters steered toward
-        them by `steer_masters`). A resumed learner passes the scales it saved: steered
-        masters would give other scales than the masters they were steered from."""
+        them by `steer_masters`). Weights restored from a snapshot (a resumed learner, the
+        guard's incumbent) come with the scales they were written with, and are not steered
+        again: steered masters would give other scales than the masters they were steered
+        from, and a second steering step would move them on."""
         self._check_loaded(which)
         net = self.nets[which]
+        steer = self.steer_masters if scales is None else 0.0
         self.scales[which] = {}
         for i, (addr, _) in self.layout[which].items():
             w = net.layers[i].params["W"]
@@ -239,11 +242,21 @@ class Accelerator:
             if self.protection.write_verify:
                 held, stats = write_verify(self.weight_sram, addr, q.codes)
                 self.write_verify_stats.add(stats)
-                if self.steer_masters:
-                    steer_masters(w, q, held, self.steer_masters)
+                if steer:
+                    steer_masters(w, q, held, steer)
             else:
                 self.weight_sram.write(addr, q.codes)
             self.scales[which][i] = q.scale
+
+    def scales_array(self, which: str) -> np.ndarray:
+        """The per-layer scales of `which` as (layer, scale) rows, for a checkpoint."""
+        return np.array(sorted(self.scales[which].items()), dtype=np.float64)
+
+    def rewrite(self, which: str, scales: np.ndarray | None) -> None:
+        """`write_back` of restored master weights with the `scales_array` they were written
+        with (None, from a checkpoint that has none: new scales)."""
+        self.write_back(which, None if scales is None else {
+            int(i): float(scale) for i, scale in scales})
 
     def sync_target(self) -> None:
         """Hard target update: target master weights <- Q's, then target codes rewritten."""

@@ -198,7 +198,8 @@ class Site:
 class Corruptor(Protocol):
     """Bit errors on top of what the SRAM returned: called once per buffer read, with the
     codes as read (int8; for activations, batch-first) and the `Site` they were read from.
-    Returns the corrupted codes (a new array) or the codes unchanged."""
+    Returns the corrupted codes (a new array, which a repeated read of the same read-only
+    codes may get back again: do not write to it) or the codes unchanged."""
 
     def __call__(self, codes: np.ndarray, site: Site) -> np.ndarray: ...
 

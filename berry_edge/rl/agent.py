@@ -87,8 +87,7 @@ class DQNAgent:
         r = self.replay
         out |= {f"replay/{k}": getattr(r, k)[:r.size] for k in ReplayBuffer.ARRAYS}
         for which in ("q", "target"):  # the scales the codes in the SRAM were written with
-            layers = sorted(self.acc.scales[which])
-            out[f"scales/{which}"] = np.array([[i, self.acc.scales[which][i]] for i in layers])
+            out[f"scales/{which}"] = self.acc.scales_array(which)
         out["counters"] = np.array([self.updates, self.opt.t, r.size, r.next_index], np.int64)
         out["rng"] = np.array(json.dumps(self.rng.bit_generator.state))
         return out
@@ -106,7 +105,5 @@ class DQNAgent:
         self.updates, self.opt.t, self.replay.size, self.replay.next_index = (
             int(x) for x in state["counters"])
         self.rng.bit_generator.state = json.loads(str(state["rng"]))
-        for which in ("q", "target"):
-            saved = state.get(f"scales/{which}")  # checkpoints before steering have none
-            self.acc.write_back(which, None if saved is None else {
-                int(i): float(scale) for i, scale in saved})
+        for which in ("q", "target"):  # checkpoints before steering have no scales
+            self.acc.rewrite(which, state.get(f"scales/{which}"))

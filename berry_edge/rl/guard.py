@@ -137,14 +137,19 @@ class PolicyGuard:
 
 
 def _copy_masters(acc: Accelerator) -> dict[str, np.ndarray]:
-    return {f"{which}/{k}": v.copy() for which in ("q", "target")
-            for k, v in acc.nets[which].params().items()}
+    """Both networks' master weights and the per-layer scales their codes were written with."""
+    out = {f"{which}/{k}": v.copy() for which in ("q", "target")
+           for k, v in acc.nets[which].params().items()}
+    for which in ("q", "target"):
+        out[f"scales/{which}"] = acc.scales_array(which)
+    return out
 
 
 def _set_masters(acc: Accelerator, arrays: dict[str, np.ndarray]) -> None:
-    """Master weights of both networks from `arrays`, then their codes written back."""
+    """Master weights of both networks from `arrays`, then their codes written back with the
+    scales they had (snapshots without scales: new ones)."""
     for which in ("q", "target"):
         prefix = f"{which}/"
         acc.nets[which].set_params({k[len(prefix):]: v for k, v in arrays.items()
                                     if k.startswith(prefix)})
-        acc.write_back(which)
+        acc.rewrite(which, arrays.get(f"scales/{which}"))

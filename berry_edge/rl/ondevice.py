@@ -83,7 +83,7 @@ def load_run_config(out_dir: Path) -> LearnConfig:
     """The config a learning run directory was started with (its config.json)."""
     try:
         return LearnConfig.from_dict(json.loads((out_dir / CONFIG_FILE).read_text()))
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, TypeError) as exc:
         raise BerryError(f"{out_dir}: not a learning run directory ({exc})") from None
 
 

@@ -118,8 +118,8 @@ def load_result(store: Path, task: Task) -> Any:
 
 
 def execute(tasks: Sequence[Task], store: Path, workers: int, client: Any = None,
-            progress: bool = True) -> int:
-    """Runs every task whose file is not in `store` yet; returns how many ran. Learning runs
+            progress: bool = True) -> None:
+    """Runs every task whose file is not in `store` yet. Learning runs
     go first (they are the long ones) and stay on this machine: the learner checkpoints on
     SIGINT/SIGTERM, which needs a process's main thread, and Dask runs tasks in threads;
     with a `client` the evaluation tasks go to the cluster."""
@@ -149,7 +149,6 @@ def execute(tasks: Sequence[Task], store: Path, workers: int, client: Any = None
         finally:
             if pool is not None:
                 pool.shutdown(cancel_futures=True)
-    return len(todo)
 
 
 def finished_tasks(store: Path) -> int:

@@ -489,7 +489,7 @@ def compare_on_device(res: Results) -> list[Comparison]:
         defined = values[np.isfinite(values)]
         spread = (f"over {len(defined)} dies: sd {np.std(defined, ddof=1):.3g}, "
                   f"{defined.min():.4g} to {defined.max():.4g}" if len(defined) > 1
-                  else f"{len(defined)} die")
+                  else f"{len(defined)} die{'s' * (len(defined) != 1)}")
         note = spread
         if column == "processing_energy_savings_x":
             rows.append(modelled(section, quantity, ref[column], float(values.mean()), 0.01,
@@ -502,9 +502,10 @@ def compare_on_device(res: Results) -> list[Comparison]:
                                  relative=True, note=f"{steps} steps learned; the processor's "
                                  "energy for the learning steps at vdd (not the flight)"))
             continue
-        estimate = resampler.estimate(lambda idx, v=values: v[idx].mean(axis=1))
         method = "bootstrap over dies"
-        if column == "flight_energy_J":
+        if column != "flight_energy_J":
+            estimate = resampler.estimate(lambda idx, v=values: v[idx].mean(axis=1))
+        else:
             # the mean over the successful missions of all dies (as over maps): each die
             # weighted by its successes, so a die without one (no flight energy) counts 0
             weight = on_device_values(res, ref, "success_rate_percent")
