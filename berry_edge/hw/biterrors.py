@@ -208,6 +208,29 @@ _NETWORK_STREAM = {"q": 1, "target": 2}
 _ACTIVATION_STREAM = 3
 
 
+class KeptFlips:
+    """The flipped copy of the last read-only weight codes read at each site: the same codes
+    read again (the online passes of an update on s' and on s, the steps of an evaluation)
+    get that copy back, read-only, instead of having their bits flipped again (the pattern
+    of a site is fixed, so the flips would be the same)."""
+
+    def __init__(self) -> None:
+        self._last: dict[Site, tuple[np.ndarray, np.ndarray]] = {}
+
+    def get(self, codes: np.ndarray, site: Site) -> np.ndarray | None:
+        last = self._last.get(site)
+        if last is not None and last[0] is codes and not codes.flags.writeable:
+            return last[1]
+        return None
+
+    def keep(self, codes: np.ndarray, site: Site, flipped: np.ndarray) -> np.ndarray:
+        """`flipped`, kept for the next read of `codes` if they are read-only."""
+        if not codes.flags.writeable:
+            flipped.flags.writeable = False
+            self._last[site] = (codes, flipped)
+        return flipped
+
+
 class FreshBitErrors:
     """BErr_p for one perturbed pass of offline BERRY: each bit of the targeted buffers
     flips independently with probability p.
@@ -224,7 +247,7 @@ class FreshBitErrors:
         _check_rate(p)
         self.p, self.seed, self.pass_key = float(p), int(seed), int(pass_key)
         self.weights, self.activations = weights, activations
-        self._last: dict[Site, tuple[np.ndarray, np.ndarray]] = {}
+        self._kept = KeptFlips()
 
     def stream(self, site: Site) -> int:
         kind = (_ACTIVATION_STREAM if site.buffer == ACTIVATIONS
@@ -236,15 +259,11 @@ class FreshBitErrors:
             return codes
         if site.buffer != WEIGHTS:
             return flip_random_bits(codes, self.p, self.seed, self.stream(site))
-        # the online passes on s' and on s read the same read-only weight codes: the same
-        # pattern, so the flipped codes of the first read serve the second
-        last = self._last.get(site)
-        if last is not None and last[0] is codes and not codes.flags.writeable:
-            return last[1]
-        flipped = flip_random_bits(codes, self.p, self.seed, self.stream(site))
-        flipped.flags.writeable = False
-        self._last[site] = (codes, flipped)
-        return flipped
+        kept = self._kept.get(codes, site)
+        if kept is not None:
+            return kept
+        return self._kept.keep(codes, site,
+                               flip_random_bits(codes, self.p, self.seed, self.stream(site)))
 
 
 class PersistentBitErrors:
@@ -263,7 +282,7 @@ class PersistentBitErrors:
         self.p, self.seed, self.map_index = float(p), int(seed), int(map_index)
         self.weights, self.activations = weights, activations
         self._masks: dict[tuple[str, int, int], np.ndarray] = {}
-        self._last: dict[Site, tuple[np.ndarray, np.ndarray]] = {}
+        self._kept = KeptFlips()
 
     def mask(self, buffer: str, gemm: int, size: int) -> np.ndarray:
         """The uint8 XOR mask of `size` bytes of one buffer."""
@@ -278,9 +297,9 @@ class PersistentBitErrors:
         if site.buffer == WEIGHTS:
             if not self.weights:
                 return codes
-            last = self._last.get(site)
-            if last is not None and last[0] is codes:  # the same read-only read: same flips
-                return last[1]
+            kept = self._kept.get(codes, site)
+            if kept is not None:
+                return kept
             shape = codes.shape
         else:
             if not self.activations:
@@ -288,7 +307,4 @@ class PersistentBitErrors:
             shape = codes.shape[1:]
         mask = self.mask(site.buffer, site.gemm, int(np.prod(shape))).reshape(shape)
         flipped = (codes.view(np.uint8) ^ mask).view(np.int8)
-        if site.buffer == WEIGHTS and not codes.flags.writeable:
-            flipped.flags.writeable = False
-            self._last[site] = (codes, flipped)
-        return flipped
+        return self._kept.keep(codes, site, flipped) if site.buffer == WEIGHTS else flipped
