@@ -238,7 +238,6 @@ def test_steered_weights_restore_to_the_same_masters_and_cells(rate):
     """A checkpoint's masters and scales give back the same masters and the same stored
     codes, and so does the guard's snapshot: restoring steers nothing again."""
     from berry_edge.rl.agent import DQNAgent
-    from berry_edge.rl.guard import _copy_masters, _set_masters
 
     def steered_agent():
         acc = Accelerator(Chip.load("chip2"), 0.64, die=1, steer_masters=rate,
@@ -256,8 +255,8 @@ def test_steered_weights_restore_to_the_same_masters_and_cells(rate):
         assert all(np.array_equal(mine[k], theirs[k]) for k in mine), which
     cells = agent.acc.weight_sram.read(0, agent.acc.weight_sram.size)
     assert np.array_equal(cells, again.acc.weight_sram.read(0, again.acc.weight_sram.size))
-    snapshot = _copy_masters(again.acc)
-    _set_masters(again.acc, snapshot)
+    snapshot = again.acc.weights_state()  # the guard's snapshot
+    again.acc.restore_weights(snapshot)
     assert all(np.array_equal(snapshot[f"q/{k}"], v)
                for k, v in again.acc.nets["q"].params().items())
     assert np.array_equal(cells, again.acc.weight_sram.read(0, again.acc.weight_sram.size))

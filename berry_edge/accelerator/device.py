@@ -248,15 +248,28 @@ class Accelerator:
                 self.weight_sram.write(addr, q.codes)
             self.scales[which][i] = q.scale
 
-    def scales_array(self, which: str) -> np.ndarray:
-        """The per-layer scales of `which` as (layer, scale) rows, for a checkpoint."""
-        return np.array(sorted(self.scales[which].items()), dtype=np.float64)
+    def weights_state(self) -> dict[str, np.ndarray]:
+        """A copy of both networks' master weights ("q/NAME", "target/NAME") and the per-layer
+        scales their codes were written with ("scales/q", "scales/target": (layer, scale)
+        rows), for a checkpoint or a snapshot."""
+        out = {f"{which}/{k}": v.copy() for which in NETWORKS
+               for k, v in self.nets[which].params().items()}
+        for which in NETWORKS:
+            out[f"scales/{which}"] = np.array(sorted(self.scales[which].items()),
+                                              dtype=np.float64)
+        return out
 
-    def rewrite(self, which: str, scales: np.ndarray | None) -> None:
-        """`write_back` of restored master weights with the `scales_array` they were written
-        with (None, from a checkpoint that has none: new scales)."""
-        self.write_back(which, None if scales is None else {
-            int(i): float(scale) for i, scale in scales})
+    def restore_weights(self, state: Mapping[str, np.ndarray]) -> None:
+        """Both networks' master weights from a `weights_state` (other keys ignored), their
+        codes written back with the scales they had (states saved before the scales were:
+        new ones)."""
+        for which in NETWORKS:
+            prefix = f"{which}/"
+            self.nets[which].set_params({k[len(prefix):]: v for k, v in state.items()
+                                         if k.startswith(prefix)})
+            saved = state.get(f"scales/{which}")
+            self.write_back(which, None if saved is None else {
+                int(i): float(scale) for i, scale in saved})
 
     def sync_target(self) -> None:
         """Hard target update: target master weights <- Q's, then target codes rewritten."""

@@ -80,14 +80,11 @@ class DQNAgent:
     # -- resume --------------------------------------------------------------------------------
     def state(self) -> dict[str, np.ndarray]:
         """Arrays that restore this agent exactly (between episodes: n-step buffers empty)."""
-        out = {f"q/{k}": v for k, v in self.acc.nets["q"].params().items()}
-        out |= {f"target/{k}": v for k, v in self.acc.nets["target"].params().items()}
+        out = self.acc.weights_state()
         out |= {f"adam_m/{k}": v for k, v in self.opt.m.items()}
         out |= {f"adam_v/{k}": v for k, v in self.opt.v.items()}
         r = self.replay
         out |= {f"replay/{k}": getattr(r, k)[:r.size] for k in ReplayBuffer.ARRAYS}
-        for which in ("q", "target"):  # the scales the codes in the SRAM were written with
-            out[f"scales/{which}"] = self.acc.scales_array(which)
         out["counters"] = np.array([self.updates, self.opt.t, r.size, r.next_index], np.int64)
         out["rng"] = np.array(json.dumps(self.rng.bit_generator.state))
         return out
@@ -96,8 +93,6 @@ class DQNAgent:
         def group(prefix: str) -> dict[str, np.ndarray]:
             return {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
 
-        self.acc.nets["q"].set_params(group("q/"))
-        self.acc.nets["target"].set_params(group("target/"))
         self.opt.m = {k: v.copy() for k, v in group("adam_m/").items()}
         self.opt.v = {k: v.copy() for k, v in group("adam_v/").items()}
         for k, v in group("replay/").items():
@@ -105,5 +100,4 @@ class DQNAgent:
         self.updates, self.opt.t, self.replay.size, self.replay.next_index = (
             int(x) for x in state["counters"])
         self.rng.bit_generator.state = json.loads(str(state["rng"]))
-        for which in ("q", "target"):  # checkpoints before steering have no scales
-            self.acc.rewrite(which, state.get(f"scales/{which}"))
+        self.acc.restore_weights(state)

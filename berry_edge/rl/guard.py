@@ -93,9 +93,9 @@ class PolicyGuard:
         if (self.incumbent is None
                 or z_score(cand, self.incumbent) > NormalDist().inv_cdf(self.confidence)):
             self.incumbent = cand
-            self.best = _copy_masters(acc)
+            self.best = acc.weights_state()
         elif z_score(self.incumbent, cand) > NormalDist().inv_cdf(self.rollback_confidence):
-            _set_masters(acc, self.best)
+            acc.restore_weights(self.best)
             self.rollbacks += 1
 
     def open(self, env_step: int, updates: int) -> None:
@@ -109,7 +109,7 @@ class PolicyGuard:
             self.close(acc)
             self.open(self.current.start_step, self.current.updates)
         if self.best:
-            _set_masters(acc, self.best)
+            acc.restore_weights(self.best)
         return self.incumbent
 
     # -- checkpoint ----------------------------------------------------------------------------
@@ -134,22 +134,3 @@ class PolicyGuard:
                 "rollback_confidence": self.rollback_confidence,
                 "windows": [asdict(w) for w in self.closed], "rollbacks": self.rollbacks,
                 "deployed": asdict(self.incumbent) if self.incumbent else None}
-
-
-def _copy_masters(acc: Accelerator) -> dict[str, np.ndarray]:
-    """Both networks' master weights and the per-layer scales their codes were written with."""
-    out = {f"{which}/{k}": v.copy() for which in ("q", "target")
-           for k, v in acc.nets[which].params().items()}
-    for which in ("q", "target"):
-        out[f"scales/{which}"] = acc.scales_array(which)
-    return out
-
-
-def _set_masters(acc: Accelerator, arrays: dict[str, np.ndarray]) -> None:
-    """Master weights of both networks from `arrays`, then their codes written back with the
-    scales they had (snapshots without scales: new ones)."""
-    for which in ("q", "target"):
-        prefix = f"{which}/"
-        acc.nets[which].set_params({k[len(prefix):]: v for k, v in arrays.items()
-                                    if k.startswith(prefix)})
-        acc.rewrite(which, arrays.get(f"scales/{which}"))
