@@ -74,6 +74,7 @@ from berry_edge.hw.sram import SRAM, cell_bytes
 from berry_edge.hw.systolic import DEFAULT_ARRAY, ArrayConfig, NetworkCost, network_cost
 from berry_edge.hw.writeverify import (
     WriteVerifyStats,
+    check_steering,
     nearest_codes,
     steer_masters,
     write_verify,
@@ -136,11 +137,7 @@ class Accelerator:
                  protection: Protection = NO_PROTECTION, steer_masters: float = 0.0) -> None:
         if weight_offset < 0:
             raise BerryError(f"weight offset must be >= 0, got {weight_offset}")
-        if not 0.0 <= steer_masters <= 1.0:
-            raise BerryError(f"steer_masters must be in [0, 1], got {steer_masters}")
-        if steer_masters and not protection.write_verify:
-            raise BerryError("steering the master weights needs write-verify (its read-backs "
-                             "are what tell the device which bits are stuck)")
+        check_steering(steer_masters, protection.write_verify)
         self.chip, self.die, self.array = chip, int(die), array
         self.quant_config = quant_config if quant_config is not None else QuantConfig()
         self.weight_offset = int(weight_offset)

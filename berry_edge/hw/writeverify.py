@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from berry_edge.errors import BerryError
 from berry_edge.hw.quant import QTensor
 from berry_edge.hw.sram import SRAM, as_bytes
 
@@ -132,6 +133,15 @@ def write_verify(sram: SRAM, addr: int, codes: np.ndarray) -> tuple[np.ndarray, 
         stats.extra_reads += bad.size
         stats.rounds += 1
     return held.view(np.int8), stats
+
+
+def check_steering(rate: float, write_verify: bool) -> None:
+    """A steering rate is in [0, 1], and steering needs write-verify's read-backs."""
+    if not 0.0 <= rate <= 1.0:
+        raise BerryError(f"steer_masters must be in [0, 1], got {rate}")
+    if rate and not write_verify:
+        raise BerryError("steer_masters needs --write-verify (its read-backs tell the device "
+                         "which bits are stuck)")
 
 
 def steer_masters(w: np.ndarray, intended: QTensor, held: np.ndarray, rate: float) -> int:

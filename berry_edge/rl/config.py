@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any, Self
 
 from berry_edge.errors import BerryError
+from berry_edge.hw.writeverify import check_steering
 from berry_edge.runio import write_text_atomic
 
 
@@ -224,11 +225,7 @@ class LearnConfig(DQNConfig):
             raise BerryError(f"--dies must be >= 1, got {self.dies}")
         if self.guard_window < 0:
             raise BerryError(f"guard_window must be >= 0, got {self.guard_window}")
-        if not 0.0 <= self.steer_masters <= 1.0:
-            raise BerryError(f"steer_masters must be in [0, 1], got {self.steer_masters}")
-        if self.steer_masters and not self.write_verify:
-            raise BerryError("steer_masters needs --write-verify (its read-backs tell the "
-                             "device which bits are stuck)")
+        check_steering(self.steer_masters, self.write_verify)
         for name in ("guard_confidence", "guard_rollback_confidence"):
             if not 0.5 <= getattr(self, name) < 1.0:
                 raise BerryError(f"{name} must be in [0.5, 1), got {getattr(self, name)}")
