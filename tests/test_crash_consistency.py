@@ -119,21 +119,30 @@ def in_process(argv: list[str]) -> tuple[int, list[str]]:
     return code, [line for line in err.getvalue().splitlines() if line.strip()]
 
 
+def temporaries(out: Path) -> set[Path]:
+    """The checkpoint temporaries in `out`; none while a fresh start (force) has removed
+    the directory to make it again."""
+    try:
+        return set(out.glob(".*.tmp*"))
+    except FileNotFoundError:
+        return set()
+
+
 def kill_at_random(proc: mp.Process, out: Path, rng: random.Random, span: float) -> str:
     """SIGKILLs `proc` at a random moment within `span` seconds or, one time in two, as
     soon as a checkpoint's temporary file appears. Returns where the kill landed."""
-    before = set(out.glob(".*.tmp*"))
+    before = temporaries(out)
     on_write = rng.random() < 1 / 2
     deadline = time.monotonic() + (span if on_write else rng.uniform(0, span))
     while proc.is_alive() and time.monotonic() < deadline:
-        if on_write and set(out.glob(".*.tmp*")) - before:
+        if on_write and temporaries(out) - before:
             break
         time.sleep(0.0005 if on_write else 0.005)
     if not proc.is_alive():
         return "finished"
     proc.kill()
     proc.join()
-    return "during a write" if set(out.glob(".*.tmp*")) - before else "at random"
+    return "during a write" if temporaries(out) - before else "at random"
 
 
 def params(path: Path) -> dict[str, np.ndarray]:
