@@ -19,6 +19,7 @@ from berry_edge.experiments.ondevice import learn
 from berry_edge.experiments.ondevice_dies import learn_dies
 from berry_edge.hw.chip import Chip
 from berry_edge.hw.protection import Protection
+from berry_edge.nn.checkpoint import load_checkpoint, save_checkpoint
 from berry_edge.nn.network import Network
 from berry_edge.rl.config import LearnConfig
 from berry_edge.rl.guard import PolicyGuard, Window, z_score
@@ -123,6 +124,7 @@ def test_guard_and_write_verify_reach_learning_and_the_report(tiny_policy, tmp_p
     assert guard["windows"][0]["updates"] == 0, "the first window flies the warm start"
     with np.load(tmp_path / "ondevice.npz", allow_pickle=False) as learned:
         assert any(k.startswith("param/") for k in learned.files)
+        assert "weight_scales" in learned.files
 
 
 def test_guarded_run_resumes_bit_identically(tiny_policy, tmp_path):
@@ -260,3 +262,37 @@ def test_steered_weights_restore_to_the_same_masters_and_cells(rate):
     assert all(np.array_equal(snapshot[f"q/{k}"], v)
                for k, v in again.acc.nets["q"].params().items())
     assert np.array_equal(cells, again.acc.weight_sram.read(0, again.acc.weight_sram.size))
+
+
+@pytest.mark.parametrize("rate", [0.5, 1.0])
+def test_a_steered_policy_deploys_the_codes_the_learner_held(rate, tmp_path):
+    """A learned policy keeps the scales its codes were held with, so deploying it on its
+    die writes the very codes the learner (and its guard) flew. Re-quantized from the
+    steered masters alone they would not be those where the layer's largest weight sits in
+    cells that cannot hold its code +127: steering moves it down, and the layer's scale
+    (max |w| / 127) with it."""
+    chip = Chip.load("chip2")
+    acc = Accelerator(chip, 0.64, die=1, steer_masters=rate,
+                      protection=Protection(write_verify=True))
+    acc.load(Network(TINY_ARCH, seed=4).astype(np.float32))
+    layer = max(acc.layout["q"], key=lambda i: acc.layout["q"][i][1])
+    addr, shape = acc.layout["q"][layer]
+    stuck, value = acc.weight_sram.march_test(addr, int(np.prod(shape)))
+    cannot_hold_127 = np.flatnonzero((np.uint8(0x7F) & stuck) != (value & stuck))
+    assert cannot_hold_127.size, "the die has such a byte in the layer"
+    w = acc.nets["q"].layers[layer].params["W"].reshape(-1)
+    w[cannot_hold_127[0]] = 1.5 * np.abs(w).max()  # the layer's peak, in those cells
+    acc.write_back("q")  # as after an update: these codes, the masters steered on from them
+    held = {i: acc.read_weights("q", i) for i in acc.layout["q"]}
+    path = save_checkpoint(tmp_path / "learned.npz", acc.nets["q"],
+                           weight_scales=acc.scales["q"])
+
+    def deployed(net: Network) -> dict[int, np.ndarray]:
+        device = Accelerator(chip, 0.64, die=1, protection=Protection(write_verify=True))
+        device.load(net, inference=True)
+        return {i: device.read_weights("q", i) for i in device.layout["q"]}
+
+    net = load_checkpoint(path).network
+    assert all(np.array_equal(c, held[i]) for i, c in deployed(net).items())
+    net.weight_scales = None
+    assert not np.array_equal(deployed(net)[layer], held[layer])

@@ -65,6 +65,15 @@ def test_roundtrip(tmp_path):
         np.testing.assert_array_equal(ck.network.params()[k], v)
     with np.load(path, allow_pickle=False) as data:
         assert "param/4.W" in data.files
+    assert ck.network.weight_scales is None, "a policy without scales quantizes its own"
+
+
+def test_weight_scales_roundtrip_and_survive_a_copy(tmp_path):
+    scales = {0: 0.0123456789, 4: 3.3e-4}
+    path = save_checkpoint(tmp_path / "p.npz", Network(TINY, seed=1), weight_scales=scales)
+    net = load_checkpoint(path).network
+    assert net.weight_scales == scales  # float64 rows: every bit of the scale kept
+    assert net.clone().weight_scales == scales and net.clone().weight_scales is not scales
 
 
 def _rewrite(path, **changes):
@@ -83,6 +92,10 @@ def _rewrite(path, **changes):
     ({"obs_shape": np.array(json.dumps({"depth": [1, 9, 9], "goal": [4]}))}, "observation"),
     ({"git_commit": None}, "missing"),
     ({"param/0.b": np.full(2, np.nan, np.float32)}, "NaN"),
+    ({"weight_scales": np.array([[0.0, 0.1]])}, "weight_scales"),
+    ({"weight_scales": np.array([[0.0, 0.1], [3.0, 0.1]])}, "weight_scales"),
+    ({"weight_scales": np.array([[0.0, 0.1], [4.0, -0.1]])}, "weight_scales"),
+    ({"weight_scales": np.array([[0.0, 0.1], [4.0, np.inf]])}, "weight_scales"),
 ])
 def test_mismatched_files(tmp_path, change, message):
     path = save_checkpoint(tmp_path / "p.npz", Network(TINY))

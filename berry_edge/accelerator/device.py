@@ -176,6 +176,8 @@ class Accelerator:
         """Takes `qnet` (and `target`, default a copy) as the master weights and writes the
         int8 codes of both into the weight SRAM. The networks are used, not copied: an
         optimizer step on `qnet.params()` followed by `write_back()` updates the device.
+        The codes are written with `qnet.weight_scales` where the network has them (a policy
+        learned with steered masters), each layer's own scale otherwise.
 
         `inference=True` deploys the Q network alone (evaluation): the target's region of
         the weight SRAM and the activation buffer keep their addresses and cells, but the
@@ -216,8 +218,8 @@ class Accelerator:
         self.decode_masks = (unsigned_decode_masks(qnet, self.nonnegative_inputs)
                              if self.unsigned_activations else {})
         self.scales = {}
-        for which in self.nets:
-            self.write_back(which)
+        for which in self.nets:  # a learned policy's codes keep the scales they were held with
+            self.write_back(which, self.nets[which].weight_scales)
 
     def write_back(self, which: str = "q", scales: dict[int, float] | None = None) -> None:
         """Re-quantizes the master weights of `which` (new scales from the clean weights, or

@@ -2,7 +2,9 @@
 
 Contents: `format` and `version`, the architecture spec, observation shape, quantization
 settings and training config (JSON strings), the git commit of the code that wrote it, and
-every float master weight as `param/<layer>.<W|b>`. Writes are atomic (temp file + rename).
+every float master weight as `param/<layer>.<W|b>`, and, for a policy learned on a device,
+`weight_scales`: (layer, scale) rows, the scales its int8 codes were held with
+(`Network.weight_scales`). Writes are atomic (temp file + rename).
 """
 
 from __future__ import annotations
@@ -47,8 +49,10 @@ class Checkpoint:
 
 
 def save_checkpoint(path: str | Path, network: Network, quant: Mapping[str, Any] | None = None,
-                    train_config: Mapping[str, Any] | None = None) -> Path:
-    """Writes `network` (float master weights and architecture) with its metadata."""
+                    train_config: Mapping[str, Any] | None = None,
+                    weight_scales: Mapping[int, float] | None = None) -> Path:
+    """Writes `network` (float master weights and architecture) with its metadata and, if
+    given, the per-layer scales its codes are to be written with (`weight_scales`)."""
     path = Path(path)
     if path.suffix != ".npz":
         raise BerryError(f"checkpoint file must end in .npz: {path}")
@@ -61,6 +65,8 @@ def save_checkpoint(path: str | Path, network: Network, quant: Mapping[str, Any]
         "git_commit": np.array(git_commit()),
     }
     arrays.update({f"param/{k}": v for k, v in network.params().items()})
+    if weight_scales is not None:
+        arrays["weight_scales"] = np.array(sorted(weight_scales.items()), dtype=np.float64)
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path, ".npz") as tmp:
         np.savez(tmp, **arrays)
@@ -72,6 +78,19 @@ def _describe(value: np.ndarray) -> str:
     if value.ndim == 0:
         return repr(value.item())[:60]
     return f"<{value.dtype} array of shape {value.shape}>"
+
+
+def _weight_scales(path: Path, rows: np.ndarray, network: Network) -> dict[int, float]:
+    """The (layer, scale) rows of a checkpoint: one positive finite scale per
+    matrix-product layer of the architecture."""
+    layers = network.gemm_layers()
+    ok = (rows.dtype.kind == "f" and rows.shape == (len(layers), 2)
+          and np.isfinite(rows).all() and (rows[:, 1] > 0).all()
+          and sorted(rows[:, 0].tolist()) == layers)
+    if not ok:
+        raise BerryError(f"{path}: corrupt weight_scales (expected one positive scale per "
+                         f"matrix-product layer {layers}, got {_describe(rows)})")
+    return {int(i): float(scale) for i, scale in rows}
 
 
 def load_checkpoint(path: str | Path) -> Checkpoint:
@@ -116,4 +135,6 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
         raise BerryError(f"{path}: corrupt architecture or weights ({exc!r})") from None
     if not finite:
         raise BerryError(f"{path}: weights contain NaN or infinity")
+    if "weight_scales" in contents:
+        network.weight_scales = _weight_scales(path, contents["weight_scales"], network)
     return Checkpoint(network, meta["quant"], meta["train_config"], str(contents["git_commit"]))

@@ -89,6 +89,11 @@ class Network:
         """He-uniform weights drawn from `seed`; `seed=None` leaves them zero, for a network
         whose parameters are set right after (a checkpoint, a copy)."""
         self.arch = validate_arch(arch)
+        self.weight_scales: dict[int, float] | None = None
+        """Per matrix-product layer, the scale an accelerator writes its int8 codes with
+        when it loads this network, if not the one its masters give: a policy learned on a
+        device whose masters were steered toward the codes the cells hold keeps the scales
+        those codes had (`nn.checkpoint`). None: each layer's own scale."""
         rng = np.random.default_rng(seed) if seed is not None else None
         shape = tuple(self.arch["obs"][self.arch["input"]])
         self.layers: list[Layer] = []
@@ -184,6 +189,7 @@ class Network:
         twin = Network(self.arch, seed=None)
         twin.astype(next(iter(self.params().values())).dtype)
         twin.set_params(self.params())
+        twin.weight_scales = None if self.weight_scales is None else dict(self.weight_scales)
         return twin
 
     def check_obs(self, obs: Obs) -> int:

@@ -256,10 +256,13 @@ def learning_loop(run: OnDeviceRun, progress: bool = True) -> None:
 
 
 def save_learned_policy(run: OnDeviceRun) -> Path:
-    """The learned master weights as ondevice.npz (loadable as a policy)."""
+    """The learned master weights as ondevice.npz (loadable as a policy), with the scales
+    their codes are held with: a deployment writes the codes the learner judged, also where
+    steering moved the masters off the codes' own scales."""
     return save_checkpoint(run.out_dir / POLICY_FILE, run.acc.nets["q"],
                            quant=run.acc.quant_config.to_dict(),
-                           train_config={"learn": run.cfg.to_dict()})
+                           train_config={"learn": run.cfg.to_dict()},
+                           weight_scales=run.acc.scales["q"])
 
 
 @dataclass(frozen=True)
