@@ -87,15 +87,15 @@ def test_conv_layer_shapes_dispatch_to_the_vnni_kernel():
     for m, k, n in [(15488, 25, 16), (484, 25, 16), (2592, 144, 32), (81, 144, 32),
                     (512, 288, 64), (512, 576, 64), (16, 576, 64), (32, 1028, 1024),
                     (32, 64, 25), (1, 25, 16)]:
-        assert kernels._use_vnni(m, k, n)
+        assert kernels.use_vnni(m, k, n)
     for m, k, n in [(1, 1028, 1024), (1, 64, 25), (15, 288, 64)]:
-        assert not kernels._use_vnni(m, k, n)
+        assert not kernels.use_vnni(m, k, n)
 
 
 def test_dispatch_without_vnni_falls_back_exactly(monkeypatch):
     # a host without AVX-512 VNNI runs every shape through the dot-product kernel
     monkeypatch.setattr(kernels, "_HAS_VNNI", False)
-    assert not kernels._use_vnni(15488, 25, 16)
+    assert not kernels.use_vnni(15488, 25, 16)
     rng = np.random.default_rng(3)
     for m, k, n in [(484, 25, 16), (81, 144, 32), (40, 7, 20)]:
         a = rng.integers(-128, 128, (m, k), dtype=np.int8)

@@ -18,7 +18,7 @@ import numba
 import numpy as np
 from numba import uint64 as u64
 
-from berry_edge.hw.kernels import _gemm_int8_vnni, _use_vnni, gemm_int8, gemm_int8_reference
+from berry_edge.hw.kernels import gemm_int8, gemm_int8_reference, gemm_int8_vnni_into, use_vnni
 from berry_edge.hw.requant import dequantize_accumulators_reference
 from berry_edge.nn import functional as F
 from berry_edge.nn.functional import maxpool_forward_reference
@@ -141,7 +141,7 @@ def dequantize_relu_pool_reference(acc: np.ndarray, x_scale: np.ndarray, w_scale
 
 @numba.njit(cache=True, nogil=True)
 def _gemm_relu_pool_nb(a, bt, acc, row_scale, w_scale, bias, width, pool, positive, out, idx):
-    _gemm_int8_vnni(a, bt, acc)
+    gemm_int8_vnni_into(a, bt, acc)
     flat = acc.reshape(-1)
     if pool:
         _relu_pool_nb(flat, row_scale, w_scale, bias, width, pool, positive, out, idx)
@@ -178,7 +178,7 @@ def gemm_relu_pool(a: np.ndarray, bt: np.ndarray, x_scale: np.ndarray, w_scale: 
     height, width = out_hw
     if (pool < 0 or m != batch * height * width or bt.ndim != 2 or bt.shape[1] != k
             or a.dtype != np.int8 or bt.dtype != np.int8 or bias.shape != (n,)
-            or not (m and n and k and _use_vnni(m, k, n))
+            or not (m and n and k and use_vnni(m, k, n))
             or (pool and min(height, width) < pool)):
         return dequantize_relu_pool(gemm_int8(a, bt), x_scale, w_scale, bias, out_hw, pool)
     acc, positive, out, idx = _stage_buffers(batch, n, height, width, pool)
@@ -201,7 +201,7 @@ def gemm_relu_pool_reference(a: np.ndarray, bt: np.ndarray, x_scale: np.ndarray,
 @numba.njit(cache=True, nogil=True)
 def _conv_relu_pool_nb(xp, kernel, stride, oh, ow, cols, bt, acc, row_scale, w_scale, bias,
                        pool, positive, out, idx):
-    F._im2col_nb(xp, kernel, stride, oh, ow, cols)
+    F.im2col_into(xp, kernel, stride, oh, ow, cols)
     _gemm_relu_pool_nb(cols, bt, acc, row_scale, w_scale, bias, ow, pool, positive, out, idx)
 
 
@@ -212,17 +212,17 @@ def conv_relu_pool(codes: np.ndarray, kernel: int, stride: int, padding: int, bt
     `gemm_relu_pool` of them with the weights `bt` (O, C*R*S): (cols, *that result), in one
     numba call where the numba im2col and the VNNI kernel run (else in turn)."""
     batch = codes.shape[0]
-    oh, ow = F._output_hw(codes.shape, kernel, stride, padding)
+    oh, ow = F.conv_output_hw(codes.shape, kernel, stride, padding)
     m, k, n = batch * oh * ow, codes.shape[1] * kernel * kernel, bt.shape[0]
-    if (kernel not in F._UNROLLED_KERNELS or codes.dtype != np.int8 or bt.dtype != np.int8
+    if (kernel not in F.UNROLLED_KERNELS or codes.dtype != np.int8 or bt.dtype != np.int8
             or bt.shape != (n, k) or bias.shape != (n,) or len(x_scale) != batch
             or pool < 0 or (pool and min(oh, ow) < pool)
-            or not (m and n and k and _use_vnni(m, k, n))):
+            or not (m and n and k and use_vnni(m, k, n))):
         cols = F.im2col(codes, kernel, stride, padding)
         return (cols, *gemm_relu_pool(cols, bt, x_scale, w_scale, bias, (oh, ow), pool))
     cols = np.empty((m, k), dtype=np.int8)
     acc, positive, out, idx = _stage_buffers(batch, n, oh, ow, pool)
-    _conv_relu_pool_nb(np.ascontiguousarray(F._pad(codes, padding)), kernel, stride, oh, ow,
+    _conv_relu_pool_nb(np.ascontiguousarray(F.pad_spatial(codes, padding)), kernel, stride, oh, ow,
                        cols, np.ascontiguousarray(bt), acc, x_scale.astype(np.float32),
                        np.float32(w_scale), np.ascontiguousarray(bias, dtype=np.float32),
                        pool, positive.reshape(-1), out, _NO_INDEX if idx is None else idx)
@@ -235,5 +235,5 @@ def conv_relu_pool_reference(codes: np.ndarray, kernel: int, stride: int, paddin
                              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
     """Plain-numpy twin of `conv_relu_pool`."""
     cols = F.im2col_reference(codes, kernel, stride, padding)
-    out_hw = F._output_hw(codes.shape, kernel, stride, padding)
+    out_hw = F.conv_output_hw(codes.shape, kernel, stride, padding)
     return (cols, *gemm_relu_pool_reference(cols, bt, x_scale, w_scale, bias, out_hw, pool))

@@ -42,7 +42,7 @@ same xor on the broadcast vector is rewritten by LLVM 22 into a form its x86 cod
 never finishes (the compile "hang" of an earlier attempt). Why one block ahead: words right
 behind the copy's stores stalled on store forwarding when K = 25.
 
-Dispatch (`_use_vnni`): the channel kernel when VNNI is present and (K < 32 or M >= 16),
+Dispatch (`use_vnni`): the channel kernel when VNNI is present and (K < 32 or M >= 16),
 else the dot-product kernel. Measured on a grid M 1..24 x K 25..1028 x N 16..1024 (and the
 layer shapes of benchmarks/bench_gemm.py): from M = 16 rows on the channel kernel won on
 every shape (1.0-2.5x), linear layers at batch 32 included; with fewer rows and K >= 32 the
@@ -489,8 +489,11 @@ def _scratch_bytes(k: int) -> int:
 
 
 @numba.njit(cache=True, nogil=True)
-def _gemm_int8_vnni(a: np.ndarray, bt: np.ndarray, out: np.ndarray) -> None:
-    # a (M, K), bt (N, K) C-contiguous, K >= 1. Packs B^T, then vpdpbusd tiles over channels.
+def gemm_int8_vnni_into(a: np.ndarray, bt: np.ndarray, out: np.ndarray) -> None:
+    """out (M, N) int32 = A @ B through the VNNI channel kernel, for numba callers that
+    fuse the GEMM with its output stage: a (M, K) and bt (N, K) int8 C-contiguous, K >= 1,
+    and `use_vnni(M, K, N)` true (`gemm_int8` is the checked entry point)."""
+    # Packs B^T, then vpdpbusd tiles over channels.
     m, k = a.shape
     n = bt.shape[0]
     pb, corr = _pack_bt(bt)
@@ -557,7 +560,7 @@ def _check(a: np.ndarray, bt: np.ndarray) -> None:
         raise ValueError(f"GEMM shapes do not match: A {a.shape}, B^T {bt.shape}")
 
 
-def _use_vnni(m: int, k: int, n: int) -> bool:
+def use_vnni(m: int, k: int, n: int) -> bool:
     """The dispatch rule of `gemm_int8` (measured; see the module docstring)."""
     # (the packing gathers B^T words with int32 indices: n * ceil(k / 4) must fit)
     return _HAS_VNNI and (k < _VL or m >= 16) and n * ((k + 3) // 4) < 2**31
@@ -571,9 +574,9 @@ def gemm_int8(a: np.ndarray, bt: np.ndarray) -> np.ndarray:
         _check(a, bt)
     m, k = a.shape
     n = bt.shape[0]
-    if m and n and k and _use_vnni(m, k, n):
+    if m and n and k and use_vnni(m, k, n):
         out = np.empty((m, n), dtype=np.int32)
-        _gemm_int8_vnni(np.ascontiguousarray(a), np.ascontiguousarray(bt), out)
+        gemm_int8_vnni_into(np.ascontiguousarray(a), np.ascontiguousarray(bt), out)
         return out
     return _gemm(a, bt, False)
 
@@ -589,7 +592,7 @@ def _gemm(a: np.ndarray, bt: np.ndarray, vnni: bool) -> np.ndarray:
         out[...] = 0
         return out
     if vnni:
-        _gemm_int8_vnni(np.ascontiguousarray(a), np.ascontiguousarray(bt), out)
+        gemm_int8_vnni_into(np.ascontiguousarray(a), np.ascontiguousarray(bt), out)
         return out
     if k < _VL:
         btp = np.zeros((n, _VL), dtype=np.int8)

@@ -34,8 +34,9 @@ def _check_shape(name: str, got: tuple[int, ...], want: tuple[int, ...]) -> None
         raise ValueError(f"{name} has shape {tuple(got)}, expected {tuple(want)}")
 
 
-def _output_hw(x_shape: tuple[int, ...], kernel: int, stride: int,
-               padding: int) -> tuple[int, int]:
+def conv_output_hw(x_shape: tuple[int, ...], kernel: int, stride: int,
+                   padding: int) -> tuple[int, int]:
+    """(OH, OW) of a convolution over a (B, C, H, W) input."""
     return (conv_output_size(x_shape[2], kernel, stride, padding),
             conv_output_size(x_shape[3], kernel, stride, padding))
 
@@ -56,12 +57,15 @@ def _windows(xf, cf, b, c, h, w, oh, ow, kernel, stride):
                     o += k * k
 
 
-_UNROLLED_KERNELS = (2, 3, 5)
+UNROLLED_KERNELS = (2, 3, 5)
+"""Kernel sizes `im2col_into` copies with unrolled loops (others take the numpy twin)."""
 
 
 @numba.njit(cache=True, nogil=True)
-def _im2col_nb(x, kernel, stride, oh, ow, cols):
-    # x padded and C-contiguous. The window loops only run fast with the kernel size a
+def im2col_into(x, kernel, stride, oh, ow, cols):
+    """The windows of `im2col` written into `cols` (B*OH*OW, C*K*K), for numba callers:
+    x already padded (`pad_spatial`) and C-contiguous, kernel in `UNROLLED_KERNELS`."""
+    # The window loops only run fast with the kernel size a
     # compile-time constant (LLVM unrolls them): one inlined copy per size, no dispatch cost
     b, c, h, w = x.shape
     xf, cf = x.reshape(-1), cols.reshape(-1)
@@ -79,16 +83,16 @@ def im2col(x: np.ndarray, kernel: int, stride: int, padding: int) -> np.ndarray:
     A numba copy for kernel sizes 2, 3 and 5 (2-3x numpy's on the policies' shapes); other
     sizes take the numpy twin, which beat a numba loop over a variable kernel size.
     """
-    if kernel not in _UNROLLED_KERNELS or not _numba_can(x):
+    if kernel not in UNROLLED_KERNELS or not _numba_can(x):
         return im2col_reference(x, kernel, stride, padding)
-    oh, ow = _output_hw(x.shape, kernel, stride, padding)
+    oh, ow = conv_output_hw(x.shape, kernel, stride, padding)
     cols = np.empty((x.shape[0] * oh * ow, x.shape[1] * kernel * kernel), dtype=x.dtype)
     if cols.size:
-        _im2col_nb(np.ascontiguousarray(_pad(x, padding)), kernel, stride, oh, ow, cols)
+        im2col_into(np.ascontiguousarray(pad_spatial(x, padding)), kernel, stride, oh, ow, cols)
     return cols
 
 
-def _pad(x: np.ndarray, padding: int) -> np.ndarray:
+def pad_spatial(x: np.ndarray, padding: int) -> np.ndarray:
     """x zero-padded on both spatial axes (what np.pad gives, without its Python overhead)."""
     if not padding:
         return x
@@ -101,7 +105,7 @@ def _pad(x: np.ndarray, padding: int) -> np.ndarray:
 def im2col_reference(x: np.ndarray, kernel: int, stride: int, padding: int) -> np.ndarray:
     """Plain-numpy twin of `im2col` (pad, strided window view, copy)."""
     b, c, _, _ = x.shape
-    oh, ow = _output_hw(x.shape, kernel, stride, padding)
+    oh, ow = conv_output_hw(x.shape, kernel, stride, padding)
     x = np.pad(x, ((0, 0), (0, 0), (padding, padding), (padding, padding)))
     sb, sc, sh, sw = x.strides
     windows = np.lib.stride_tricks.as_strided(
@@ -135,7 +139,7 @@ def col2im(cols: np.ndarray, x_shape: tuple[int, ...], kernel: int, stride: int,
     """Adjoint of `im2col`: sums each window's gradient back onto the input pixels."""
     if not _numba_can(cols):
         return col2im_reference(cols, x_shape, kernel, stride, padding)
-    oh, ow = _output_hw(x_shape, kernel, stride, padding)
+    oh, ow = conv_output_hw(x_shape, kernel, stride, padding)
     _check_shape("cols", cols.shape, (x_shape[0] * oh * ow, x_shape[1] * kernel * kernel))
     dx = np.zeros(x_shape, dtype=cols.dtype)
     _col2im_nb(np.ascontiguousarray(cols), kernel, stride, padding, oh, ow, dx)
@@ -146,7 +150,7 @@ def col2im_reference(cols: np.ndarray, x_shape: tuple[int, ...], kernel: int, st
                      padding: int) -> np.ndarray:
     """Plain-numpy twin of `col2im`."""
     b, c, h, w = x_shape
-    oh, ow = _output_hw(x_shape, kernel, stride, padding)
+    oh, ow = conv_output_hw(x_shape, kernel, stride, padding)
     windows = cols.reshape(b, oh, ow, c, kernel, kernel)
     dx = np.zeros((b, c, h + 2 * padding, w + 2 * padding), dtype=cols.dtype)
     for r in range(kernel):
