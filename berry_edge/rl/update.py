@@ -9,22 +9,22 @@ network carry fresh random bit errors at rate p (`FreshBitErrors` keyed by the u
 pattern per network and layer per update, the same for the online passes on s' and on s, the
 O(p n) injector), the loss and the gradient are computed again, and the step uses
 the average of the clean and perturbed gradients. The master weights stay clean: the errors
-live only in the codes read for that pass. With a second core, the perturbed pass runs in a
-worker process beside the clean one (`rl.pass_worker`), with the same numbers.
+live only in the codes read for that pass.
 """
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
 
 from berry_edge.accelerator import Accelerator
 from berry_edge.blas import available_cores
-from berry_edge.hw.biterrors import Corruptor, FreshBitErrors
+from berry_edge.hw.biterrors import WEIGHTS, Corruptor, FreshBitErrors, Site
 from berry_edge.nn.losses import huber_loss
 from berry_edge.nn.optim import Adam, clip_grad_norm
-from berry_edge.rl.pass_worker import PerturbedPassWorker
 
 
 @dataclass
@@ -73,44 +73,45 @@ def dqn_update(acc: Accelerator, opt: Adam, batch: dict, *, update: int, delta: 
                      perturb_activations, seed)
 
 
-def perturbed_pass(acc: Accelerator, batch: dict, delta: float, errors: Corruptor
-                   ) -> tuple[float, float, dict[str, np.ndarray]]:
-    """BERRY's perturbed TD pass (`td_pass` with `errors`), overflow silenced as in the
-    update (errstate is per thread and per process)."""
-    with np.errstate(over="ignore", invalid="ignore"):
+def _perturbed_pass(acc: Accelerator, batch: dict, delta: float, errors: Corruptor
+                    ) -> tuple[float, float, dict[str, np.ndarray]]:
+    with np.errstate(over="ignore", invalid="ignore"):  # errstate is per thread
         return td_pass(acc, batch, delta, errors)
 
 
-_workers: dict[str, PerturbedPassWorker] = {}
+@cache
+def _pass_thread() -> ThreadPoolExecutor | None:
+    """The thread that runs BERRY's perturbed pass beside the clean one, if there is a
+    second core. The passes only read the device (fault-free SRAMs: nothing is written
+    until the step) and write their own arrays, and the numba kernels and BLAS release the
+    GIL, so each pass computes exactly what it computes alone."""
+    return ThreadPoolExecutor(1, "berry-perturbed-pass") if available_cores() > 1 else None
 
 
-def pass_worker(acc: Accelerator) -> PerturbedPassWorker | None:
-    """The warm worker process for the perturbed passes of `acc` (error-free hardware, a
-    second core), started at the first BERRY update and replaced when an accelerator
-    built otherwise comes; None: the pass runs here, after the clean one."""
-    if acc.chip is not None or available_cores() < 2:
-        return None
-    worker = _workers.get("current")
-    if worker is None or not worker.matches(acc):
-        if worker is not None:
-            worker.close()
-        worker = _workers["current"] = PerturbedPassWorker(acc)
-    return worker
+def _draw_target_errors(acc: Accelerator, errors: FreshBitErrors) -> None:
+    """The target network's weight errors of the perturbed pass, drawn on this thread while
+    the perturbed pass runs its first forward (on Q): that pass then finds the flipped codes
+    kept (`FreshBitErrors` returns them for the same read), so the two threads finish
+    closer together; the same codes whichever thread draws them."""
+    for i, k in acc.gemm_number.items():
+        errors(acc.read_weights("target", i), Site("target", WEIGHTS, k, i))
 
 
 def _step(acc, opt, batch, update, delta, max_grad_norm, weight_clip_std, berry_p,
           perturb_activations, seed) -> UpdateStats:
-    worker = pass_worker(acc) if berry_p is not None else None
-    if worker is not None:
-        worker.submit(acc, batch, delta, berry_p, seed, update, perturb_activations)
-    try:
-        loss, q_mean, grads = td_pass(acc, batch, delta)
-    finally:  # the worker's answer is collected whatever happened here
-        perturbed = worker.result() if worker is not None else None
+    perturbed = None
     if berry_p is not None:
-        p_loss, p_q, p_grads = perturbed or perturbed_pass(
-            acc, batch, delta, FreshBitErrors(berry_p, seed, pass_key=update,
-                                              activations=perturb_activations))
+        errors = FreshBitErrors(berry_p, seed, pass_key=update,
+                                activations=perturb_activations)
+        thread = _pass_thread() if acc.chip is None else None
+        perturbed = (thread.submit(_perturbed_pass, acc, batch, delta, errors) if thread
+                     else None)
+        if perturbed is not None:
+            _draw_target_errors(acc, errors)
+    loss, q_mean, grads = td_pass(acc, batch, delta)
+    if berry_p is not None:
+        p_loss, p_q, p_grads = (perturbed.result() if perturbed is not None
+                                else td_pass(acc, batch, delta, errors))
         for k, g in grads.items():  # g <- 0.5 * (g + g_perturbed), in place
             np.add(g, p_grads[k], out=g)
             np.multiply(g, 0.5, out=g)
