@@ -6,7 +6,10 @@ one BLAS thread against 70 ms with two on an idle 2-core VM (170 against 330 ms 
 jobs loaded it), and parallel evaluation already uses processes for the cores. Setting
 OPENBLAS_NUM_THREADS before numpy loads would only help the command line, so the limit is
 taken here with threadpoolctl, around the calls that need it. An explicit BLAS thread
-setting in the environment (OPENBLAS_NUM_THREADS, MKL_NUM_THREADS) wins.
+setting in the environment (OPENBLAS_NUM_THREADS, MKL_NUM_THREADS) wins, and is applied
+here too: set after numpy loaded (as a script may do), it would otherwise not be in force,
+and two processes whose OpenBLAS kept its second thread ran a C3F2 TD pass in 35-58 ms each
+side by side, against 8.5 ms each with one thread (8.3 alone).
 """
 
 from __future__ import annotations
@@ -26,14 +29,21 @@ def _controller() -> ThreadpoolController:
     return ThreadpoolController()  # looks the loaded BLAS libraries up once (about 0.3 ms)
 
 
+def user_blas_threads() -> int | None:
+    """The BLAS thread count the user set in the environment (the first of USER_SETTINGS
+    that is a positive integer), or None."""
+    for name in USER_SETTINGS:
+        value = os.environ.get(name, "").strip()
+        if value.isdigit() and int(value) > 0:
+            return int(value)
+    return None
+
+
 @contextmanager
 def one_blas_thread() -> Iterator[None]:
-    """BLAS limited to one thread inside the block (or the decorated function), unless the
-    user set the thread count in the environment."""
-    if any(name in os.environ for name in USER_SETTINGS):
-        yield
-        return
-    with _controller().limit(limits=1, user_api="blas"):
+    """BLAS limited to one thread inside the block (or the decorated function), or to the
+    count the user set in the environment."""
+    with _controller().limit(limits=user_blas_threads() or 1, user_api="blas"):
         yield
 
 

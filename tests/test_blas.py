@@ -27,5 +27,13 @@ def test_an_explicit_user_setting_wins(monkeypatch):
     def inside():
         return _blas_threads()
 
-    with threadpool_limits(2, user_api="blas"):
+    with threadpool_limits(1, user_api="blas"):
         assert set(inside()) == {2}
+
+
+def test_a_user_setting_made_after_numpy_loaded_is_applied(monkeypatch):
+    """OPENBLAS_NUM_THREADS=1 set by a script after `import numpy` is not in force by
+    itself: the BLAS still runs its two threads, unless the block applies it."""
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "1")
+    with threadpool_limits(2, user_api="blas"), one_blas_thread():
+        assert set(_blas_threads()) == {1}
