@@ -5,10 +5,10 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
+from berry_edge.blas import available_cores
 from berry_edge.cli.util import (
     add_protection_arguments,
     add_unsigned_argument,
@@ -37,7 +37,7 @@ def _add_deployment_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--world", default="medium")
     p.add_argument("--uav", default="crazyflie")
     add_unsigned_argument(p)
-    p.add_argument("--workers", type=worker_count, default=os.cpu_count() or 1,
+    p.add_argument("--workers", type=worker_count, default=available_cores(),
                    help="processes, >= 1 (default: all cores)")
     p.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786) instead of "
                                        "local processes")

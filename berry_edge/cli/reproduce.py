@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import os
 import shlex
 from dataclasses import replace
 from pathlib import Path
 
+from berry_edge.blas import available_cores
 from berry_edge.cli.util import add_unsigned_argument
 from berry_edge.experiments.reproduce import TABLES, Budget, Policies, reproduce
 from berry_edge.experiments.reproduce.policies import parse_policy_files
@@ -53,7 +53,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="use FILE for the policy NAME (e.g. a freshly trained "
                         "c3f2-berry-sparse) instead of policies/NAME.npz (repeatable)")
     add_unsigned_argument(p)
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+    p.add_argument("--workers", type=int, default=available_cores(),
                    help="processes (default: all cores)")
     p.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786) for the "
                                        "evaluation tasks")

@@ -7,12 +7,12 @@ results are identical whichever runs them; only the wall time differs.
 from __future__ import annotations
 
 import multiprocessing as mp
-import os
 import signal
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
+from berry_edge.blas import available_cores
 from berry_edge.errors import BerryError
 from berry_edge.interrupts import on_leave, requested
 
@@ -60,7 +60,7 @@ def run_local(fn: Callable, tasks: Sequence[Task], workers: int | None = None,
     """(task index, result) pairs as tasks finish, on `workers` processes (1: inline), or
     on an existing `pool` (kept warm across calls by the caller). An interrupt (or any
     error) ends the pool's workers instead of waiting for the running tasks."""
-    workers = (os.cpu_count() or 1) if workers is None else workers
+    workers = available_cores() if workers is None else workers
     if workers < 1:
         raise BerryError(f"--workers must be >= 1, got {workers}")
     if pool is None and (workers == 1 or len(tasks) <= 1):

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -25,6 +24,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from berry_edge.blas import available_cores
 from berry_edge.errors import BerryError
 from berry_edge.experiments.backends import process_pool, run_local
 from berry_edge.experiments.ondevice import REPORT_FILE, TABLE_FILE, check_inputs, learn
@@ -73,7 +73,7 @@ def learn_dies(cfg: LearnConfig, out_dir: Path, resume: bool = False,
         cfg.save(out_dir / CONFIG_FILE)
     tasks = [(c, str(die_dir(out_dir, c.die))) for c in die_configs(cfg)]
     reports: list[Any] = [None] * len(tasks)
-    pool = process_pool(min(workers or os.cpu_count() or 1, len(tasks))) if len(tasks) > 1 else None
+    pool = process_pool(min(workers or available_cores(), len(tasks))) if len(tasks) > 1 else None
     try:
         with tqdm(total=len(tasks), disable=not progress, unit="die",
                   desc=f"learn {cfg.chip} {cfg.vdd_rel:g} Vmin, {cfg.dies} dies") as bar:

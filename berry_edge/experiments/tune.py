@@ -23,12 +23,12 @@ about log2(grid size) decided voltages instead of one per grid point.
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+from berry_edge.blas import available_cores
 from berry_edge.errors import BerryError
 from berry_edge.experiments.backends import process_pool, run_tasks
 from berry_edge.experiments.evaluate import (
@@ -166,7 +166,7 @@ def tune_vdd(case: Case, die: int, target: Target = Target(), *, high: float = 1
     low = chip.vdd_range_rel[0]
     chip.check_vdd(high)
     validate_case(replace(case, vdd_rel=high))
-    workers = workers or os.cpu_count() or 1
+    workers = workers or available_cores()
     with ExitStack() as stack:
         pool = (stack.enter_context(process_pool(workers))
                 if scheduler is None and workers > 1 else None)
