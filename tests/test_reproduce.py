@@ -266,6 +266,32 @@ def test_the_index_sums_the_wall_time_of_every_invocation(tiny_policy, tmp_path)
     assert "over 2 invocations" in (tmp_path / "report.md").read_text()
 
 
+def test_an_interrupted_invocation_keeps_its_row(tiny_policy, tmp_path, monkeypatch):
+    """Ctrl-C in the middle of the tasks: the invocation still has its row (with the tasks
+    it finished), and the index of the next one sums both."""
+    import berry_edge.experiments.reproduce as repro
+
+    policies = Policies({"c3f2-classical": tiny_policy, "c3f2-berry": tiny_policy})
+    run_all_tasks = repro.execute
+
+    def interrupted(tasks, *args, **kwargs):
+        run_all_tasks(tasks[:2], *args, **kwargs)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(repro, "execute", interrupted)
+    tables = ["robustness", "flight-chain"]
+    with pytest.raises(KeyboardInterrupt):
+        reproduce(tables, TINY_BUDGET, tmp_path, policies=policies, progress=False,
+                  command="cmd")
+    assert not (tmp_path / "report.md").exists()
+    assert [r["tasks_run"] for r in _read(tmp_path / "invocations.csv")] == ["2"]
+    monkeypatch.setattr(repro, "execute", run_all_tasks)
+    reproduce(tables, TINY_BUDGET, tmp_path, policies=policies, progress=False, command="cmd")
+    rows = _read(tmp_path / "invocations.csv")
+    assert len(rows) == 2 and int(rows[1]["tasks_run"]) > 0
+    assert "over 2 invocations" in (tmp_path / "report.md").read_text()
+
+
 def test_the_readme_quotes_reproduce_outputs_verbatim():
     """Every table line the README quotes from a committed report is a line of that report
     (blocks `<!-- quoted: PATH -->` .. `<!-- /quoted -->`), so no quoted number is typed."""
