@@ -1,7 +1,7 @@
-"""The cases a review of the command line found, each one line naming what the user typed and what to do (exit
-2), and the smaller defects it listed: vdd limits alike across commands, no advice to load a
-policy with pickle, the --resume that train now has, a warning for a run too short to learn,
-flight figures empty when no mission succeeded."""
+"""The cases a review of the command line found, each one line naming what the user typed
+and what to do (exit 2), and the smaller defects it listed: vdd limits alike across
+commands, no advice to load a policy with pickle, the --resume that train now has, a warning
+for a run too short to learn, flight figures empty when no mission succeeded."""
 
 import contextlib
 import io
