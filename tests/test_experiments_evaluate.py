@@ -130,3 +130,22 @@ def test_unsigned_activation_decoding_is_a_no_op_without_activation_faults(tiny_
     unsigned_rows, _ = evaluate(replace(base, unsigned_activations=True), maps=2, workers=1)
     assert [r["seed"] for r in signed_rows] == [r["seed"] for r in unsigned_rows]
     assert signed_rows != unsigned_rows  # at 5 % the activation sign bits matter
+
+
+def test_kept_environments_and_device_fly_the_same_missions(tiny_policy):
+    """A worker keeps its environments, its error-free device and the parsed policy from one
+    task to the next; the rows are those of tasks started from nothing, case after case."""
+    from berry_edge.experiments import evaluate as ev
+
+    base = Case(policy=tiny_policy, world=EASY_WORLD, episodes=3)
+    cases = [replace(base, ber=0.02), replace(base, ber=0.02, unsigned_activations=True),
+             replace(base, chip="chip2", vdd_rel=0.70), replace(base, ber=0.0)]
+    cold = []
+    for case in cases:
+        for m in (0, 1):
+            ev._kept.__dict__.clear()  # as in a new worker
+            cold.append(ev.run_task(case, m))
+    warm = [ev.run_task(case, m) for case in cases for m in (0, 1)]
+    assert warm == cold
+    assert ev.deployed_network(tiny_policy) is ev.deployed_network(tiny_policy)
+    assert ev._kept.accelerator[0] is ev.deployed_network(tiny_policy)

@@ -16,6 +16,7 @@ for every sample.
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -33,11 +34,14 @@ from berry_edge.hw.protection import NO_PROTECTION, Protection, protection_label
 from berry_edge.hw.systolic import network_cost
 from berry_edge.nav.env import UavNavEnv, nonnegative_observations
 from berry_edge.nav.flight import Airframe
+from berry_edge.nn.network import Network
 from berry_edge.nn.summary import load_policy
 from berry_edge.rl.rollout import REPORT_SEED_BASE, check_policy_fits, fly_missions
 
 RANDOM_MAP_SEED = 0xBE22
 """Root seed of the random bit-error maps (the same for every policy: paired maps)."""
+MISSIONS_AT_ONCE = 32
+"""Missions a task flies side by side, with batched inference (`fly_missions`)."""
 
 
 @dataclass(frozen=True)
@@ -76,27 +80,66 @@ def mission_seeds(case: Case, map_index: int) -> list[int]:
     return list(range(base, base + case.episodes))
 
 
+_kept = threading.local()
+
+
+def warm_envs(case: Case, vdd: float, count: int) -> list[UavNavEnv]:
+    """`count` environments of the case's world and UAV at `vdd`, kept by this thread for
+    its next task of the same world, UAV and vdd (a worker's tasks mostly are): reset(seed=)
+    makes each episode anew, so a kept environment flies a mission exactly as a new one."""
+    key = (case.world, case.uav, vdd)
+    kept = getattr(_kept, "envs", None)
+    if kept is None or kept[0] != key:
+        kept = _kept.envs = (key, [])
+    envs = kept[1]
+    envs += [UavNavEnv(case.world, case.uav, vdd=vdd) for _ in range(count - len(envs))]
+    return envs[:count]
+
+
+def warm_error_free_accelerator(net: Network, unsigned_activations: bool) -> Accelerator:
+    """An error-free accelerator with `net` deployed, kept by this thread for its next task
+    of the same network and decoding (the random-error maps' bit flips are applied to its
+    reads, never written into it, so every map of a case deploys the same device)."""
+    kept = getattr(_kept, "accelerator", None)
+    if kept is None or kept[0] is not net or kept[1] != unsigned_activations:
+        acc = Accelerator(None, unsigned_activations=unsigned_activations,
+                          nonnegative_inputs=nonnegative_observations())
+        acc.load(net, inference=True)
+        kept = _kept.accelerator = (net, unsigned_activations, acc)
+    return kept[2]
+
+
+def deployed_network(policy: str) -> Network:
+    """The policy's float32 network, shared and read-only (`load_policy(copy=False)`): a
+    deployment reads its masters and never changes them."""
+    net = load_policy(policy, copy=False)
+    if any(v.dtype != np.float32 for v in net.params().values()):
+        net = net.clone().astype(np.float32)
+    return net
+
+
 @one_blas_thread()
 def run_task(case: Case, map_index: int) -> list[dict[str, Any]]:
     """Flies the case's missions on fault map `map_index`: one row per episode."""
-    net = load_policy(case.policy).astype(np.float32)
+    net = deployed_network(case.policy)
     vdd = case_vdd(case)
+    seeds = mission_seeds(case, map_index)
+    envs = iter(warm_envs(case, vdd, min(MISSIONS_AT_ONCE, len(seeds))))
 
     def make_env():
-        return UavNavEnv(case.world, case.uav, vdd=vdd)
+        return next(envs)
 
-    decoding = {"unsigned_activations": case.unsigned_activations,
-                "nonnegative_inputs": nonnegative_observations()}
     if case.chip is not None:
         chip = Chip.load(case.chip)
         acc = Accelerator(chip, vdd, die=map_index, activation_faults=case.activation_faults,
-                          protection=case.protection, **decoding)
+                          protection=case.protection,
+                          unsigned_activations=case.unsigned_activations,
+                          nonnegative_inputs=nonnegative_observations())
         acc.load(net, inference=True)
         ber = chip.ber(vdd)
         q_function = acc.q_values
     else:
-        acc = Accelerator(None, **decoding)
-        acc.load(net, inference=True)
+        acc = warm_error_free_accelerator(net, case.unsigned_activations)
         ber = float(case.ber or 0.0)
         flips = PersistentBitErrors(ber, RANDOM_MAP_SEED, map_index,
                                     activations=case.activation_faults)
@@ -106,7 +149,7 @@ def run_task(case: Case, map_index: int) -> list[dict[str, Any]]:
                 return acc.q_values(obs)
             return acc.forward(obs, "q", flips)[0]
 
-    infos = fly_missions(q_function, make_env, mission_seeds(case, map_index))
+    infos = fly_missions(q_function, make_env, seeds, parallel=MISSIONS_AT_ONCE)
     return [{"policy": case.policy, "chip": case.chip or "random", "die": map_index,
              "vdd_rel": round(vdd, 6), "ber": ber, "world": case.world, "uav": case.uav,
              "seed": i["seed"], "success": int(i["success"]), "collided": int(i["collided"]),

@@ -16,8 +16,12 @@ from berry_edge.nn.policies import ARCHITECTURES
 from berry_edge.resources import resolve
 
 
-def load_policy(name_or_path: str | Path, seed: int = 0) -> Network:
-    """'c3f2' / 'c5f4' (untrained, seeded init), a bundled policy name, or a `.npz` file."""
+def load_policy(name_or_path: str | Path, seed: int = 0, *, copy: bool = True) -> Network:
+    """'c3f2' / 'c5f4' (untrained, seeded init), a bundled policy name, or a `.npz` file.
+
+    A policy file is parsed once per version of the file; `copy=False` hands out that
+    parsed network itself, shared and read-only by contract (a deployment that never
+    trains it: cloning C3F2 costs about 10 ms, as much as a mission's flight here)."""
     text = str(name_or_path)
     if text in ARCHITECTURES:
         return Network(ARCHITECTURES[text](), seed=seed)
@@ -27,7 +31,8 @@ def load_policy(name_or_path: str | Path, seed: int = 0) -> Network:
         if text.endswith(".npz"):
             raise
         raise BerryError(f"{exc}; architectures: {', '.join(ARCHITECTURES)}") from exc
-    return cached_load(load_checkpoint, path).network.clone()  # callers train their copy
+    network = cached_load(load_checkpoint, path).network
+    return network.clone() if copy else network  # callers train their copy
 
 
 def policy_summary(name_or_path: str | Path, vdd: str | float = "0.70",
