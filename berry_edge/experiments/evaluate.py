@@ -11,6 +11,10 @@ subset of tasks re-runs bit-identically on any number of processes.
 Random-error maps are persistent like a chip's (`PersistentBitErrors`): the flipped weight
 bits are fixed for the map, and each activation buffer has fixed flipped positions, the same
 for every sample.
+
+A worker keeps what does not depend on the map from one task to the next (the parsed policy,
+its environments, the error-free device of the random-error maps): the rows are those of
+tasks started from nothing, and a task of 2 missions costs a fifth less.
 """
 
 from __future__ import annotations
