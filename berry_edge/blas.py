@@ -16,34 +16,44 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from functools import cache
 
 from threadpoolctl import ThreadpoolController
 
-USER_SETTINGS = ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+USER_SETTINGS = {"openblas": "OPENBLAS_NUM_THREADS", "mkl": "MKL_NUM_THREADS"}
+"""The environment variable that sets each BLAS library's thread count (threadpoolctl's
+internal_api names)."""
+OTHER_BLAS = ("blis", "flexiblas")
 
 
 @cache
-def _controller() -> ThreadpoolController:
-    return ThreadpoolController()  # looks the loaded BLAS libraries up once (about 0.3 ms)
+def _controllers() -> dict[str, ThreadpoolController]:
+    """The loaded BLAS libraries by internal_api, looked up once (about 0.3 ms)."""
+    every = ThreadpoolController()
+    chosen = {api: every.select(internal_api=api) for api in (*USER_SETTINGS, *OTHER_BLAS)}
+    return {api: c for api, c in chosen.items() if c.lib_controllers}
 
 
-def user_blas_threads() -> int | None:
-    """The BLAS thread count the user set in the environment (the first of USER_SETTINGS
-    that is a positive integer), or None."""
-    for name in USER_SETTINGS:
+def blas_limits() -> dict[str, int]:
+    """Threads per BLAS library inside `one_blas_thread`: the count the user set for that
+    library in the environment (a positive integer), else one."""
+    limits = dict.fromkeys(OTHER_BLAS, 1)
+    for api, name in USER_SETTINGS.items():
         value = os.environ.get(name, "").strip()
-        if value.isdigit() and int(value) > 0:
-            return int(value)
-    return None
+        limits[api] = int(value) if value.isdigit() and int(value) > 0 else 1
+    return limits
 
 
 @contextmanager
 def one_blas_thread() -> Iterator[None]:
     """BLAS limited to one thread inside the block (or the decorated function), or to the
-    count the user set in the environment."""
-    with _controller().limit(limits=user_blas_threads() or 1, user_api="blas"):
+    count the user set for that library in the environment. The limit is process-wide:
+    under Dask, run one task thread per worker (`nthreads=1`) for it to hold."""
+    limits = blas_limits()
+    with ExitStack() as stack:
+        for api, controller in _controllers().items():
+            stack.enter_context(controller.limit(limits=limits[api]))
         yield
 
 

@@ -21,15 +21,22 @@ SETTLE_S = 2.0
 """Files younger than this are not cached."""
 
 
+def file_version(path: Path) -> tuple[Path, int, int, int]:
+    """What `cached_load` tells versions of a file apart by: resolved path, size, inode and
+    modification time."""
+    stat = path.stat()
+    return path.resolve(), stat.st_size, stat.st_ino, stat.st_mtime_ns
+
+
 def cached_load(parse: Callable[[Path], T], path: Path) -> T:
     """`parse(path)`, from the cache when this version of the file was parsed before.
 
     The result is shared between callers: `parse` must return something immutable, or the
     caller copies it. Errors are never cached (the next call parses again)."""
-    stat = path.stat()
-    if time.time_ns() - stat.st_mtime_ns < SETTLE_S * 1e9:
+    version = file_version(path)
+    if time.time_ns() - version[3] < SETTLE_S * 1e9:
         return parse(path)
-    return _cached(parse, path.resolve(), stat.st_size, stat.st_ino, stat.st_mtime_ns)
+    return _cached(parse, *version)
 
 
 @lru_cache(maxsize=64)

@@ -31,6 +31,13 @@ def test_an_explicit_user_setting_wins(monkeypatch):
         assert set(inside()) == {2}
 
 
+def test_a_setting_for_another_library_leaves_this_one_at_one_thread(monkeypatch):
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    monkeypatch.setenv("MKL_NUM_THREADS", "2")  # numpy's BLAS here is OpenBLAS
+    with threadpool_limits(2, user_api="blas"), one_blas_thread():
+        assert set(_blas_threads()) == {1}
+
+
 def test_a_user_setting_made_after_numpy_loaded_is_applied(monkeypatch):
     """OPENBLAS_NUM_THREADS=1 set by a script after `import numpy` is not in force by
     itself: the BLAS still runs its two threads, unless the block applies it."""

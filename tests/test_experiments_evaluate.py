@@ -149,3 +149,27 @@ def test_kept_environments_and_device_fly_the_same_missions(tiny_policy):
     assert warm == cold
     assert ev.deployed_network(tiny_policy) is ev.deployed_network(tiny_policy)
     assert ev._kept.accelerator[0] is ev.deployed_network(tiny_policy)
+
+
+def test_kept_environments_follow_the_world_file(tmp_path):
+    """A world file edited between tasks gets new environments; an unchanged one, the kept
+    ones; one written just now, never kept (its version could still change unseen)."""
+    import os
+    import shutil
+    import time
+
+    from berry_edge.experiments import evaluate as ev
+
+    world = tmp_path / "world.yaml"
+    shutil.copy(EASY_WORLD, world)
+    old = time.time_ns() - 10**10
+    os.utime(world, ns=(old, old))
+    case = Case(policy="c3f2", world=str(world), episodes=2)
+    first = ev.warm_envs(case, 1.0, 2)
+    assert all(a is b for a, b in zip(ev.warm_envs(case, 1.0, 2), first, strict=True))
+    world.write_text(world.read_text() + "\n# edited\n")
+    os.utime(world, ns=(old + 1, old + 1))
+    edited = ev.warm_envs(case, 1.0, 2)
+    assert not any(a is b for a, b in zip(edited, first, strict=True))
+    world.touch()  # just written
+    assert not any(a is b for a, b in zip(ev.warm_envs(case, 1.0, 2), edited, strict=True))

@@ -4,6 +4,8 @@ the named policies have the paper's sizes; `berry-edge policy show` reports them
 from __future__ import annotations
 
 import json
+import os
+import time
 from fractions import Fraction
 
 import numpy as np
@@ -73,7 +75,36 @@ def test_weight_scales_roundtrip_and_survive_a_copy(tmp_path):
     path = save_checkpoint(tmp_path / "p.npz", Network(TINY, seed=1), weight_scales=scales)
     net = load_checkpoint(path).network
     assert net.weight_scales == scales  # float64 rows: every bit of the scale kept
-    assert net.clone().weight_scales == scales and net.clone().weight_scales is not scales
+    assert net.clone().weight_scales == scales
+    assert net.clone().weight_scales is not net.weight_scales
+
+
+def test_weight_scales_are_checked_on_save(tmp_path):
+    with pytest.raises(BerryError, match="weight_scales"):
+        save_checkpoint(tmp_path / "p.npz", Network(TINY), weight_scales={0: 0.1, 3: 0.1})
+    assert not (tmp_path / "p.npz").exists()
+
+
+def test_a_network_forgets_its_file_scales_once_the_device_requantizes_it(tmp_path):
+    """Loaded from a learned policy, a network's codes keep the file's scales; once the
+    device re-quantizes its masters (an update's write-back), a later load or save of that
+    network uses the masters' own scales, not the file's."""
+    from berry_edge.accelerator import Accelerator
+
+    net = Network(TINY, seed=4).astype(np.float32)
+    given = {i: 0.5 for i in net.gemm_layers()}
+    loaded = load_checkpoint(save_checkpoint(tmp_path / "p.npz", net,
+                                             weight_scales=given)).network
+    acc = Accelerator()
+    acc.load(loaded)
+    assert acc.scales["q"] == given == loaded.weight_scales
+    acc.write_back("q")  # as after an update
+    assert loaded.weight_scales is None and acc.scales["q"] != given
+    again = Accelerator()
+    again.load(loaded, inference=True)
+    assert again.scales["q"] == acc.scales["q"]
+    saved = save_checkpoint(tmp_path / "q.npz", loaded)
+    assert load_checkpoint(saved).network.weight_scales is None
 
 
 def _rewrite(path, **changes):
@@ -127,6 +158,20 @@ def test_policy_show_cli(tmp_path, capsys):
     assert main(["policy", "show", "nope"]) == 2
     assert "unknown policy" in capsys.readouterr().err
     assert main(["policy", "show", str(tmp_path / "x.npz")]) == 2
+
+
+def test_the_shared_policy_is_read_only(tmp_path):
+    from berry_edge.nn.summary import load_policy
+
+    path = save_checkpoint(tmp_path / "p.npz", Network(TINY, seed=2))
+    os.utime(path, ns=(time.time_ns() - 10**10,) * 2)  # settled: the cache keeps it
+    shared = load_policy(str(path), copy=False)
+    assert load_policy(str(path), copy=False) is shared
+    with pytest.raises(ValueError, match="read-only"):
+        shared.params()["0.W"][0] = 1.0
+    mine = load_policy(str(path))
+    mine.params()["0.W"][0] = 1.0  # a copy is the caller's
+    assert not np.array_equal(mine.params()["0.W"], shared.params()["0.W"])
 
 
 def test_load_policy_hands_out_independent_copies_and_sees_a_new_file(tmp_path):

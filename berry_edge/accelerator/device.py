@@ -246,6 +246,9 @@ class Accelerator:
             else:
                 self.weight_sram.write(addr, q.codes)
             self.scales[which][i] = q.scale
+        kept = None if scales is None else dict(scales)
+        if net.weight_scales != kept:  # what a later load of this network must write with
+            net.weight_scales = kept
 
     def weights_state(self) -> dict[str, np.ndarray]:
         """A copy of both networks' master weights ("q/NAME", "target/NAME") and the per-layer

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -32,6 +33,7 @@ from berry_edge.accelerator import Accelerator
 from berry_edge.blas import one_blas_thread
 from berry_edge.errors import BerryError
 from berry_edge.experiments.backends import run_tasks
+from berry_edge.filecache import SETTLE_S, file_version
 from berry_edge.hw.biterrors import PersistentBitErrors
 from berry_edge.hw.chip import REFERENCE_CHIP, Chip
 from berry_edge.hw.protection import NO_PROTECTION, Protection, protection_label
@@ -40,6 +42,7 @@ from berry_edge.nav.env import UavNavEnv, nonnegative_observations
 from berry_edge.nav.flight import Airframe
 from berry_edge.nn.network import Network
 from berry_edge.nn.summary import load_policy
+from berry_edge.resources import resolve
 from berry_edge.rl.rollout import REPORT_SEED_BASE, check_policy_fits, fly_missions
 
 RANDOM_MAP_SEED = 0xBE22
@@ -89,11 +92,16 @@ _kept = threading.local()
 
 def warm_envs(case: Case, vdd: float, count: int) -> list[UavNavEnv]:
     """`count` environments of the case's world and UAV at `vdd`, kept by this thread for
-    its next task of the same world, UAV and vdd (a worker's tasks mostly are): reset(seed=)
-    makes each episode anew, so a kept environment flies a mission exactly as a new one."""
-    key = (case.world, case.uav, vdd)
+    its next task of the same versions of the world and UAV files and the same vdd (a
+    worker's tasks mostly are): reset(seed=) makes each episode anew, so a kept environment
+    flies a mission exactly as a new one."""
+    files = (resolve("sim/worlds", case.world, ".yaml", "world"),
+             resolve("sim/uavs", case.uav, ".yaml", "uav"))
+    versions = [file_version(path) for path in files]
+    settled = all(time.time_ns() - v[3] >= SETTLE_S * 1e9 for v in versions)
+    key = (*versions, vdd) if settled else None  # a file just written: never kept
     kept = getattr(_kept, "envs", None)
-    if kept is None or kept[0] != key:
+    if kept is None or key is None or kept[0] != key:
         kept = _kept.envs = (key, [])
     envs = kept[1]
     envs += [UavNavEnv(case.world, case.uav, vdd=vdd) for _ in range(count - len(envs))]

@@ -51,8 +51,10 @@ class Checkpoint:
 def save_checkpoint(path: str | Path, network: Network, quant: Mapping[str, Any] | None = None,
                     train_config: Mapping[str, Any] | None = None,
                     weight_scales: Mapping[int, float] | None = None) -> Path:
-    """Writes `network` (float master weights and architecture) with its metadata and, if
-    given, the per-layer scales its codes are to be written with (`weight_scales`)."""
+    """Writes `network` (float master weights and architecture) with its metadata and the
+    per-layer scales its codes are to be written with: `weight_scales`, else the network's
+    own `weight_scales` (a policy loaded from a learned file and not re-quantized since),
+    else none (the masters' own scales)."""
     path = Path(path)
     if path.suffix != ".npz":
         raise BerryError(f"checkpoint file must end in .npz: {path}")
@@ -65,8 +67,9 @@ def save_checkpoint(path: str | Path, network: Network, quant: Mapping[str, Any]
         "git_commit": np.array(git_commit()),
     }
     arrays.update({f"param/{k}": v for k, v in network.params().items()})
-    if weight_scales is not None:
-        arrays["weight_scales"] = np.array(sorted(weight_scales.items()), dtype=np.float64)
+    scales = weight_scales if weight_scales is not None else network.weight_scales
+    if scales is not None:
+        arrays["weight_scales"] = _weight_scales_rows(path, scales, network)
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path, ".npz") as tmp:
         np.savez(tmp, **arrays)
@@ -78,6 +81,14 @@ def _describe(value: np.ndarray) -> str:
     if value.ndim == 0:
         return repr(value.item())[:60]
     return f"<{value.dtype} array of shape {value.shape}>"
+
+
+def _weight_scales_rows(path: Path, scales: Mapping[int, float], network: Network
+                        ) -> np.ndarray:
+    """`scales` as the file's (layer, scale) rows, checked as a load would check them."""
+    rows = np.array(sorted(scales.items()), dtype=np.float64).reshape(-1, 2)
+    _weight_scales(path, rows, network)
+    return rows
 
 
 def _weight_scales(path: Path, rows: np.ndarray, network: Network) -> dict[int, float]:

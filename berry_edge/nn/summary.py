@@ -32,7 +32,11 @@ def load_policy(name_or_path: str | Path, seed: int = 0, *, copy: bool = True) -
             raise
         raise BerryError(f"{exc}; architectures: {', '.join(ARCHITECTURES)}") from exc
     network = cached_load(load_checkpoint, path).network
-    return network.clone() if copy else network  # callers train their copy
+    if copy:
+        return network.clone()  # callers train their copy
+    for value in network.params().values():
+        value.flags.writeable = False  # the shared one: a write raises instead of leaking
+    return network
 
 
 def policy_summary(name_or_path: str | Path, vdd: str | float = "0.70",
