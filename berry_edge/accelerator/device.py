@@ -257,8 +257,7 @@ class Accelerator:
         out = {f"{which}/{k}": v.copy() for which in NETWORKS
                for k, v in self.nets[which].params().items()}
         for which in NETWORKS:
-            out[f"scales/{which}"] = np.array(sorted(self.scales[which].items()),
-                                              dtype=np.float64)
+            out[f"scales/{which}"] = quant.scale_rows(self.scales[which])
         return out
 
     def restore_weights(self, state: Mapping[str, np.ndarray]) -> None:
@@ -270,8 +269,7 @@ class Accelerator:
             self.nets[which].set_params({k[len(prefix):]: v for k, v in state.items()
                                          if k.startswith(prefix)})
             saved = state.get(f"scales/{which}")
-            self.write_back(which, None if saved is None else {
-                int(i): float(scale) for i, scale in saved})
+            self.write_back(which, None if saved is None else quant.scales_of_rows(saved))
 
     def sync_target(self) -> None:
         """Hard target update: target master weights <- Q's, then target codes rewritten."""

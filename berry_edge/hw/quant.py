@@ -9,6 +9,7 @@ a step (scale / 2) for weights inside the clipping range.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numba
@@ -114,3 +115,14 @@ def dequantize(codes: np.ndarray, scale: float) -> np.ndarray:
 def dequantize_reference(codes: np.ndarray, scale: float) -> np.ndarray:
     """Plain-numpy twin of `dequantize`."""
     return codes.astype(np.float32) * np.float32(scale)
+
+
+def scale_rows(scales: Mapping[int, float]) -> np.ndarray:
+    """Per-layer scales {layer: scale} as (layer, scale) float64 rows, by layer: how a
+    checkpoint or a policy file stores them (float64 keeps every bit of a scale)."""
+    return np.array(sorted(scales.items()), dtype=np.float64).reshape(-1, 2)
+
+
+def scales_of_rows(rows: np.ndarray) -> dict[int, float]:
+    """The {layer: scale} of `scale_rows`."""
+    return {int(i): float(scale) for i, scale in rows}

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from berry_edge.errors import BerryError
+from berry_edge.hw.quant import scale_rows, scales_of_rows
 from berry_edge.nn.network import Network
 from berry_edge.runio import atomic_path
 
@@ -86,7 +87,7 @@ def _describe(value: np.ndarray) -> str:
 def _weight_scales_rows(path: Path, scales: Mapping[int, float], network: Network
                         ) -> np.ndarray:
     """`scales` as the file's (layer, scale) rows, checked as a load would check them."""
-    rows = np.array(sorted(scales.items()), dtype=np.float64).reshape(-1, 2)
+    rows = scale_rows(scales)
     _weight_scales(path, rows, network)
     return rows
 
@@ -101,7 +102,7 @@ def _weight_scales(path: Path, rows: np.ndarray, network: Network) -> dict[int, 
     if not ok:
         raise BerryError(f"{path}: corrupt weight_scales (expected one positive scale per "
                          f"matrix-product layer {layers}, got {_describe(rows)})")
-    return {int(i): float(scale) for i, scale in rows}
+    return scales_of_rows(rows)
 
 
 def load_checkpoint(path: str | Path) -> Checkpoint:
