@@ -21,10 +21,13 @@ SETTLE_S = 2.0
 """Files younger than this are not cached."""
 
 
-def file_version(path: Path) -> tuple[Path, int, int, int]:
-    """What `cached_load` tells versions of a file apart by: resolved path, size, inode and
-    modification time."""
+def settled_version(path: Path) -> tuple[Path, int, int, int] | None:
+    """What versions of a file are told apart by (resolved path, size, inode, modification
+    time), or None for a file younger than `SETTLE_S`, whose version may yet change unseen:
+    never cache anything of it."""
     stat = path.stat()
+    if time.time_ns() - stat.st_mtime_ns < SETTLE_S * 1e9:
+        return None
     return path.resolve(), stat.st_size, stat.st_ino, stat.st_mtime_ns
 
 
@@ -33,8 +36,8 @@ def cached_load(parse: Callable[[Path], T], path: Path) -> T:
 
     The result is shared between callers: `parse` must return something immutable, or the
     caller copies it. Errors are never cached (the next call parses again)."""
-    version = file_version(path)
-    if time.time_ns() - version[3] < SETTLE_S * 1e9:
+    version = settled_version(path)
+    if version is None:
         return parse(path)
     return _cached(parse, *version)
 

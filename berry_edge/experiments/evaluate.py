@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -33,7 +32,7 @@ from berry_edge.accelerator import Accelerator
 from berry_edge.blas import one_blas_thread
 from berry_edge.errors import BerryError
 from berry_edge.experiments.backends import run_tasks
-from berry_edge.filecache import SETTLE_S, file_version
+from berry_edge.filecache import settled_version
 from berry_edge.hw.biterrors import PersistentBitErrors
 from berry_edge.hw.chip import REFERENCE_CHIP, Chip
 from berry_edge.hw.protection import NO_PROTECTION, Protection, protection_label
@@ -97,9 +96,8 @@ def warm_envs(case: Case, vdd: float, count: int) -> list[UavNavEnv]:
     flies a mission exactly as a new one."""
     files = (resolve("sim/worlds", case.world, ".yaml", "world"),
              resolve("sim/uavs", case.uav, ".yaml", "uav"))
-    versions = [file_version(path) for path in files]
-    settled = all(time.time_ns() - v[3] >= SETTLE_S * 1e9 for v in versions)
-    key = (*versions, vdd) if settled else None  # a file just written: never kept
+    versions = [settled_version(path) for path in files]
+    key = None if None in versions else (*versions, vdd)  # a file just written: never kept
     kept = getattr(_kept, "envs", None)
     if kept is None or key is None or kept[0] != key:
         kept = _kept.envs = (key, [])
