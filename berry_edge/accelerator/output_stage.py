@@ -89,6 +89,12 @@ def _relu_pool_nb(acc, row_scale, w_scale, bias, width, kernel, positive, out, i
             _pool_rows(relu, n, width, kernel, b, out, idx, best, arg)
 
 
+def _channels_first(positive: np.ndarray, batch: int, height: int, width: int) -> np.ndarray:
+    """The ReLU mask, written in the GEMM's (sample, pixel, channel) rows, as a (B, N, H, W)
+    view."""
+    return positive.reshape(batch, height, width, -1).transpose(0, 3, 1, 2)
+
+
 def dequantize_relu_pool(acc: np.ndarray, x_scale: np.ndarray, w_scale: float,
                          bias: np.ndarray, out_hw: tuple[int, int], pool: int = 0
                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -111,7 +117,7 @@ def dequantize_relu_pool(acc: np.ndarray, x_scale: np.ndarray, w_scale: float,
     args = (np.ascontiguousarray(acc, dtype=np.int32).reshape(-1), x_scale.astype(np.float32),
             np.float32(w_scale), np.ascontiguousarray(bias, dtype=np.float32))
     positive = np.empty(acc.shape, dtype=np.bool_)
-    mask = positive.reshape(batch, height, width, n).transpose(0, 3, 1, 2)
+    mask = _channels_first(positive, batch, height, width)
     if not pool:
         out = np.empty((batch, n, height * width), dtype=np.float32)
         _relu_nb(*args, positive.reshape(-1), out)
@@ -186,7 +192,7 @@ def gemm_relu_pool(a: np.ndarray, bt: np.ndarray, x_scale: np.ndarray, w_scale: 
                        x_scale.astype(np.float32), np.float32(w_scale),
                        np.ascontiguousarray(bias, dtype=np.float32), width, pool,
                        positive.reshape(-1), out, _NO_INDEX if idx is None else idx)
-    return out, positive.reshape(batch, height, width, n).transpose(0, 3, 1, 2), idx
+    return out, _channels_first(positive, batch, height, width), idx
 
 
 def gemm_relu_pool_reference(a: np.ndarray, bt: np.ndarray, x_scale: np.ndarray,
@@ -226,7 +232,7 @@ def conv_relu_pool(codes: np.ndarray, kernel: int, stride: int, padding: int, bt
                        cols, np.ascontiguousarray(bt), acc, x_scale.astype(np.float32),
                        np.float32(w_scale), np.ascontiguousarray(bias, dtype=np.float32),
                        pool, positive.reshape(-1), out, _NO_INDEX if idx is None else idx)
-    return cols, out, positive.reshape(batch, oh, ow, n).transpose(0, 3, 1, 2), idx
+    return cols, out, _channels_first(positive, batch, oh, ow), idx
 
 
 def conv_relu_pool_reference(codes: np.ndarray, kernel: int, stride: int, padding: int,
