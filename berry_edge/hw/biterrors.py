@@ -305,6 +305,6 @@ class PersistentBitErrors:
             if not self.activations:
                 return codes
             shape = codes.shape[1:]
-        mask = self.mask(site.buffer, site.gemm, int(np.prod(shape))).reshape(shape)
+        mask = self.mask(site.buffer, site.gemm, math.prod(shape)).reshape(shape)
         flipped = (codes.view(np.uint8) ^ mask).view(np.int8)
         return self._kept.keep(codes, site, flipped) if site.buffer == WEIGHTS else flipped
