@@ -77,6 +77,19 @@ def test_the_camera_callback_hands_an_interrupt_on(monkeypatch, capfd):
     assert "Exception ignored" not in capfd.readouterr().err
 
 
+def ended(process) -> bool:
+    """The process is gone. `is_alive` alone can say True for a process already reaped:
+    when the pool's manager thread and `end_pool` wait for it at once, the one that loses
+    the race never learns its exit status."""
+    if not process.is_alive():
+        return True
+    try:
+        os.kill(process.pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
 def test_pool_workers_ignore_ctrl_c_and_an_interrupt_ends_them():
     from berry_edge.experiments.backends import end_pool, process_pool
 
@@ -84,7 +97,7 @@ def test_pool_workers_ignore_ctrl_c_and_an_interrupt_ends_them():
     assert pool.submit(signal.getsignal, signal.SIGINT).result(timeout=60) == signal.SIG_IGN
     processes = list(pool._processes.values())
     end_pool(pool)
-    assert processes and all(not p.is_alive() for p in processes)
+    assert processes and all(ended(p) for p in processes)
 
 
 def test_evaluate_interrupted_says_nothing_was_kept_and_the_command_again(monkeypatch):
