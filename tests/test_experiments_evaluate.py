@@ -1,10 +1,8 @@
 """Evaluation over fault maps: reproducible, paired across policies, one-line errors."""
 
 import csv
-import os
 import subprocess
 import sys
-import time
 from dataclasses import replace
 
 import numpy as np
@@ -13,7 +11,6 @@ from conftest import EASY_WORLD, TINY_ARCH
 
 from berry_edge.cli import main
 from berry_edge.errors import BerryError
-from berry_edge.experiments.backends import run_local
 from berry_edge.experiments.evaluate import RANDOM_MAP_SEED, Case, evaluate, mission_seeds
 from berry_edge.hw.biterrors import PersistentBitErrors, Site
 from berry_edge.hw.chip import Chip
@@ -35,20 +32,6 @@ def test_same_case_same_rows_on_any_number_of_workers(tiny_policy):
     assert one == two and s1 == s2
     assert [r["die"] for r in one] == [0] * 3 + [1] * 3 + [2] * 3
     assert s1["ber"] == pytest.approx(Chip.load("chip2").ber(0.66))
-
-
-def process_after(seconds: float, index: int) -> tuple[int, int]:
-    time.sleep(seconds)
-    return os.getpid(), index
-
-
-def test_this_process_runs_tasks_beside_its_workers():
-    """With no pool given, the calling process is one of the workers: it runs tasks while
-    the spawned one starts up, and every task runs once."""
-    results = dict(run_local(process_after, [(0.02, i) for i in range(30)], workers=2))
-    assert {i: index for i, (_, index) in results.items()} == {i: i for i in range(30)}
-    processes = {pid for pid, _ in results.values()}
-    assert os.getpid() in processes and len(processes) == 2
 
 
 def test_policies_fly_the_same_maps_and_missions(tiny_policy, other_policy):

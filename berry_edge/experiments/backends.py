@@ -9,7 +9,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import signal
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, as_completed, wait
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
 from berry_edge.blas import available_cores
@@ -55,54 +55,11 @@ def end_pool(pool: ProcessPoolExecutor) -> None:
         manager.join(timeout=5)
 
 
-QUEUED_PER_WORKER = 2
-"""Tasks queued per worker process when this process works beside them (`share_with_pool`):
-enough that a worker never waits for its next task, few enough that this process finds
-work while the workers start up."""
-
-
-def share_with_pool(fn: Callable, tasks: Sequence[Task], pool: ProcessPoolExecutor,
-                    queued: int) -> Iterator[tuple[int, Any]]:
-    """(task index, result) pairs as tasks finish, run by the pool's processes and by this
-    one: the pool gets at most `queued` tasks at a time, and whenever its queue is full and
-    none has finished, this process runs the next task itself. So a job starts at once,
-    while the workers are still starting up (about a second each), and the pool's
-    processes plus this one keep as many cores busy as there are processes in all."""
-    import numba
-
-    pending = iter(enumerate(tasks))
-    upcoming = next(pending, None)
-    running: dict[Any, int] = {}
-    while upcoming is not None or running:
-        while upcoming is not None and len(running) < queued:
-            running[pool.submit(fn, *upcoming[1])] = upcoming[0]
-            upcoming = next(pending, None)
-        finished = [future for future in running if future.done()]
-        for future in finished:
-            yield running.pop(future), future.result()
-        if finished:
-            continue
-        if upcoming is None:
-            wait(running, return_when=FIRST_COMPLETED)
-            continue
-        index, task = upcoming
-        upcoming = next(pending, None)
-        threads = numba.get_num_threads()
-        numba.set_num_threads(1)  # as in a worker: the other cores are the pool's
-        try:
-            result = fn(*task)
-        finally:
-            numba.set_num_threads(threads)
-        yield index, result
-
-
 def run_local(fn: Callable, tasks: Sequence[Task], workers: int | None = None,
               pool: ProcessPoolExecutor | None = None) -> Iterator[tuple[int, Any]]:
     """(task index, result) pairs as tasks finish, on `workers` processes (1: inline), or
-    on an existing `pool` (kept warm across calls by the caller). With no pool given, this
-    process is one of the `workers` (`share_with_pool`, beside workers - 1 spawned ones);
-    with a pool, it only waits for the pool's processes. An interrupt (or any error) ends
-    the pool's workers instead of waiting for the running tasks."""
+    on an existing `pool` (kept warm across calls by the caller). An interrupt (or any
+    error) ends the pool's workers instead of waiting for the running tasks."""
     workers = available_cores() if workers is None else workers
     if workers < 1:
         raise BerryError(f"--workers must be >= 1, got {workers}")
@@ -111,15 +68,12 @@ def run_local(fn: Callable, tasks: Sequence[Task], workers: int | None = None,
             yield i, fn(*task)
         return
     own = pool is None
-    pool = process_pool(workers - 1) if own else pool
+    pool = process_pool(workers) if own else pool
     with on_leave(lambda: end_pool(pool)):
         try:
-            if own:
-                yield from share_with_pool(fn, tasks, pool, QUEUED_PER_WORKER * (workers - 1))
-            else:
-                futures = {pool.submit(fn, *task): i for i, task in enumerate(tasks)}
-                for future in as_completed(futures):
-                    yield futures[future], future.result()
+            futures = {pool.submit(fn, *task): i for i, task in enumerate(tasks)}
+            for future in as_completed(futures):
+                yield futures[future], future.result()
         except GeneratorExit:  # the caller stopped early: drop what is left
             if own or requested() is not None:
                 end_pool(pool)
