@@ -7,7 +7,7 @@ import csv
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -138,6 +138,12 @@ def load_arrays(path: Path, what: str) -> dict[str, Any]:
             return {k: z[k] for k in z.files}
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         raise BerryError(f"{path}: not a readable {what} ({exc})") from None
+
+
+def arrays_under(arrays: Mapping[str, Any], prefix: str) -> dict[str, Any]:
+    """The arrays whose names start with `prefix` ("q/", "param/"), by the rest of their
+    names: a checkpoint keeps each group of its arrays under one prefix."""
+    return {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
 
 
 def keep_first_rows(path: Path, rows: int) -> None:

@@ -80,6 +80,7 @@ from berry_edge.hw.writeverify import (
     write_verify,
 )
 from berry_edge.nn.network import Network, Obs
+from berry_edge.runio import arrays_under
 
 NETWORKS = ("q", "target")
 
@@ -265,9 +266,7 @@ class Accelerator:
         codes written back with the scales they had (states saved before the scales were:
         new ones)."""
         for which in NETWORKS:
-            prefix = f"{which}/"
-            self.nets[which].set_params({k[len(prefix):]: v for k, v in state.items()
-                                         if k.startswith(prefix)})
+            self.nets[which].set_params(arrays_under(state, f"{which}/"))
             saved = state.get(f"scales/{which}")
             self.write_back(which, None if saved is None else quant.scales_of_rows(saved))
 

@@ -22,7 +22,7 @@ import numpy as np
 from berry_edge.errors import BerryError
 from berry_edge.hw.quant import scale_rows, scales_of_rows
 from berry_edge.nn.network import Network
-from berry_edge.runio import atomic_path
+from berry_edge.runio import arrays_under, atomic_path
 
 FORMAT = "berry-edge-policy"
 VERSION = 1
@@ -136,7 +136,7 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
                          "JSON objects)")
     if meta["obs_shape"] != meta["arch"].get("obs"):
         raise BerryError(f"{path}: observation shape does not match the architecture")
-    params = {k[len("param/"):]: v for k, v in contents.items() if k.startswith("param/")}
+    params = arrays_under(contents, "param/")
     try:
         network = Network(meta["arch"], seed=None)
         network.set_params(params)

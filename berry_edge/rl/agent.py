@@ -20,6 +20,7 @@ from berry_edge.rl.config import DQNConfig
 from berry_edge.rl.replay import NStep, ReplayBuffer
 from berry_edge.rl.rollout import Obs, stack
 from berry_edge.rl.update import UpdateStats, dqn_update
+from berry_edge.runio import arrays_under
 
 
 class DQNAgent:
@@ -90,12 +91,9 @@ class DQNAgent:
         return out
 
     def restore(self, state: dict[str, Any]) -> None:
-        def group(prefix: str) -> dict[str, np.ndarray]:
-            return {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
-
-        self.opt.m = {k: v.copy() for k, v in group("adam_m/").items()}
-        self.opt.v = {k: v.copy() for k, v in group("adam_v/").items()}
-        for k, v in group("replay/").items():
+        self.opt.m = {k: v.copy() for k, v in arrays_under(state, "adam_m/").items()}
+        self.opt.v = {k: v.copy() for k, v in arrays_under(state, "adam_v/").items()}
+        for k, v in arrays_under(state, "replay/").items():
             getattr(self.replay, k)[: len(v)] = v
         self.updates, self.opt.t, self.replay.size, self.replay.next_index = (
             int(x) for x in state["counters"])

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from berry_edge.accelerator import Accelerator
+from berry_edge.runio import arrays_under
 
 PREFIX = "guard/"
 
@@ -125,8 +126,7 @@ class PolicyGuard:
         self.incumbent = Window(**counters["incumbent"]) if counters["incumbent"] else None
         self.closed = [Window(**w) for w in counters["closed"]]
         self.rollbacks = counters["rollbacks"]
-        self.best = {k[len(PREFIX):]: v.copy() for k, v in arrays.items()
-                     if k.startswith(PREFIX)}
+        self.best = {k: v.copy() for k, v in arrays_under(arrays, PREFIX).items()}
 
     def summary(self) -> dict[str, Any]:
         """What the guard measured and chose (for report.json)."""
