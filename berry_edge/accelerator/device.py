@@ -247,8 +247,10 @@ class Accelerator:
             else:
                 self.weight_sram.write(addr, q.codes)
             self.scales[which][i] = q.scale
+        # the scales a later load of this network must write with; set only when they
+        # change, so that deploying a shared read-only policy (evaluation) leaves it as is
         kept = None if scales is None else dict(scales)
-        if net.weight_scales != kept:  # what a later load of this network must write with
+        if net.weight_scales != kept:
             net.weight_scales = kept
 
     def weights_state(self) -> dict[str, np.ndarray]:
