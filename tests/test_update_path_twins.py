@@ -9,6 +9,7 @@ import pytest
 from berry_edge.accelerator import output_stage
 from berry_edge.hw import quant, requant
 from berry_edge.nn import functional as F
+from berry_edge.nn import gemm
 
 
 def _shapes(seed: int):
@@ -174,11 +175,9 @@ def test_quantize_per_sample_equals_twin(seed):
     if nan_sample:  # a NaN sample gets scale 1 (its codes are undefined)
         x.reshape(shape[0], -1)[1, -1] = np.nan
     codes, scales = requant.quantize_per_sample(x)
-    with np.errstate(invalid="ignore"):  # the NaN sample's cast
-        codes_ref, scales_ref = requant.quantize_per_sample_reference(x)
+    codes_ref, scales_ref = requant.quantize_per_sample_reference(x)
     np.testing.assert_array_equal(scales, scales_ref)
-    keep = [b for b in range(shape[0]) if not (nan_sample and b == 1)]
-    np.testing.assert_array_equal(codes[keep], codes_ref[keep])
+    np.testing.assert_array_equal(codes, codes_ref)  # NaN quotients too: code 0 in both
     assert codes.dtype == np.int8 and scales[0] == 1.0 and (not nan_sample or scales[1] == 1.0)
 
 
@@ -266,13 +265,35 @@ def test_peak_magnitude_equals_numpy(seed):
 
 
 @pytest.mark.parametrize("shape", [(4, 16, 22, 22), (3, 32, 9, 9), (2, 64, 4, 4)])
-def test_conv_backward_dw_is_the_matmul_bit_for_bit(shape):
-    """`conv_backward` takes dw with `np.dot` (it releases the GIL where `@` did not): the
-    same BLAS product as `@`, bit for bit, on the policies' convolution shapes."""
+def test_conv_backward_gemms_are_the_fixed_order_twin_bit_for_bit(shape):
+    """`conv_backward`'s dw and dx GEMMs sum in `gemm.matmul`'s order (its numpy twin),
+    bit for bit, on the policies' convolution shapes."""
     rng = np.random.default_rng(shape[1])
     dy = rng.standard_normal(shape).astype(np.float32)
     cols = rng.standard_normal((shape[0] * shape[2] * shape[3], 25)).astype(np.float32)
-    w = np.zeros((shape[1], 1, 5, 5), np.float32)
-    _, dw, _ = F.conv_backward(dy, cols, w, (shape[0], 1, 48, 48), 2, 0, need_dx=False)
+    w = rng.standard_normal((shape[1], 1, 5, 5)).astype(np.float32)
+    x_shape = (shape[0], 1, 2 * shape[2] + 3, 2 * shape[3] + 3)
+    dx, dw, _ = F.conv_backward(dy, cols, w, x_shape, 2, 0)
     rows = F.nchw_to_gemm_rows(dy)
-    np.testing.assert_array_equal(dw, (rows.T @ cols).reshape(w.shape))
+    np.testing.assert_array_equal(dw, gemm.matmul_reference(rows.T, cols).reshape(w.shape))
+    want_dx = F.col2im_reference(gemm.matmul_reference(rows, w.reshape(shape[1], -1)), x_shape,
+                                 5, 2, 0)
+    np.testing.assert_array_equal(dx, want_dx)
+
+
+def test_linear_backward_gemms_are_the_fixed_order_twin_bit_for_bit():
+    rng = np.random.default_rng(3)
+    dy = rng.standard_normal((32, 1024)).astype(np.float32)
+    x = rng.standard_normal((32, 1028)).astype(np.float32)
+    w = rng.standard_normal((1024, 1028)).astype(np.float32)
+    dx, dw, db = F.linear_backward(dy, x, w)
+    np.testing.assert_array_equal(dx, gemm.matmul_reference(dy, w))
+    np.testing.assert_array_equal(dw, gemm.matmul_reference(dy.T, x))
+    np.testing.assert_array_equal(db, dy.sum(axis=0))
+
+
+def test_nan_weights_get_code_zero_in_kernel_and_twin():
+    w = np.array([np.nan, 1.0, -np.nan, -2.0, np.inf, -np.inf], np.float32)
+    codes = quant.quantize_codes(w, 0.01)
+    np.testing.assert_array_equal(codes, quant.quantize_codes_reference(w, 0.01))
+    np.testing.assert_array_equal(codes, [0, 100, 0, -127, 127, -127])

@@ -53,7 +53,6 @@ dot-product kernel. For K < 32 the channel kernel always won (the dot-product ti
 
 from __future__ import annotations
 
-import llvmlite.binding as llvm
 import numba
 import numpy as np
 from llvmlite import ir
@@ -61,11 +60,13 @@ from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
+from berry_edge.hw.cpu import target_features
+
 _VL = 32  # int8 lanes per K chunk: one 512-bit vector of int16 after widening
 _W = _VL // 2  # int32 lanes of an accumulator
-_FEATURES = llvm.get_host_cpu_features()  # name -> enabled (`flatten()` also lists "-x")
-_HAS_AVX512BW = bool(_FEATURES.get("avx512bw", False))
-_HAS_VNNI = _HAS_AVX512BW and bool(_FEATURES.get("avx512vnni", False))
+_FEATURES = target_features()  # of the CPU numba compiles for (berry_edge.hw.cpu)
+_HAS_AVX512BW = "avx512bw" in _FEATURES
+_HAS_VNNI = _HAS_AVX512BW and "avx512vnni" in _FEATURES
 _NL = 16  # int32 lanes (output channels) of one vpdpbusd accumulator
 
 

@@ -66,13 +66,15 @@ def scale_for(w: np.ndarray, clip: float | None = None) -> float:
 def _codes_nb(w, scale, codes):
     for k in range(w.size):
         q = np.rint(np.float64(w[k]) / scale)
-        codes[k] = -QMAX if q < -QMAX else (QMAX if q > QMAX else q)
+        # NaN -> 0 explicitly: a float-to-int cast of NaN is undefined in LLVM, and AVX2 and
+        # AVX-512 code gave different codes
+        codes[k] = 0 if q != q else (-QMAX if q < -QMAX else (QMAX if q > QMAX else q))
 
 
 def quantize_codes(w: np.ndarray, scale: float) -> np.ndarray:
     """int8 codes rint(w / scale) saturated to +-127 (division in float64): one numba pass.
 
-    Finite weights: a NaN gets an undefined code (the update stops on a NaN loss first).
+    A NaN gets code 0 (the update stops on a NaN loss before it writes one back).
     """
     flat = np.ascontiguousarray(w).reshape(-1)
     if flat.dtype == np.float16:  # numba has no float16; float32 holds it exactly
@@ -85,7 +87,9 @@ def quantize_codes(w: np.ndarray, scale: float) -> np.ndarray:
 def quantize_codes_reference(w: np.ndarray, scale: float) -> np.ndarray:
     """Plain-numpy twin of `quantize_codes`."""
     w64 = np.asarray(w, dtype=np.float64)
-    return np.clip(np.rint(w64 / scale), -QMAX, QMAX).astype(np.int8)
+    with np.errstate(invalid="ignore"):
+        q = np.clip(np.rint(w64 / scale), -QMAX, QMAX)
+    return np.where(np.isnan(q), 0.0, q).astype(np.int8)
 
 
 def quantize(w: np.ndarray, clip: float | None = None, scale: float | None = None) -> QTensor:

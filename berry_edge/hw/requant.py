@@ -99,13 +99,17 @@ def _quantize_nb(flat, codes, scales):
         scales[b] = scale
         for k in range(row.size):
             q = np.rint(row[k] / scale)
-            out[k] = min(max(q, np.float32(-QMAX)), np.float32(QMAX))
+            # NaN -> 0 explicitly (-inf / inf too): a float-to-int cast of NaN is undefined
+            # in LLVM, and AVX2 and AVX-512 code gave different codes
+            q = np.float32(0.0) if q != q else min(max(q, np.float32(-QMAX)), np.float32(QMAX))
+            out[k] = q
 
 
 def quantize_per_sample(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Symmetric int8 codes of each sample of `x` (B, ...) and the per-sample scales (B,).
 
-    Finite inputs: a NaN gets an undefined code (the update checks its loss for NaN).
+    A NaN quotient gets code 0: a NaN input, and -inf or inf in a sample whose peak is
+    infinite (the update checks its loss for NaN).
     """
     flat = np.ascontiguousarray(x, dtype=np.float32).reshape(x.shape[0], -1)
     codes = np.empty(flat.shape, dtype=np.int8)
@@ -119,5 +123,7 @@ def quantize_per_sample_reference(x: np.ndarray) -> tuple[np.ndarray, np.ndarray
     flat = np.asarray(x, dtype=np.float32).reshape(x.shape[0], -1)
     peak = np.max(np.abs(flat), axis=1) if flat.shape[1] else np.zeros(x.shape[0], np.float32)
     scale = np.where(peak > 0, peak / np.float32(QMAX), np.float32(1.0)).astype(np.float32)
-    codes = np.rint(flat / scale[:, None])
-    return np.clip(codes, -QMAX, QMAX).astype(np.int8).reshape(x.shape), scale
+    with np.errstate(invalid="ignore"):
+        codes = np.clip(np.rint(flat / scale[:, None]), -QMAX, QMAX)
+    codes = np.where(np.isnan(codes), np.float32(0.0), codes)
+    return codes.astype(np.int8).reshape(x.shape), scale

@@ -20,6 +20,7 @@ import numpy as np
 import pymunk
 from pymunk._chipmunk import ffi, lib
 
+from berry_edge import libm
 from berry_edge.nav.world import BOX, WALL_CATEGORY, Layout
 
 HEIGHT = 48
@@ -78,7 +79,7 @@ class DepthCamera:
         half = math.tan(math.radians(fov_deg) / 2)
         u = ((np.arange(width) + 0.5) / width * 2.0 - 1.0) * half    # image x, left to right
         v = (1.0 - (np.arange(height) + 0.5) / height * 2.0) * half   # image y, top to bottom
-        self.column_angles = -np.arctan(u)      # left of the heading = counter-clockwise
+        self.column_angles = -libm.arctan(u)      # left of the heading = counter-clockwise
         horiz = np.sqrt(1.0 + u * u)            # horizontal length of the pixel ray (x = 1)
         self.tan_elevation = v[:, None] / horiz[None, :]
         self.stretch = np.sqrt(1.0 + self.tan_elevation**2)   # ray length per horizontal metre
@@ -87,7 +88,7 @@ class DepthCamera:
                heading: float) -> np.ndarray:
         px, py = float(position[0]), float(position[1])
         angles = heading + self.column_angles
-        dx, dy = np.cos(angles), np.sin(angles)
+        dx, dy = libm.cos(angles), libm.sin(angles)
         ends = list(zip((px + self.range_m * dx).tolist(), (py + self.range_m * dy).tolist(),
                         strict=True))
         types, alphas, counts = _cast(space, (px, py), ends)

@@ -11,6 +11,7 @@ import numpy as np
 import pymunk
 from gymnasium import spaces
 
+from berry_edge import libm
 from berry_edge.errors import BerryError
 from berry_edge.hw.chip import parse_vdd
 from berry_edge.nav import actions
@@ -185,7 +186,7 @@ class UavNavEnv(gym.Env):
             return
         direction = np.array([run * math.cos(self.heading), run * math.sin(self.heading),
                               rise]) / length
-        turn = math.acos(min(max(float(direction @ self._direction), -1.0), 1.0))
+        turn = math.acos(min(max(libm.dot3(direction, self._direction), -1.0), 1.0))
         dt, self._speed = fly_leg(self.chain, self._speed, turn, length)
         self._direction = direction
         self.flight_distance_m += length

@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from berry_edge import libm
 from berry_edge.errors import BerryError
 from berry_edge.hw.chip import parse_vdd
 from berry_edge.hw.energy import NOMINAL_VOLTS, energy_scale, frequency_hz, rel_to_volts
@@ -157,7 +158,7 @@ def fly_leg(chain: Chain, speed_in: Real, turn_rad: Real, length_m: Real) -> tup
     s = np.minimum(speed_in, v)
     half_turn = np.minimum(np.abs(turn_rad), math.pi) / 2
     with np.errstate(divide="ignore"):
-        radius = np.where(half_turn < math.pi / 2, 0.5 * length_m / np.tan(half_turn), 0.0)
+        radius = np.where(half_turn < math.pi / 2, 0.5 * length_m / libm.tan(half_turn), 0.0)
     corner = np.minimum(s, np.sqrt(chain.turn_acceleration_mps2 * radius))
     braking = (s - corner) ** 2 / (2.0 * a * np.maximum(s, 1e-300))
     ramp = (v * v - corner * corner) / (2.0 * a)

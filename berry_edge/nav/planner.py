@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from berry_edge import libm
 from berry_edge.nav import actions
 from berry_edge.nav.env import SUBSTEPS, UavNavEnv
 from berry_edge.nav.world import Layout, footprint_distance
@@ -62,11 +63,11 @@ class Pilot:
         yaw = np.array([m[0] for m in moves]) + env.heading
         climb = np.array([m[1] for m in moves])
         floor, ceiling = env.world.altitude_m
-        z_end = np.clip(env.altitude + actions.LEG_LENGTH_M * np.sin(climb), floor, ceiling)
-        run = actions.LEG_LENGTH_M * np.cos(climb)
+        z_end = np.clip(env.altitude + actions.LEG_LENGTH_M * libm.sin(climb), floor, ceiling)
+        run = actions.LEG_LENGTH_M * libm.cos(climb)
         f = np.arange(1, SUBSTEPS + 1) / SUBSTEPS
         xy = env.position + (f[None, :, None] * run[:, None, None]
-                             * np.stack([np.cos(yaw), np.sin(yaw)], -1)[:, None, :])
+                             * np.stack([libm.cos(yaw), libm.sin(yaw)], -1)[:, None, :])
         z = env.altitude + f[None, :] * (z_end - env.altitude)[:, None]
         unsafe = self._unsafe(xy.reshape(-1, 2), z.ravel()).reshape(len(moves), SUBSTEPS)
         score = (self._cost_at(xy[:, -1]) + np.abs(z_end - self.cruise)

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pymunk
 
+from berry_edge import libm
 from berry_edge.errors import BerryError
 from berry_edge.resources import resolve
 from berry_edge.schema import Section, read_yaml
@@ -117,7 +118,7 @@ class World:
 def footprint_distance(points: np.ndarray, obstacles: dict[str, np.ndarray]) -> np.ndarray:
     """(P, N) signed horizontal distance from each point to each footprint (< 0 inside)."""
     rel = points[:, None, :] - obstacles["centers"][None, :, :]
-    cos, sin = np.cos(obstacles["angles"]), np.sin(obstacles["angles"])
+    cos, sin = libm.cos(obstacles["angles"]), libm.sin(obstacles["angles"])
     u = rel[..., 0] * cos + rel[..., 1] * sin
     v = -rel[..., 0] * sin + rel[..., 1] * cos
     half = obstacles["half"]

@@ -19,6 +19,8 @@ import numba
 import numpy as np
 from numba import uint64 as u64
 
+from berry_edge.nn.gemm import matmul
+
 
 def conv_output_size(size: int, kernel: int, stride: int, padding: int) -> int:
     """Output length of one spatial axis: floor((size + 2*padding - kernel) / stride) + 1."""
@@ -178,25 +180,25 @@ def conv_backward(dy: np.ndarray, cols: np.ndarray, w: np.ndarray, x_shape: tupl
     """Gradients of a convolution given its output gradient `dy` (B, O, OH, OW).
 
     `cols` are the im2col windows of the input that was used, `w` (O, C, R, S) the weights
-    that were used. Returns (dx or None, dw, db). dw is `np.dot`: the same BLAS call and bits
-    as `@`, which held the GIL all along for the first convolution's (16 x 15488) @
-    (15488 x 25) and so stalled BERRY's other pass.
+    that were used. Returns (dx or None, dw, db); the GEMMs sum in `gemm.matmul`'s fixed
+    order.
     """
     rows = nchw_to_gemm_rows(dy)
-    dw = np.dot(rows.T, cols).reshape(w.shape)
+    dw = matmul(rows.T, cols).reshape(w.shape)
     db = rows.sum(axis=0)
     dx = None
     if need_dx:
-        dcols = rows @ w.reshape(w.shape[0], -1)
+        dcols = matmul(rows, w.reshape(w.shape[0], -1))
         dx = col2im(dcols, x_shape, w.shape[2], stride, padding)
     return dx, dw, db
 
 
 def linear_backward(dy: np.ndarray, x: np.ndarray, w: np.ndarray, need_dx: bool = True
                     ) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
-    """Gradients of y = x @ w.T + b for w of shape (out, in). Returns (dx or None, dw, db)."""
-    dx = dy @ w if need_dx else None
-    return dx, dy.T @ x, dy.sum(axis=0)
+    """Gradients of y = x @ w.T + b for w of shape (out, in). Returns (dx or None, dw, db);
+    the GEMMs sum in `gemm.matmul`'s fixed order."""
+    dx = matmul(dy, w) if need_dx else None
+    return dx, matmul(dy.T, x), dy.sum(axis=0)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from berry_edge.nn import functional as F
+from berry_edge.nn.gemm import matmul
 
 
 class Layer:
@@ -90,7 +91,7 @@ class Conv2d(Layer):
     def forward(self, x: np.ndarray) -> np.ndarray:
         w = self.params["W"]
         cols = F.im2col(x, self.kernel, self.stride, self.padding)
-        y = cols @ w.reshape(w.shape[0], -1).T + self.params["b"]
+        y = matmul(cols, w.reshape(w.shape[0], -1).T) + self.params["b"]
         _, oh, ow = self.output_shape(x.shape[1:])
         self._cache = (cols, x.shape)
         return F.gemm_rows_to_nchw(y, x.shape[0], oh, ow)
@@ -125,7 +126,7 @@ class Linear(Layer):
 
     def forward(self, x: np.ndarray) -> np.ndarray:
         self._cache = (x,)
-        return x @ self.params["W"].T + self.params["b"]
+        return matmul(x, self.params["W"].T) + self.params["b"]
 
     def backward(self, dy: np.ndarray) -> np.ndarray:
         (x,) = self._cache

@@ -6,6 +6,7 @@ with the float master weights in the protected nominal-voltage domain (docs/arch
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 
 import numpy as np
@@ -13,12 +14,65 @@ from numba import njit
 
 
 def clip_grad_norm(grads: Mapping[str, np.ndarray], max_norm: float) -> float:
-    """Scales all gradients in place so their global L2 norm is <= max_norm; returns the norm."""
-    norm = float(np.sqrt(sum(float(np.vdot(g, g)) for g in grads.values())))
+    """Scales all gradients in place so their global L2 norm is <= max_norm; returns the norm
+    (summed in float64 in `sum_squares`' fixed order, gradient by gradient in dict order)."""
+    norm = math.sqrt(sum(sum_squares(g) for g in grads.values()))
     if norm > max_norm:
         for g in grads.values():
             g *= max_norm / (norm + 1e-12)
     return norm
+
+
+_LANES = 16
+
+
+def sum_squares(x: np.ndarray) -> float:
+    """sum(x^2) in float64 in a fixed order: element i goes to lane i % 16 of the first
+    16 * (n // 16) (each lane summed in index order), the lanes are folded by halves (lane
+    l += lane l + w for w = 8, 4, 2, 1), then the tail is added in order. BLAS's dot product
+    sums in an order of its CPU kernel's choosing; this order is the same on every CPU."""
+    flat = np.ascontiguousarray(x).reshape(-1)
+    if flat.dtype not in (np.float32, np.float64):
+        return sum_squares_reference(flat)
+    return float(_sum_squares_nb(flat))
+
+
+@njit(cache=True, nogil=True)
+def _sum_squares_nb(x):  # pragma: no cover - numba
+    lanes = np.zeros(_LANES)
+    full = x.size - x.size % _LANES
+    for i in range(0, full, _LANES):
+        for lane in range(_LANES):
+            v = np.float64(x[i + lane])
+            lanes[lane] += v * v
+    width = _LANES
+    while width > 1:
+        width //= 2
+        for lane in range(width):
+            lanes[lane] += lanes[lane + width]
+    total = lanes[0]
+    for i in range(full, x.size):
+        v = np.float64(x[i])
+        total += v * v
+    return total
+
+
+def sum_squares_reference(x: np.ndarray) -> float:
+    """Plain-numpy twin of `sum_squares` (the lanes as the columns of an (n // 16, 16)
+    array, which numpy sums down each column row by row)."""
+    flat = np.asarray(x, dtype=np.float64).reshape(-1)
+    full = flat.size - flat.size % _LANES
+    lanes = np.zeros(_LANES)
+    for row in (flat[:full] * flat[:full]).reshape(-1, _LANES):
+        lanes += row
+    width = _LANES
+    while width > 1:
+        width //= 2
+        lanes[:width] += lanes[width:2 * width]
+    total = float(lanes[0])
+    for v in flat[full:]:
+        total += float(v) * float(v)
+    return total
 
 
 class SGD:

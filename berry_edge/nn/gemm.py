@@ -1,0 +1,196 @@
+"""Float GEMM with one summation order on every CPU: the backward pass's and float layers' matmuls.
+
+`matmul(a, b)` is C = A @ B for A (M, K) of any strides and B (K, N), float32 or float64,
+with
+
+    C[i, j] = (...((a[i,0] b[0,j] + a[i,1] b[1,j]) + a[i,2] b[2,j]) + ...) + a[i,K-1] b[K-1,j]
+
+every product rounded to the dtype and the K products added in order from k = 0: no FMA, no
+reassociation. A BLAS library picks its kernel, its blocking of K and its use of FMA by CPU
+(OpenBLAS's Haswell and SkylakeX sgemm differ in the last bits for the same operands), so
+training through BLAS gave other weights on an AVX2-only CPU than on an AVX-512 one
+(docs/architecture.md §9). Here only the vector width follows the CPU, and the lanes of a
+vector are different outputs, so every x86-64 CPU computes the same bits.
+
+The kernel keeps a register tile of C (4 rows x 2-4 vectors) for the whole of K: per k it
+broadcasts 4 elements of A and loads the tile's stretch of a row of B. The tile body is LLVM
+IR (`numba.extending.intrinsic`) because numba cannot hold a vector in a register across a
+loop. `matmul_reference` is its plain-numpy twin (one rank-1 update per k), held bit-equal by
+a test.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+from berry_edge.hw.cpu import target_features
+
+_VECTOR_BYTES = 64 if "avx512f" in target_features() else 32
+_NV = 4 if _VECTOR_BYTES == 64 else 2  # vectors per tile row: 16 (AVX-512) or 8 accumulators
+_MR = 4  # rows per tile
+
+
+def _make_tile(mr: int, masked: bool):
+    """Intrinsic tile(a, b, c, i, j, n): c[i:i+mr, j:j+w] = a[i:i+mr] @ b[:, j:j+w] in the
+    fixed order, w = _NV vectors; `masked`: only the columns < n are read and written."""
+
+    @intrinsic
+    def tile(typingctx, a, b, c, i, j, n):
+        sig = types.void(a, b, c, i, j, n)
+
+        def codegen(context, builder, signature, args):
+            aty = signature.args[0]
+            av, bv, cv = (context.make_array(t)(context, builder, v)
+                          for t, v in zip(signature.args[:3], args[:3], strict=True))
+            ii, jj, nn = args[3:]
+            i1, i8, i32, i64 = (ir.IntType(w) for w in (1, 8, 32, 64))
+            elt = context.get_value_type(aty.dtype)
+            size = aty.dtype.bitwidth // 8
+            lanes = _VECTOR_BYTES // size
+            vec = ir.VectorType(elt, lanes)
+
+            def const(x):
+                return ir.Constant(i64, x)
+
+            def at(base, off):
+                return builder.gep(base, [off])
+
+            kk = cgutils.unpack_tuple(builder, av.shape)[1]
+            sa_row, sa_k = cgutils.unpack_tuple(builder, av.strides)
+            sb = cgutils.unpack_tuple(builder, bv.strides)[0]
+            sc = cgutils.unpack_tuple(builder, cv.strides)[0]
+            abase, bbase, cbase = (builder.bitcast(x.data, i8.as_pointer()) for x in (av, bv, cv))
+            col = builder.mul(jj, const(size))
+            arows = [at(abase, builder.mul(builder.add(ii, const(r)), sa_row)) for r in range(mr)]
+            crows = [at(cbase, builder.add(builder.mul(builder.add(ii, const(r)), sc), col))
+                     for r in range(mr)]
+            bcol = at(bbase, col)
+            masks = []
+            if masked:
+                iota = ir.Constant(ir.VectorType(i64, lanes), list(range(lanes)))
+                for v in range(_NV):
+                    left = builder.sub(nn, builder.add(jj, const(v * lanes)))
+                    splat = builder.insert_element(ir.Constant(ir.VectorType(i64, lanes), None),
+                                                   left, ir.Constant(i32, 0))
+                    splat = builder.shuffle_vector(
+                        splat, splat, ir.Constant(ir.VectorType(i32, lanes), None))
+                    masks.append(builder.icmp_signed("<", iota, splat))
+                suffix = f"v{lanes}{'f32' if size == 4 else 'f64'}.p0"
+                mask_ty = ir.VectorType(i1, lanes)
+                mload = cgutils.get_or_insert_function(
+                    builder.module, ir.FunctionType(vec, [vec.as_pointer(), i32, mask_ty, vec]),
+                    f"llvm.masked.load.{suffix}")
+                mstore = cgutils.get_or_insert_function(
+                    builder.module,
+                    ir.FunctionType(ir.VoidType(), [vec, vec.as_pointer(), i32, mask_ty]),
+                    f"llvm.masked.store.{suffix}")
+
+            def vptr(base, v):
+                return builder.bitcast(at(base, const(v * lanes * size)), vec.as_pointer())
+
+            zero = ir.Constant(vec, None)
+            accs = [[cgutils.alloca_once_value(builder, zero) for _ in range(_NV)]
+                    for _ in range(mr)]
+            with cgutils.for_range(builder, kk) as loop:
+                brow = at(bcol, builder.mul(loop.index, sb))
+                if masked:
+                    bs = [builder.call(mload, [vptr(brow, v), ir.Constant(i32, size), masks[v],
+                                               zero]) for v in range(_NV)]
+                else:
+                    bs = [builder.load(vptr(brow, v), align=size) for v in range(_NV)]
+                for r in range(mr):
+                    x = builder.load(builder.bitcast(at(arows[r], builder.mul(loop.index, sa_k)),
+                                                     elt.as_pointer()), align=size)
+                    xv = builder.insert_element(zero, x, ir.Constant(i32, 0))
+                    xv = builder.shuffle_vector(xv, xv, ir.Constant(ir.VectorType(i32, lanes),
+                                                                    None))
+                    for v in range(_NV):
+                        # fmul then fadd without fast-math flags: LLVM may not fuse them
+                        acc = builder.fadd(builder.load(accs[r][v]), builder.fmul(xv, bs[v]))
+                        builder.store(acc, accs[r][v])
+            for r in range(mr):
+                for v in range(_NV):
+                    value = builder.load(accs[r][v])
+                    if masked:
+                        builder.call(mstore, [value, vptr(crows[r], v), ir.Constant(i32, size),
+                                              masks[v]])
+                    else:
+                        builder.store(value, vptr(crows[r], v), align=size)
+            return context.get_dummy_value()
+
+        return sig, codegen
+
+    return tile
+
+
+_tile_rows, _tile_rows_masked = _make_tile(_MR, False), _make_tile(_MR, True)
+_tile_row, _tile_row_masked = _make_tile(1, False), _make_tile(1, True)
+
+
+@numba.njit(cache=True, nogil=True)
+def _panel(a, b, c, j, n, masked):
+    # c[:, j:j+w] for every row: tiles of _MR rows, the last one overlapping the one before
+    # (its rows are computed again, with the same bits); single rows when M < _MR
+    m = a.shape[0]
+    if m >= _MR:
+        for blk in range((m + _MR - 1) // _MR):
+            i = min(blk * _MR, m - _MR)
+            if masked:
+                _tile_rows_masked(a, b, c, i, j, n)
+            else:
+                _tile_rows(a, b, c, i, j, n)
+    else:
+        for i in range(m):
+            if masked:
+                _tile_row_masked(a, b, c, i, j, n)
+            else:
+                _tile_row(a, b, c, i, j, n)
+
+
+@numba.njit(cache=True, nogil=True)
+def _matmul_nb(a, b, c):
+    # a (M, K) any strides, b (K, N) and c (M, N) C-contiguous, M, N >= 1
+    n = b.shape[1]
+    width = _NV * (_VECTOR_BYTES // b.itemsize)
+    full = n - n % width
+    for j in range(0, full, width):  # column panels outside: a panel of B is reused by all rows
+        _panel(a, b, c, j, n, False)
+    if full < n:
+        _panel(a, b, c, full, n, True)
+
+
+_FLOATS = (np.dtype(np.float32), np.dtype(np.float64))
+
+
+def _operands(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    a, b = np.asarray(a), np.asarray(b)
+    if a.ndim != 2 or b.ndim != 2 or a.shape[1] != b.shape[0]:
+        raise ValueError(f"matmul shapes do not match: {a.shape} @ {b.shape}")
+    dtype = np.result_type(a, b)
+    if dtype not in _FLOATS:
+        dtype = np.dtype(np.float64) if dtype.itemsize > 4 else np.dtype(np.float32)
+    return a.astype(dtype, copy=False), b.astype(dtype, copy=False)
+
+
+def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """C = A @ B (float32 or float64, as numpy promotes; float16 and integers as float32) in
+    the fixed order of the module docstring; `a` may be any strided view (e.g. a transpose)."""
+    a, b = _operands(a, b)
+    c = np.empty((a.shape[0], b.shape[1]), dtype=a.dtype)
+    if c.size:
+        _matmul_nb(a, np.ascontiguousarray(b), c)
+    return c
+
+
+def matmul_reference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Plain-numpy twin of `matmul`: C = 0, then C += outer(A[:, k], B[k]) for k in order."""
+    a, b = _operands(a, b)
+    c = np.zeros((a.shape[0], b.shape[1]), dtype=a.dtype)
+    for k in range(a.shape[1]):
+        c += np.multiply.outer(a[:, k], b[k])
+    return c
