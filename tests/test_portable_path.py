@@ -60,3 +60,14 @@ def test_pinned_rows_are_the_same_on_both_paths(probes):
 def test_short_learn_run_is_the_same_on_both_paths(probes):
     native, avx2 = probes
     assert native["learn"] == avx2["learn"]
+
+
+def test_kernels_equal_their_twins_on_the_avx2_path():
+    """The kernel and twin tests, run again on the AVX2 path (on an AVX-512 machine its
+    kernels are otherwise never compiled)."""
+    tests = [str(HERE / name) for name in ("test_kernels.py", "test_gemm.py",
+                                           "test_update_path_twins.py")]
+    result = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                             *tests], env={**os.environ, **AVX2_ENVIRONMENT},
+                            capture_output=True, text=True, timeout=900)
+    assert result.returncode == 0, result.stdout[-3000:]

@@ -67,6 +67,7 @@ _W = _VL // 2  # int32 lanes of an accumulator
 _FEATURES = target_features()  # of the CPU numba compiles for (berry_edge.hw.cpu)
 _HAS_AVX512BW = "avx512bw" in _FEATURES
 _HAS_VNNI = _HAS_AVX512BW and "avx512vnni" in _FEATURES
+_HAS_AVX2 = "avx2" in _FEATURES
 _NL = 16  # int32 lanes (output channels) of one vpdpbusd accumulator
 
 
@@ -115,6 +116,19 @@ def _make_tile(mr: int, nr: int):
 
                 def madd(x, y):
                     return builder.call(madd_fn, [x, y])
+            elif _HAS_AVX2:
+                # vpmaddwd on each 256-bit half: 16 int16 pairs -> 8 int32 lanes, twice
+                madd_fn = cgutils.get_or_insert_function(
+                    builder.module, ir.FunctionType(ir.VectorType(i32, _W // 2),
+                                                    [ir.VectorType(i16, _W)] * 2),
+                    "llvm.x86.avx2.pmadd.wd")
+                halves = lanes(range(_W)), lanes(range(_W, _VL))
+
+                def madd(x, y):
+                    lo, hi = (builder.call(madd_fn, [builder.shuffle_vector(x, x, h),
+                                                     builder.shuffle_vector(y, y, h)])
+                              for h in halves)
+                    return builder.shuffle_vector(lo, hi, lanes(range(_W)))
             else:
                 even, odd = lanes(range(0, _VL, 2)), lanes(range(1, _VL, 2))
 
