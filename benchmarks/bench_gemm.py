@@ -56,7 +56,8 @@ def time_blas(shapes: list[tuple[int, int, int]], repeats: int,
 
 
 def main() -> None:
-    from berry_edge.hw.kernels import gemm_int8, gemm_int8_reference
+    from berry_edge.hw.cpu import target_features
+    from berry_edge.hw.kernels import gemm_int8, gemm_int8_reference, kernel_name
     from berry_edge.nn.network import Network
     from berry_edge.nn.policies import ARCHITECTURES
 
@@ -78,17 +79,20 @@ def main() -> None:
     with multiprocessing.get_context("spawn").Pool(1) as pool:
         info, t_f = pool.apply(time_blas, (shapes, args.repeats, args.rounds))
     print(f"BLAS: {info}; OPENBLAS_CORETYPE={os.environ.get('OPENBLAS_CORETYPE')}")
+    isa = [f for f in ("avx2", "avx512f", "avx512bw", "avx512vnni") if f in target_features()]
+    print(f"numba target: {os.environ.get('NUMBA_CPU_NAME', 'host')} ({', '.join(isa)})")
     t_i = best_of_rounds([lambda a=a, bt=bt: gemm_int8(a, bt) for *_, a, bt in cases],
                          args.repeats, args.rounds)
     print(f"{'policy':6s} {'layer':10s} {'batch':>5s} {'M':>6s} {'K':>5s} {'N':>5s} "
-          f"{'f32 us':>8s} {'int8 us':>8s} {'ratio':>6s}")
+          f"{'f32 us':>8s} {'int8 us':>8s} {'ratio':>6s}  kernel")
     totals: dict[tuple[str, int], list[float]] = {}
     for (name, layer, batch, a, bt), tf, ti in zip(cases, t_f, t_i, strict=True):
         acc = totals.setdefault((name, batch), [0.0, 0.0])
         acc[0] += tf
         acc[1] += ti
         print(f"{name:6s} {layer:10s} {batch:5d} {a.shape[0]:6d} {a.shape[1]:5d} "
-              f"{bt.shape[0]:5d} {tf * 1e6:8.1f} {ti * 1e6:8.1f} {tf / ti:6.2f}")
+              f"{bt.shape[0]:5d} {tf * 1e6:8.1f} {ti * 1e6:8.1f} {tf / ti:6.2f}  "
+              f"{kernel_name(a.shape[0], a.shape[1], bt.shape[0])}")
     for (name, batch), (tf, ti) in totals.items():
         print(f"total {name} batch {batch}: f32 {tf * 1e6:.0f} us, int8 {ti * 1e6:.0f} us, "
               f"ratio {tf / ti:.2f}")

@@ -182,6 +182,12 @@ def main() -> None:
     for i in range(args.updates):
         berry_update(acc, opt, batches[i % 4], args.p, seed=i + 1)
     ours = args.updates / (time.perf_counter() - t)
+    from berry_edge.hw.cpu import target_features
+    from berry_edge.nn.gemm import kernel_name
+
+    isa = [f for f in ("avx2", "avx512f", "avx512bw", "avx512vnni") if f in target_features()]
+    print(f"numba target: {os.environ.get('NUMBA_CPU_NAME', 'host')} ({', '.join(isa)}); "
+          f"float GEMM {kernel_name()}")
     print(f"berry-edge: {ours:.1f} updates/s ({args.policy.upper()}, batch 32, p={args.p})")
     if theirs:
         print(f"ratio berry-edge / best PyTorch: {ours / theirs:.2f}")

@@ -200,12 +200,12 @@ def test_non_contiguous_inputs_large_m():
 
 
 def test_plain_vector_tile_without_avx512bw_is_exact(tmp_path):
-    # the dot-product tile's fallback IR (no AVX-512BW, hence no VNNI either), compiled in a
+    # the dot-product tile's plain-IR fallback (no AVX2, AVX-512BW or VNNI), compiled in a
     # fresh process with an empty numba cache so the flag is read at code generation
     script = """
 import numpy as np
 from berry_edge.hw import kernels
-kernels._HAS_AVX512BW = kernels._HAS_VNNI = False
+kernels._HAS_AVX512BW = kernels._HAS_VNNI = kernels._HAS_AVX2 = False
 rng = np.random.default_rng(3)
 for m, k, n in [(1, 1, 1), (5, 31, 3), (9, 32, 4), (17, 33, 9), (8, 100, 5), (3, 1000, 7)]:
     a = rng.integers(-128, 128, (m, k), dtype=np.int8)

@@ -13,17 +13,19 @@ Cycle and access counts of the array are computed in closed form (`berry_edge.hw
 Two kernels, both exact; numba cannot express vector types, so their tile bodies are LLVM IR
 (`numba.extending.intrinsic`).
 
-Dot-product kernel (any x86-64; the only one without AVX-512 VNNI): register-blocked 4 x 4
-output tiles. K is consumed 32 int8 at a time: each chunk of a row is sign-extended to 32
-int16 and multiplied pairwise into 16 int32 lanes (`pmaddwd`, fused with the accumulate into
-`vpdpwssd` on VNNI); the 16 vector accumulators of a tile are folded by one transposing
-shuffle/add tree into the 16 sums. int8 * int8 fits int16 and a pair of such products fits
-int32, so every partial sum is the exact int32 (wrapping) sum. Without AVX-512BW the same tile
-uses plain vector IR (slower). A K that is not a multiple of 32 ends with one chunk
-overlapping the previous one, its already-summed lanes zeroed; K < 32 zero-pads B^T to 32
-columns and reads A rows 32 bytes at a time (the extra bytes meet the zero columns), rows too
-close to the end of A going through the scalar loop. For small K the reduction tree costs as
-much as the products, which is why convolutions get the second kernel.
+Dot-product kernel (any x86-64; the only one without AVX-512 VNNI): register-blocked output
+tiles of MR x NR = one accumulator per int32 lane (4 x 4 with AVX-512BW, 2 x 4 with AVX2, whose
+16 vector registers would spill 16 accumulators). K is consumed VL int8 at a time (32 with
+AVX-512BW, 16 with AVX2): each chunk of a row is sign-extended to VL int16 and multiplied
+pairwise into VL / 2 int32 lanes (`pmaddwd`, fused with the accumulate into `vpdpwssd` on
+VNNI); the accumulators of a tile are folded by one transposing shuffle/add tree into its
+sums. int8 * int8 fits int16 and a pair of such products fits int32, so every partial sum is
+the exact int32 (wrapping) sum. Without AVX2 the same tile uses plain vector IR (slower). A K
+that is not a multiple of VL ends with one chunk overlapping the previous one, its
+already-summed lanes zeroed; K < VL zero-pads B^T to VL columns and reads A rows VL bytes at a
+time (the extra bytes meet the zero columns), rows too close to the end of A going through the
+scalar loop. For small K the reduction tree costs as much as the products, which is why
+convolutions get the second kernel where there is VNNI.
 
 Channel kernel (AVX-512 VNNI): 16 output channels per vector, no reduction at all. B^T is
 repacked on every call into pb (ceil(N/16), ceil(K/4), 16) int32, pb[g, q, l] = the 4 bytes
@@ -62,19 +64,23 @@ from numba.extending import intrinsic
 
 from berry_edge.hw.cpu import target_features
 
-_VL = 32  # int8 lanes per K chunk: one 512-bit vector of int16 after widening
-_W = _VL // 2  # int32 lanes of an accumulator
 _FEATURES = target_features()  # of the CPU numba compiles for (berry_edge.hw.cpu)
 _HAS_AVX512BW = "avx512bw" in _FEATURES
 _HAS_VNNI = _HAS_AVX512BW and "avx512vnni" in _FEATURES
 _HAS_AVX2 = "avx2" in _FEATURES
+# int8 lanes per K chunk: one vector register of int16 after widening (512 or 256 bits)
+_VL = 32 if _HAS_AVX512BW else 16
+_W = _VL // 2  # int32 lanes of an accumulator
+# the dot-product tile: MR x NR accumulators, MR * NR = _W (one transposing tree); 16 zmm
+# on AVX-512, 8 ymm on AVX2 (16 would not fit its 16 registers beside the operands)
+_MR, _NR = (4, 4) if _W == 16 else (2, 4)
 _NL = 16  # int32 lanes (output channels) of one vpdpbusd accumulator
 
 
 def _make_tile(mr: int, nr: int):
     """Intrinsic tile(a, bt, out, i, j): out[i:i+mr, j:j+nr] = a[i:i+mr] @ bt[j:j+nr].T.
 
-    The number of K columns summed is bt.shape[1] (>= 32); a rows are read with a's stride.
+    The number of K columns summed is bt.shape[1] (>= _VL); a rows are read with a's stride.
     """
 
     @intrinsic
@@ -116,19 +122,12 @@ def _make_tile(mr: int, nr: int):
 
                 def madd(x, y):
                     return builder.call(madd_fn, [x, y])
-            elif _HAS_AVX2:
-                # vpmaddwd on each 256-bit half: 16 int16 pairs -> 8 int32 lanes, twice
+            elif _HAS_AVX2:  # vpmaddwd: 16 int16 pairs -> 8 int32 lanes
                 madd_fn = cgutils.get_or_insert_function(
-                    builder.module, ir.FunctionType(ir.VectorType(i32, _W // 2),
-                                                    [ir.VectorType(i16, _W)] * 2),
-                    "llvm.x86.avx2.pmadd.wd")
-                halves = lanes(range(_W)), lanes(range(_W, _VL))
+                    builder.module, ir.FunctionType(v32, [v16, v16]), "llvm.x86.avx2.pmadd.wd")
 
                 def madd(x, y):
-                    lo, hi = (builder.call(madd_fn, [builder.shuffle_vector(x, x, h),
-                                                     builder.shuffle_vector(y, y, h)])
-                              for h in halves)
-                    return builder.shuffle_vector(lo, hi, lanes(range(_W)))
+                    return builder.call(madd_fn, [x, y])
             else:
                 even, odd = lanes(range(0, _VL, 2)), lanes(range(1, _VL, 2))
 
@@ -202,10 +201,10 @@ def _make_tile(mr: int, nr: int):
     return tile
 
 
-_tile44 = _make_tile(4, 4)
-_tile14 = _make_tile(1, 4)
-_tile41 = _make_tile(4, 1)
-_tile11 = _make_tile(1, 1)
+_tile_mn = _make_tile(_MR, _NR)
+_tile_1n = _make_tile(1, _NR)
+_tile_m1 = _make_tile(_MR, 1)
+_tile_11 = _make_tile(1, 1)
 
 
 def _emit_xor_copy(builder, abase, sa, row, rows, dst) -> None:
@@ -527,39 +526,39 @@ def _dot_int8(x: np.ndarray, y: np.ndarray) -> np.int32:
 
 @numba.njit(cache=True, nogil=True)
 def _gemm_int8_numba(a: np.ndarray, bt: np.ndarray, out: np.ndarray) -> None:
-    # a (M, K) and bt (N, Kb) C-contiguous, Kb = max(K, 32) (bt zero-padded when K < 32).
-    # Single-threaded on purpose: on this 2-core machine `parallel=True` (OpenMP layer) was
-    # no faster and its spinning threads slowed the float32 BLAS of the backward pass.
+    # a (M, K) and bt (N, Kb) C-contiguous, Kb = max(K, _VL) (bt zero-padded when K < _VL).
+    # Single-threaded on purpose: on a 2-core machine `parallel=True` (OpenMP layer) was no
+    # faster, and its spinning threads slowed the other work of an update.
     m, k = a.shape
     n = bt.shape[0]
-    # rows a tile may read 32 bytes from: all of them when K >= 32, else those whose 32-byte
-    # read stays inside A; the rest go through the scalar loop
-    mt = m if k >= 32 else max(0, m - (32 + k - 1) // k)
-    m4, n4 = mt - mt % 4, n - n % 4
+    # rows a tile may read _VL bytes from: all of them when K >= _VL, else those whose read
+    # stays inside A; the rest go through the scalar loop
+    mt = m if k >= _VL else max(0, m - (_VL + k - 1) // k)
+    mm, nn = mt - mt % _MR, n - n % _NR
     if bt.shape[0] * bt.shape[1] > a.shape[0] * a.shape[1]:
-        # large weights (linear layers): a block of 4 weight rows stays in L1, A streams past
-        for j in range(0, n4, 4):
-            for i in range(0, m4, 4):
-                _tile44(a, bt, out, i, j)
-            for i in range(m4, mt):
-                _tile14(a, bt, out, i, j)
-        for j in range(n4, n):
-            for i in range(0, m4, 4):
-                _tile41(a, bt, out, i, j)
-            for i in range(m4, mt):
-                _tile11(a, bt, out, i, j)
+        # large weights (linear layers): a block of weight rows stays in L1, A streams past
+        for j in range(0, nn, _NR):
+            for i in range(0, mm, _MR):
+                _tile_mn(a, bt, out, i, j)
+            for i in range(mm, mt):
+                _tile_1n(a, bt, out, i, j)
+        for j in range(nn, n):
+            for i in range(0, mm, _MR):
+                _tile_m1(a, bt, out, i, j)
+            for i in range(mm, mt):
+                _tile_11(a, bt, out, i, j)
     else:
         # small weights (convolutions): all of B^T stays in L1, A rows stream once
-        for i in range(0, m4, 4):
-            for j in range(0, n4, 4):
-                _tile44(a, bt, out, i, j)
-            for j in range(n4, n):
-                _tile41(a, bt, out, i, j)
-        for i in range(m4, mt):
-            for j in range(0, n4, 4):
-                _tile14(a, bt, out, i, j)
-            for j in range(n4, n):
-                _tile11(a, bt, out, i, j)
+        for i in range(0, mm, _MR):
+            for j in range(0, nn, _NR):
+                _tile_mn(a, bt, out, i, j)
+            for j in range(nn, n):
+                _tile_m1(a, bt, out, i, j)
+        for i in range(mm, mt):
+            for j in range(0, nn, _NR):
+                _tile_1n(a, bt, out, i, j)
+            for j in range(nn, n):
+                _tile_11(a, bt, out, i, j)
     for i in range(mt, m):
         for j in range(n):
             out[i, j] = _dot_int8(a[i], bt[j])
@@ -579,6 +578,15 @@ def use_vnni(m: int, k: int, n: int) -> bool:
     """The dispatch rule of `gemm_int8` (measured; see the module docstring)."""
     # (the packing gathers B^T words with int32 indices: n * ceil(k / 4) must fit)
     return _HAS_VNNI and (k < _VL or m >= 16) and n * ((k + 3) // 4) < 2**31
+
+
+def kernel_name(m: int, k: int, n: int) -> str:
+    """Which kernel `gemm_int8` runs for an (M, K) x (K, N) GEMM on this target (for
+    benchmarks and reports)."""
+    if use_vnni(m, k, n):
+        return "vnni-channel"
+    isa = "avx512bw" if _HAS_AVX512BW else ("avx2" if _HAS_AVX2 else "plain")
+    return f"dot-{isa}-{_MR}x{_NR}"
 
 
 def gemm_int8(a: np.ndarray, bt: np.ndarray) -> np.ndarray:

@@ -164,6 +164,11 @@ def _matmul_nb(a, b, c):
         _panel(a, b, c, full, n, True)
 
 
+def kernel_name() -> str:
+    """The float GEMM's tile on this target (for benchmarks and reports)."""
+    return f"fixed-order-{8 * _VECTOR_BYTES}bit-{_MR}x{_NV}vec"
+
+
 _FLOATS = (np.dtype(np.float32), np.dtype(np.float64))
 
 
