@@ -193,6 +193,7 @@ def whole_runs(forks, tiny_policy, tmp_path_factory) -> dict[str, tuple[Path, fl
     return runs
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("command", sorted(COMMANDS))
 def test_killed_at_random_moments_a_run_resumes_to_the_same_numbers(
         forks, tiny_policy, tmp_path, whole_runs, command):

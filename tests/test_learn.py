@@ -57,6 +57,7 @@ def test_run_directory_contents(uninterrupted):
     assert report["rows"][2]["processing_energy_savings_x"] == 1.0
 
 
+@pytest.mark.slow
 def test_sigint_checkpoints_and_resume_matches_the_uninterrupted_run(tiny_policy, tmp_path,
                                                                      uninterrupted):
     out = tmp_path / "cut"
@@ -110,6 +111,7 @@ def _interrupt_the_final_evaluation(policy, out, signals):
     return proc.returncode, err, time.time() - sent
 
 
+@pytest.mark.slow
 def test_sigterm_in_the_final_evaluation_stops_at_once_and_resumes_to_the_same_table(
         tiny_policy, tmp_path, uninterrupted):
     out = tmp_path / "cut"

@@ -110,6 +110,7 @@ def _cfg(tiny_policy, **kw) -> LearnConfig:
                        **kw)
 
 
+@pytest.mark.slow
 def test_guard_and_write_verify_reach_learning_and_the_report(tiny_policy, tmp_path):
     cfg = _cfg(tiny_policy, guard_window=4, write_verify=True, remap_activations=True)
     assert learning_protection(cfg) == Protection(write_verify=True, activation_remap=True)
@@ -127,6 +128,7 @@ def test_guard_and_write_verify_reach_learning_and_the_report(tiny_policy, tmp_p
         assert "weight_scales" in learned.files
 
 
+@pytest.mark.slow
 def test_guarded_run_resumes_bit_identically(tiny_policy, tmp_path):
     cmd = [sys.executable, "-m", "berry_edge.cli", "learn", "--chip", "chip2", "--vdd", "0.66",
            "--from", tiny_policy, "--baseline", tiny_policy, "--world", EASY_WORLD,
@@ -156,6 +158,7 @@ def test_guarded_run_resumes_bit_identically(tiny_policy, tmp_path):
     assert (cut / "metrics.csv").read_text() == (tmp_path / "whole" / "metrics.csv").read_text()
 
 
+@pytest.mark.slow
 def test_dies_job_rows_are_the_single_die_runs_and_it_resumes_per_die(tiny_policy, tmp_path):
     cfg = _cfg(tiny_policy, dies=2, guard_window=4)
     job = tmp_path / "job"

@@ -17,6 +17,8 @@ import pytest
 
 from berry_edge.hw.cpu import AVX2_ENVIRONMENT
 
+pytestmark = pytest.mark.slow
+
 HERE = Path(__file__).resolve().parent
 UPDATE_DIGEST = "7420628475a237a5"
 """`portable_probe.update_digest()`: the training arithmetic (fixed-order GEMMs and norms,

@@ -173,6 +173,7 @@ reproduce(["robustness", "on-device"], budget, Path(sys.argv[2]), workers=1,
 """
 
 
+@pytest.mark.slow
 def test_kill_and_resume_gives_the_same_numbers_bit_for_bit(tiny_policy, tmp_path):
     def run(out):
         return [sys.executable, "-c", RUN_SCRIPT, tiny_policy, str(out)]
