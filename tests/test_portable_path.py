@@ -20,7 +20,7 @@ from berry_edge.hw.cpu import AVX2_ENVIRONMENT
 pytestmark = pytest.mark.slow
 
 HERE = Path(__file__).resolve().parent
-UPDATE_DIGEST = "7420628475a237a5"
+UPDATE_DIGEST = "cb116ccdf7261405"
 """`portable_probe.update_digest()`: the training arithmetic (fixed-order GEMMs and norms,
 docs/architecture.md §9). Re-make it only for a change meant to change training's rounding,
 and say so."""

@@ -3,20 +3,21 @@
 `matmul(a, b)` is C = A @ B for A (M, K) of any strides and B (K, N), float32 or float64,
 with
 
-    C[i, j] = (...((a[i,0] b[0,j] + a[i,1] b[1,j]) + a[i,2] b[2,j]) + ...) + a[i,K-1] b[K-1,j]
+    c = 0;  c = fma(a[i,k], b[k,j], c) for k = 0, 1, ..., K-1;  C[i, j] = c
 
-every product rounded to the dtype and the K products added in order from k = 0: no FMA, no
+one fused multiply-add per k in order (each rounded once, as IEEE 754 defines it), no
 reassociation. A BLAS library picks its kernel, its blocking of K and its use of FMA by CPU
 (OpenBLAS's Haswell and SkylakeX sgemm differ in the last bits for the same operands), so
 training through BLAS gave other weights on an AVX2-only CPU than on an AVX-512 one
 (docs/architecture.md §9). Here only the vector width follows the CPU, and the lanes of a
 vector are different outputs, so every x86-64 CPU computes the same bits.
 
-The kernel keeps a register tile of C (4 rows x 2-4 vectors) for the whole of K: per k it
-broadcasts 4 elements of A and loads the tile's stretch of a row of B. The tile body is LLVM
+The kernel keeps a register tile of C (8 rows x 3 vectors with AVX-512, 6 x 2 with AVX2) for
+the whole of K: per k it broadcasts one element of A per row and loads the tile's stretch of
+a row of B. The tile body is LLVM
 IR (`numba.extending.intrinsic`) because numba cannot hold a vector in a register across a
-loop. `matmul_reference` is its plain-numpy twin (one rank-1 update per k), held bit-equal by
-a test.
+loop. `matmul_reference` is its plain-numpy twin (one rank-1 update per k, with an exact numpy
+emulation of the fused multiply-add), held bit-equal by a test.
 """
 
 from __future__ import annotations
@@ -31,8 +32,8 @@ from numba.extending import intrinsic
 from berry_edge.hw.cpu import target_features
 
 _VECTOR_BYTES = 64 if "avx512f" in target_features() else 32
-_NV = 4 if _VECTOR_BYTES == 64 else 2  # vectors per tile row: 16 (AVX-512) or 8 accumulators
-_MR = 4  # rows per tile
+# tile: _MR rows x _NV vectors of accumulators (24 of AVX-512's 32 registers, 12 of AVX2's 16)
+_MR, _NV = (8, 3) if _VECTOR_BYTES == 64 else (6, 2)
 
 
 def _make_tile(mr: int, masked: bool):
@@ -94,6 +95,9 @@ def _make_tile(mr: int, masked: bool):
                 return builder.bitcast(at(base, const(v * lanes * size)), vec.as_pointer())
 
             zero = ir.Constant(vec, None)
+            fma = cgutils.get_or_insert_function(
+                builder.module, ir.FunctionType(vec, [vec, vec, vec]),
+                f"llvm.fma.v{lanes}{'f32' if size == 4 else 'f64'}")
             accs = [[cgutils.alloca_once_value(builder, zero) for _ in range(_NV)]
                     for _ in range(mr)]
             with cgutils.for_range(builder, kk) as loop:
@@ -110,8 +114,8 @@ def _make_tile(mr: int, masked: bool):
                     xv = builder.shuffle_vector(xv, xv, ir.Constant(ir.VectorType(i32, lanes),
                                                                     None))
                     for v in range(_NV):
-                        # fmul then fadd without fast-math flags: LLVM may not fuse them
-                        acc = builder.fadd(builder.load(accs[r][v]), builder.fmul(xv, bs[v]))
+                        # llvm.fma: a * b + acc rounded once, on every target
+                        acc = builder.call(fma, [xv, bs[v], builder.load(accs[r][v])])
                         builder.store(acc, accs[r][v])
             for r in range(mr):
                 for v in range(_NV):
@@ -193,9 +197,48 @@ def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def matmul_reference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Plain-numpy twin of `matmul`: C = 0, then C += outer(A[:, k], B[k]) for k in order."""
+    """Plain-numpy twin of `matmul`: C = 0, then C = fma(A[:, k], B[k], C) for k in order."""
     a, b = _operands(a, b)
     c = np.zeros((a.shape[0], b.shape[1]), dtype=a.dtype)
     for k in range(a.shape[1]):
-        c += np.multiply.outer(a[:, k], b[k])
+        c = fma_reference(a[:, k, None], b[None, k], c)
     return c
+
+
+def _two_sum(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    # s = RN(x + y) and the exact error x + y - s (Knuth)
+    s = x + y
+    yy = s - x
+    return s, (x - (s - yy)) + (y - yy)
+
+
+def _add_round_to_odd(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    # x + y rounded to odd: the nearest value if exact, else the neighbour with an odd last bit
+    s, err = _two_sum(x, y)
+    ints = np.int32 if s.dtype == np.float32 else np.int64
+    even = (s.view(ints) & 1) == 0
+    toward = np.where(err > 0, np.inf, -np.inf).astype(s.dtype)
+    return np.where((err != 0) & even & np.isfinite(s), np.nextafter(s, toward), s)
+
+
+def fma_reference(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """x * y + z rounded once (a fused multiply-add), elementwise in numpy, float32 or float64.
+
+    numpy has no fma. float32: the product is exact in float64, and the sum rounded to odd in
+    float64 then to nearest in float32 is the single rounding (53 >= 24 + 2 bits). float64:
+    Boldo and Melquiond's emulation (IEEE Trans. Computers 57(4), 2008): the product split
+    exactly (Dekker), the sum of its three parts rounded to odd, then to nearest. Finite
+    operands away from overflow and underflow, as the test data are.
+    """
+    x, y, z = np.broadcast_arrays(*(np.asarray(v) for v in (x, y, z)))
+    if x.dtype == np.float32:
+        return _add_round_to_odd(x.astype(np.float64) * y, z.astype(np.float64)).astype(
+            np.float32)
+    split = 2.0**27 + 1.0  # Veltkamp: x = hi + lo with 26-bit halves
+    xh = x * split - (x * split - x)
+    yh = y * split - (y * split - y)
+    xl, yl = x - xh, y - yh
+    uh = x * y
+    ul = ((xh * yh - uh) + xh * yl + xl * yh) + xl * yl  # x * y = uh + ul exactly
+    th, tl = _two_sum(z, uh)
+    return th + _add_round_to_odd(tl, ul)
