@@ -4,10 +4,12 @@ atomic writes (a reader never sees half a file; a crash leaves the old one in pl
 from __future__ import annotations
 
 import csv
+import hashlib
+import json
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -158,3 +160,118 @@ def keep_first_rows(path: Path, rows: int) -> None:
                          "the run directory is damaged")
     with atomic_path(path) as tmp:
         tmp.write_bytes(b"".join(lines[: 1 + rows]))
+
+
+CONFIG_FILE = "config.json"
+RUN_FILE = "run.json"
+"""What made a run directory: the command and its config with the config's digest, written
+next to config.json when the run starts; resume checks config.json against it."""
+
+
+def config_digest(config: Mapping[str, Any]) -> str:
+    """The SHA-256 of a config's canonical JSON (sorted keys, no spaces)."""
+    blob = json.dumps(config, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def record_run(out_dir: Path, command: str, config: Mapping[str, Any]) -> None:
+    """Writes a new run's config.json (indented JSON) and then its run.json (`command`, the
+    config and its digest), each atomically."""
+    write_text_atomic(out_dir / CONFIG_FILE, json.dumps(dict(config), indent=2) + "\n")
+    record = {"command": command, "config_sha256": config_digest(config),
+              "config": dict(config)}
+    write_text_atomic(out_dir / RUN_FILE, json.dumps(record, indent=2) + "\n")
+
+
+def _read_json(path: Path) -> Any:
+    return json.loads(path.read_text())
+
+
+def made_by(out_dir: Path) -> str | None:
+    """The command recorded in a run directory's run.json (None: none is recorded, as in
+    directories made before run.json existed)."""
+    try:
+        record = _read_json(out_dir / RUN_FILE)
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as exc:
+        raise BerryError(f"{out_dir / RUN_FILE}: not a readable run record ({exc})") from None
+    command = record.get("command") if isinstance(record, dict) else None
+    if not isinstance(command, str):
+        raise BerryError(f"{out_dir / RUN_FILE}: not a run record (no command)")
+    return command
+
+
+def recorded_config(out_dir: Path, command: str, what: str,
+                    guess_command: Callable[[Mapping[str, Any]], str | None] | None = None
+                    ) -> dict[str, Any]:
+    """The config a run directory of `command` was started with, as its config.json holds
+    it once verified: a directory another command made is refused in one line naming that
+    command (from run.json, else `guess_command` of config.json's keys), and a config.json
+    that differs from the config run.json recorded (edited, emptied) in one line naming the
+    first differing field. A directory without run.json (made before it existed) is taken
+    as its config.json says. `what` names the directory in errors ("learning run")."""
+    try:
+        config = _read_json(out_dir / CONFIG_FILE)
+        if not isinstance(config, dict):
+            raise ValueError(f"{CONFIG_FILE} holds no JSON object")
+    except (OSError, ValueError) as exc:
+        raise BerryError(f"{out_dir}: not a {what} directory ({exc})") from None
+    maker = made_by(out_dir)
+    if maker is None and guess_command is not None:
+        maker = guess_command(config)
+    if maker is not None and maker != command:
+        raise BerryError(f"{out_dir} was made by `berry-edge {maker}`, not `berry-edge "
+                         f"{command}`: continue it with: berry-edge {maker} --resume {out_dir}")
+    if (out_dir / RUN_FILE).is_file():
+        record = _read_json(out_dir / RUN_FILE)
+        started = record.get("config")
+        if not isinstance(started, dict) or config_digest(started) != record.get(
+                "config_sha256"):
+            raise BerryError(f"{out_dir / RUN_FILE}: damaged (its config does not match its "
+                             "digest)")
+        if config_digest(config) != record["config_sha256"]:
+            field = first_difference(started, config)
+            raise BerryError(f"{out_dir / CONFIG_FILE} was edited after the run started: "
+                             f"{field}; resume needs the config the run was started with "
+                             f"(kept in {out_dir / RUN_FILE})")
+    return config
+
+
+def first_difference(started: Mapping[str, Any], now: Mapping[str, Any]) -> str:
+    """The first field (in the started config's order) where `now` differs from `started`,
+    said as "die is 5, the run was started with 0" (or "... is missing", "... was added"),
+    with the number of further fields that differ."""
+    said = []
+    for key, value in started.items():
+        if key not in now:
+            said.append(f"{key} is missing (the run was started with {value!r})")
+        elif json.dumps(now[key]) != json.dumps(value):
+            said.append(f"{key} is {now[key]!r}, the run was started with {value!r}")
+    said += [f"{key} was added (the run was started without it)"
+             for key in now if key not in started]
+    if not said:
+        return "its fields are reordered or reformatted"
+    more = len(said) - 1
+    return said[0] + (f" (and {more} more field{'s' * (more > 1)})" if more else "")
+
+
+def check_resumable(out_dir: Path, command: str, config: Any, state_file: str | None,
+                    what: str,
+                    guess_command: Callable[[Mapping[str, Any]], str | None] | None = None
+                    ) -> None:
+    """A run continues only in a directory of `command` whose config.json is the one it
+    recorded (`recorded_config`), with the config it was started with (`config`, a config
+    dataclass with `from_dict`, against the recorded one: one line naming the first differing
+    field) and, given a `state_file`, from its checkpoint."""
+    import dataclasses
+
+    saved = type(config).from_dict(recorded_config(out_dir, command, what, guess_command))
+    if saved != config:
+        field = next(f.name for f in dataclasses.fields(config)
+                     if getattr(config, f.name) != getattr(saved, f.name))
+        raise BerryError(f"{out_dir} was started with {field}={getattr(saved, field)!r}, not "
+                         f"{getattr(config, field)!r}: resume it with the config in its "
+                         f"{CONFIG_FILE}")
+    if state_file is not None and not (out_dir / state_file).is_file():
+        raise BerryError(f"{out_dir} has no checkpoint yet: start it again with --force")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import zipfile
 from pathlib import Path
@@ -21,7 +20,7 @@ from berry_edge.cli.util import (
 from berry_edge.errors import BerryError
 from berry_edge.interrupts import Stopped
 from berry_edge.rl.config import TrainConfig
-from berry_edge.rl.train import CONFIG_FILE, STATE_FILE, Interrupted, train
+from berry_edge.rl.train import STATE_FILE, Interrupted, load_run_config, train
 from berry_edge.runio import prepare_run_dir
 
 
@@ -90,14 +89,6 @@ def _train(args: argparse.Namespace) -> int:
     print_json(summary)
     warn_if_no_updates(cfg.steps, cfg.learning_starts)
     return 0
-
-
-def load_run_config(out: Path) -> TrainConfig:
-    """The config a training run directory was started with (its config.json)."""
-    try:
-        return TrainConfig.from_dict(json.loads((out / CONFIG_FILE).read_text()))
-    except (OSError, ValueError, TypeError) as exc:
-        raise BerryError(f"{out}: not a training run directory ({exc})") from None
 
 
 def interrupted_message(argv: list[str], out: Path, cfg: TrainConfig) -> str:

@@ -29,13 +29,9 @@ from berry_edge.errors import BerryError
 from berry_edge.experiments.backends import process_pool, run_local
 from berry_edge.experiments.ondevice import REPORT_FILE, TABLE_FILE, check_inputs, learn
 from berry_edge.rl.config import LearnConfig
-from berry_edge.rl.ondevice import (
-    CONFIG_FILE,
-    STATE_FILE,
-    Interrupted,
-    check_same_config,
-)
+from berry_edge.rl.ondevice import CONFIG_FILE, STATE_FILE, Interrupted, check_resumable
 from berry_edge.rl.plots import plot_on_device_dies
+from berry_edge.runio import record_run
 
 MODES = ("offline_berry", "on_device_berry", "baseline")
 
@@ -70,7 +66,7 @@ def learn_dies(cfg: LearnConfig, out_dir: Path, resume: bool = False,
         check_resumable_job(cfg, out_dir)
     check_inputs(cfg)
     if not resume:
-        cfg.save(out_dir / CONFIG_FILE)
+        record_run(out_dir, "learn", cfg.to_dict())
     tasks = [(c, str(die_dir(out_dir, c.die))) for c in die_configs(cfg)]
     reports: list[Any] = [None] * len(tasks)
     pool = process_pool(min(workers or available_cores(), len(tasks))) if len(tasks) > 1 else None
@@ -101,7 +97,7 @@ def learn_dies(cfg: LearnConfig, out_dir: Path, resume: bool = False,
 def check_resumable_job(cfg: LearnConfig, out_dir: Path) -> None:
     """A job continues only with the config it was started with (its checkpoints are per
     die)."""
-    check_same_config(cfg, out_dir)
+    check_resumable(cfg, out_dir, state_file=None)
 
 
 def _success(report: dict[str, Any], mode: str) -> float:

@@ -230,3 +230,15 @@ class LearnConfig(DQNConfig):
             if not 0.5 <= getattr(self, name) < 1.0:
                 raise BerryError(f"{name} must be in [0.5, 1), got {getattr(self, name)}")
         return super().validate()
+
+
+COMMANDS = {"train": TrainConfig, "learn": LearnConfig}
+"""The command whose run directories each config is the config.json of."""
+
+
+def command_of(config: dict[str, Any]) -> str | None:
+    """The one command whose config has every key of `config` (a run directory's
+    config.json), or None if none or both do (as for `{}`)."""
+    fits = [name for name, kind in COMMANDS.items()
+            if set(config) <= {f.name for f in dataclasses.fields(kind)}]
+    return fits[0] if len(fits) == 1 else None

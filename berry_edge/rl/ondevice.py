@@ -23,7 +23,6 @@ episodes, on Ctrl-C and on SIGTERM) and ondevice.npz (the learned policy).
 from __future__ import annotations
 
 import csv
-import dataclasses
 import json
 import time
 import zipfile
@@ -34,6 +33,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from berry_edge import runio
 from berry_edge.accelerator import Accelerator
 from berry_edge.errors import BerryError
 from berry_edge.hw.chip import Chip
@@ -43,11 +43,18 @@ from berry_edge.nav.env import UavNavEnv, nonnegative_observations
 from berry_edge.nn.checkpoint import save_checkpoint
 from berry_edge.nn.summary import load_policy
 from berry_edge.rl.agent import DQNAgent
-from berry_edge.rl.config import LearnConfig
+from berry_edge.rl.config import LearnConfig, command_of
 from berry_edge.rl.guard import PolicyGuard
 from berry_edge.rl.loop import Lockstep
 from berry_edge.rl.rollout import check_policy_fits
-from berry_edge.runio import keep_first_rows, load_arrays, remove_stale_temporaries, save_arrays
+from berry_edge.runio import (
+    keep_first_rows,
+    load_arrays,
+    record_run,
+    recorded_config,
+    remove_stale_temporaries,
+    save_arrays,
+)
 
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.csv"
@@ -80,29 +87,16 @@ def check_learning_inputs(cfg: LearnConfig) -> Chip:
 
 
 def load_run_config(out_dir: Path) -> LearnConfig:
-    """The config a learning run directory was started with (its config.json)."""
-    try:
-        return LearnConfig.from_dict(json.loads((out_dir / CONFIG_FILE).read_text()))
-    except (OSError, ValueError, TypeError) as exc:
-        raise BerryError(f"{out_dir}: not a learning run directory ({exc})") from None
+    """The config a learning run directory was started with (its config.json, verified
+    against the run's record: `berry_edge.runio.recorded_config`)."""
+    return LearnConfig.from_dict(recorded_config(out_dir, "learn", "learning run", command_of))
 
 
-def check_resumable(cfg: LearnConfig, out_dir: Path) -> None:
-    """A run continues only with the config it was started with and from a checkpoint."""
-    check_same_config(cfg, out_dir)
-    if not (out_dir / STATE_FILE).is_file():
-        raise BerryError(f"{out_dir} has no checkpoint yet: start it again with --force")
-
-
-def check_same_config(cfg: LearnConfig, out_dir: Path) -> None:
-    """`cfg` is the config `out_dir` was started with (else one line naming a field)."""
-    saved = load_run_config(out_dir)
-    if saved != cfg:
-        field = next(f.name for f in dataclasses.fields(cfg)
-                     if getattr(cfg, f.name) != getattr(saved, f.name))
-        raise BerryError(f"{out_dir} was started with {field}={getattr(saved, field)!r}, not "
-                         f"{getattr(cfg, field)!r}: resume it with the config in its "
-                         f"{CONFIG_FILE}")
+def check_resumable(cfg: LearnConfig, out_dir: Path, state_file: str | None = STATE_FILE
+                    ) -> None:
+    """A run continues only with the config it was started with and, given a `state_file`,
+    from a checkpoint (`berry_edge.runio.check_resumable`)."""
+    runio.check_resumable(out_dir, "learn", cfg, state_file, "learning run", command_of)
 
 
 def learning_protection(cfg: LearnConfig) -> Protection:
@@ -185,7 +179,7 @@ def setup_learning(cfg: LearnConfig, out_dir: Path, resume: bool = False) -> OnD
                              f"({exc})") from None
         keep_first_rows(out_dir / METRICS_FILE, counters["episode"])
     else:
-        cfg.save(out_dir / CONFIG_FILE)
+        record_run(out_dir, "learn", cfg.to_dict())
         with (out_dir / METRICS_FILE).open("w", newline="") as fh:
             csv.DictWriter(fh, FIELDS).writeheader()
     return OnDeviceRun(cfg, out_dir, chip, acc, agent, env, inference_J, update_J, counters,

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from berry_edge import runio
 from berry_edge.accelerator import Accelerator, QuantConfig
 from berry_edge.errors import BerryError
 from berry_edge.interrupts import handle_signals, requested
@@ -35,11 +36,18 @@ from berry_edge.nn.network import Network
 from berry_edge.nn.policies import ARCHITECTURES
 from berry_edge.nn.summary import load_policy
 from berry_edge.rl.agent import DQNAgent
-from berry_edge.rl.config import TrainConfig
+from berry_edge.rl.config import TrainConfig, command_of
 from berry_edge.rl.loop import Lockstep
 from berry_edge.rl.plots import plot_learning_curve
 from berry_edge.rl.rollout import SELECTION_SEED_BASE, fly_missions
-from berry_edge.runio import keep_first_rows, load_arrays, remove_stale_temporaries, save_arrays
+from berry_edge.runio import (
+    keep_first_rows,
+    load_arrays,
+    record_run,
+    recorded_config,
+    remove_stale_temporaries,
+    save_arrays,
+)
 
 EPISODE_FIELDS = ["episode", "env_step", "update", "return", "success", "collided", "length",
                   "epsilon", "loss", "update_ms"]
@@ -81,17 +89,16 @@ def policy_metadata(cfg: TrainConfig, acc: Accelerator) -> dict[str, Any]:
     return {"quant": acc.quant_config.to_dict(), "train_config": cfg.to_dict()}
 
 
+def load_run_config(out_dir: Path) -> TrainConfig:
+    """The config a training run directory was started with (its config.json, verified
+    against the run's record: `berry_edge.runio.recorded_config`)."""
+    return TrainConfig.from_dict(recorded_config(out_dir, "train", "training run", command_of))
+
+
 def check_resumable(cfg: TrainConfig, out_dir: Path) -> None:
-    """A run continues only with the config it was started with, from a checkpoint."""
-    try:
-        saved = TrainConfig.from_dict(json.loads((out_dir / CONFIG_FILE).read_text()))
-    except (OSError, ValueError, TypeError) as exc:
-        raise BerryError(f"{out_dir}: not a training run directory ({exc})") from None
-    if saved != cfg:
-        raise BerryError(f"{out_dir} was started with another config: resume it with the "
-                         f"config in its {CONFIG_FILE}")
-    if not (out_dir / STATE_FILE).is_file():
-        raise BerryError(f"{out_dir} has no checkpoint yet: start it again with --force")
+    """A run continues only with the config it was started with, from a checkpoint
+    (`berry_edge.runio.check_resumable`)."""
+    runio.check_resumable(out_dir, "train", cfg, STATE_FILE, "training run", command_of)
 
 
 def train(cfg: TrainConfig, out_dir: Path, progress: bool = True,
@@ -130,7 +137,7 @@ def train(cfg: TrainConfig, out_dir: Path, progress: bool = True,
         keep_first_rows(out_dir / "metrics.csv", loop.episodes)
         keep_first_rows(out_dir / "eval.csv", run["eval_rows"])
     else:
-        cfg.save(out_dir / CONFIG_FILE)
+        record_run(out_dir, "train", cfg.to_dict())
     mode = "a" if resume else "w"
     episodes_csv = (out_dir / "metrics.csv").open(mode, newline="")
     eval_csv = (out_dir / "eval.csv").open(mode, newline="")
