@@ -192,3 +192,52 @@ def test_learn_interrupted_while_writing_the_report_resumes(monkeypatch, tmp_pat
     assert not (out / "report.json").exists()
     code, err = in_process(["learn", "--resume", str(out), "--workers", "1", "--no-progress"])
     assert code == 0 and (out / "report.json").is_file(), err
+
+
+def test_reproduce_interrupted_counts_the_kept_tasks_and_continues_with_the_same_command(
+        monkeypatch, tmp_path, tiny_policy):
+    import berry_edge.experiments.reproduce.runner as runner
+
+    real, calls = runner.run_task, []
+
+    def task_then_interrupt(case, map_index):
+        calls.append(map_index)
+        if len(calls) == 3:
+            signal_self()()
+        return real(case, map_index)
+
+    monkeypatch.setattr(runner, "run_task", task_then_interrupt)
+    out = tmp_path / "paper"
+    argv = ["reproduce", "robustness", "--maps", "1", "--episodes", "1", "--workers", "1",
+            "--policy", f"c3f2-berry={tiny_policy}", "--policy",
+            f"c3f2-classical={tiny_policy}", "--no-progress", "--out", str(out)]
+    code, err = in_process(argv)
+    assert code == 130, err
+    assert "nothing was saved" not in err and "Traceback" not in err
+    assert len(list((out / "tasks").glob("*.json"))) == 2
+    total = int(err.split("2 of ")[1].split(" tasks")[0])
+    assert f"2 of {total} tasks are kept in {out / 'tasks'}" in err, err
+    assert f"continue with the same command: berry-edge {' '.join(argv)}" in err
+    code, err = in_process(argv)
+    assert code == 0, err
+    assert len(calls) == 3 + total - 2  # the two kept tasks are not run again
+    assert len(list((out / "tasks").glob("*.json"))) == total
+
+
+def test_tune_vdd_interrupted_says_it_keeps_nothing_and_the_command_again(monkeypatch):
+    monkeypatch.setattr("berry_edge.experiments.tune.run_task", signal_self())
+    argv = ["tune-vdd", "--chip", "chip2", "--policy", "c3f2-berry", "--dies", "2",
+            "--max-missions", "2", "--batch", "1", "--workers", "1"]
+    code, err = in_process(argv)
+    assert code == 130
+    assert "nothing was saved" not in err and "Traceback" not in err
+    assert "tune-vdd writes no file, so nothing is kept (0 of 2 dies searched)" in err, err
+    assert f"start again with: berry-edge {' '.join(argv)}" in err
+
+
+def test_any_other_command_interrupted_prints_the_command_again(monkeypatch):
+    monkeypatch.setattr("berry_edge.cli.nav.flight_report", signal_self(signal.SIGTERM))
+    code, err = in_process(["flight", "--uav", "tello"])
+    assert code == 143
+    assert "interrupted (SIGTERM); flight keeps nothing of an unfinished run" in err, err
+    assert "start again with: berry-edge flight --uav tello" in err

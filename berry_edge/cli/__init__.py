@@ -13,6 +13,7 @@ import sys
 
 from berry_edge import __version__
 from berry_edge.cli import chip, evaluate, learn, nav, policy, reproduce, train
+from berry_edge.cli.util import command_line
 from berry_edge.errors import BerryError
 from berry_edge.interrupts import Stopped, handle_signals
 
@@ -69,9 +70,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"berry-edge: error: out of memory for `{' '.join(argv)}` (is a size or count "
               "too large?)", file=sys.stderr)
         return 2
-    except Stopped as exc:
-        print(f"berry-edge: interrupted ({exc}); nothing was saved", file=sys.stderr)
-        return exc.exit_code
-    except KeyboardInterrupt:
-        print("berry-edge: interrupted; nothing was saved", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:  # the commands that keep nothing of a partial run
+        signal = f" ({exc})" if isinstance(exc, Stopped) else ""
+        print(f"berry-edge: interrupted{signal}; {args.command} keeps nothing of an unfinished "
+              f"run\nstart again with: {command_line(argv)}", file=sys.stderr)
+        return exc.exit_code if isinstance(exc, Stopped) else 130

@@ -208,10 +208,17 @@ def _tune(args: argparse.Namespace) -> int:
     if args.dies is not None:
         check_count("--dies", args.dies, MAX_MAPS)
     dies = range(args.dies) if args.dies is not None else [args.die]
-    reports = [tune_vdd(case, die, target, high=chip.parse_vdd(args.high),
-                        confidence=args.confidence, batch=args.batch,
-                        max_missions=args.max_missions, workers=args.workers,
-                        scheduler=args.scheduler) for die in dies]
+    high, reports = chip.parse_vdd(args.high), []
+    try:
+        for die in dies:
+            reports.append(tune_vdd(case, die, target, high=high, confidence=args.confidence,
+                                    batch=args.batch, max_missions=args.max_missions,
+                                    workers=args.workers, scheduler=args.scheduler))
+    except Stopped:
+        searched = f" ({len(reports)} of {len(dies)} dies searched)" if len(dies) > 1 else ""
+        print(f"berry-edge: interrupted; tune-vdd writes no file, so nothing is kept{searched}"
+              f"\nstart again with: {command_line(args.argv)}", file=sys.stderr)
+        return stop_exit_code()
     if args.json:
         emit({"dies": reports} if len(reports) > 1 else reports[0], True, "")
         return 0

@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import argparse
 import shlex
+import sys
 from dataclasses import replace
 from pathlib import Path
 
 from berry_edge.blas import available_cores
-from berry_edge.cli.util import add_unsigned_argument
-from berry_edge.experiments.reproduce import TABLES, Budget, Policies, reproduce
+from berry_edge.cli.util import add_unsigned_argument, command_line
+from berry_edge.experiments.reproduce import TABLES, Budget, Interrupted, Policies, reproduce
 from berry_edge.experiments.reproduce.policies import parse_policy_files
+from berry_edge.experiments.reproduce.runner import TASKS_DIR
+from berry_edge.interrupts import Stopped
 
 HELP = """\
 Regenerate the BERRY paper's tables and put every number side by side with the paper's:
@@ -69,16 +72,34 @@ def _reproduce(args: argparse.Namespace) -> int:
     budget = replace(budget, unsigned_activations=args.unsigned_activations, **given)
     command = _command(args)
     print(budget.label)
-    outcomes = reproduce(tables, budget, args.out, workers=args.workers,
-                         scheduler=args.scheduler,
-                         policies=Policies(parse_policy_files(args.policy)),
-                         progress=not args.no_progress, command=command)
+    try:
+        outcomes = reproduce(tables, budget, args.out, workers=args.workers,
+                             scheduler=args.scheduler,
+                             policies=Policies(parse_policy_files(args.policy)),
+                             progress=not args.no_progress, command=command)
+    except Interrupted as exc:
+        print(interrupted_message(exc, args.argv), file=sys.stderr)
+        return exc.exit_code
+    except Stopped as exc:  # while planning and checking the tables
+        print(f"berry-edge: interrupted before any task ran; the task files already in "
+              f"{args.out / TASKS_DIR} stay\ncontinue with the same command: "
+              f"{command_line(args.argv)}", file=sys.stderr)
+        return exc.exit_code
     for o in outcomes:
         print(f"{o.table}: {o.counts['agrees']} of {o.numbers} paper numbers agree, "
               f"{o.counts['differs']} differ, {o.counts['not run']} not run ({o.report})")
     if len(outcomes) > 1:
         print(f"index: {args.out / 'report.md'}")
     return 0
+
+
+def interrupted_message(exc: Interrupted, argv: list[str]) -> str:
+    """What an interrupted `reproduce` kept and the command that continues it."""
+    learning = (f"; {exc.learning} learning run{'s' * (exc.learning != 1)} under way "
+                f"keep{'s' * (exc.learning == 1)} {'its' if exc.learning == 1 else 'their'} "
+                "checkpoint" if exc.learning else "")
+    return (f"berry-edge: interrupted; {exc.kept} of {exc.total} tasks are kept in "
+            f"{exc.store}{learning}\ncontinue with the same command: {command_line(argv)}")
 
 
 def _command(args: argparse.Namespace) -> str:

@@ -9,6 +9,7 @@ with bootstrap intervals (`stats`) and written out with figures (`report`, `figu
 
 from __future__ import annotations
 
+import signal
 import time
 from collections.abc import Sequence
 from dataclasses import replace
@@ -23,6 +24,7 @@ from berry_edge.experiments.reproduce.policies import Policies
 from berry_edge.experiments.reproduce.report import Outcome, write_index, write_table
 from berry_edge.experiments.reproduce.runner import (
     TASKS_DIR,
+    LearnTask,
     Task,
     execute,
     finished_tasks,
@@ -33,11 +35,13 @@ from berry_edge.experiments.reproduce.runner import (
 )
 from berry_edge.experiments.reproduce.stats import Missions, Resampler
 from berry_edge.experiments.reproduce.tables import TABLES, Plan, Results
+from berry_edge.interrupts import Stopped, requested
 from berry_edge.nav.flight import Airframe
-from berry_edge.rl.ondevice import check_learning_inputs
+from berry_edge.rl.ondevice import STATE_FILE, check_learning_inputs
+from berry_edge.rl.ondevice import Interrupted as LearningInterrupted
 from berry_edge.runio import check_output_location
 
-__all__ = ["TABLES", "Budget", "Policies", "reproduce"]
+__all__ = ["TABLES", "Budget", "Interrupted", "Policies", "reproduce"]
 
 
 def _tasks(plan: Plan, budget: Budget, out: Path) -> list[Task]:
@@ -81,11 +85,13 @@ def reproduce(tables: Sequence[str], budget: Budget, out: Path, workers: int = 1
     out = check_output_location(out)
     plans = {name: TABLES[name].plan(budget, policies) for name in tables}
     _validate(plans)
+    tasks = {key_of(t): t for name in tables for t in _tasks(plans[name], budget, out)}
     client = connect_dask(scheduler) if scheduler is not None else None
     started, finished_before = time.perf_counter(), finished_tasks(out / TASKS_DIR)
     try:
-        tasks = {key_of(t): t for name in tables for t in _tasks(plans[name], budget, out)}
         execute(list(tasks.values()), out / TASKS_DIR, workers, client, progress)
+    except (KeyboardInterrupt, LearningInterrupted) as exc:
+        raise Interrupted.of(exc, tasks, out / TASKS_DIR) from None
     finally:
         if isinstance(scheduler, str):
             client.close()
@@ -93,9 +99,33 @@ def reproduce(tables: Sequence[str], budget: Budget, out: Path, workers: int = 1
                                         finished_tasks(out / TASKS_DIR) - finished_before,
                                         workers, command)
     outcomes = []
-    for name in tables:
-        res, per_map = _results(plans[name], budget, out)
-        outcomes.append(write_table(TABLES[name], res, per_map, out / name, command))
-    if len(tables) > 1:
-        write_index(outcomes, out, budget.label, command, invocations)
+    try:
+        for name in tables:
+            res, per_map = _results(plans[name], budget, out)
+            outcomes.append(write_table(TABLES[name], res, per_map, out / name, command))
+        if len(tables) > 1:
+            write_index(outcomes, out, budget.label, command, invocations)
+    except (KeyboardInterrupt, LearningInterrupted) as exc:
+        raise Interrupted.of(exc, tasks, out / TASKS_DIR) from None
     return outcomes
+
+
+class Interrupted(Stopped):
+    """Ctrl-C or SIGTERM during `reproduce`: `kept` of the invocation's `total` tasks are in
+    `store` (the same command runs the others), and `learning` learning runs under way keep
+    their checkpoints (they resume from them)."""
+
+    def __init__(self, signum: int, kept: int, total: int, learning: int, store: Path
+                 ) -> None:
+        super().__init__(signum)
+        self.kept, self.total, self.learning, self.store = kept, total, learning, store
+
+    @classmethod
+    def of(cls, exc: BaseException, tasks: dict[str, Task], store: Path) -> Interrupted:
+        """What the store keeps of `tasks` when `exc` stopped the run."""
+        done = {key for key in tasks if (store / f"{key}.json").is_file()}
+        learning = sum(1 for key, (spec, _) in tasks.items()
+                       if key not in done and isinstance(spec, LearnTask)
+                       and (Path(spec.run_dir) / STATE_FILE).is_file())
+        signum = getattr(exc, "signum", None) or requested() or signal.SIGINT
+        return cls(signum, len(done), len(tasks), learning, store)
