@@ -11,6 +11,7 @@ import pytest
 from conftest import EASY_WORLD
 
 from berry_edge import cli
+from berry_edge.errors import BerryError
 
 
 def in_process(argv: list[str]) -> tuple[int, list[str], str]:
@@ -75,6 +76,7 @@ def test_a_run_too_short_to_learn_is_said_after_train(tmp_path, tiny_policy):
     assert code == 0 and '"updates": 0' in out
     assert len(lines) == 1 and "warning: --steps 64 ends before learning starts" in lines[0]
     assert "learning_starts = 5000" in lines[0] and "takes no update" in lines[0]
+    assert "give train more --steps or a lower --set learning_starts=N" in lines[0]
 
 
 def test_flight_figures_are_empty_when_no_mission_succeeded():
@@ -92,3 +94,48 @@ def test_flight_figures_are_empty_when_no_mission_succeeded():
     flown = summarize(case, [[{**failed[0], "success": 1, "flight_energy_J": 40.0},
                               failed[1]]])
     assert flown["flight_energy_J"] == 40.0  # the mean over the successful missions only
+
+
+@pytest.fixture
+def learning_stub(monkeypatch):
+    """`learn`'s library call replaced by one that notes what stderr held when learning would
+    have started, and stops there."""
+    import sys
+
+    seen = []
+
+    def stub(*args, **kwargs):
+        seen.append(sys.stderr.getvalue())
+        raise BerryError("stub: no learning in this test")
+
+    monkeypatch.setattr("berry_edge.cli.learn.learn", stub)
+    return seen
+
+
+@pytest.mark.parametrize(("options", "says"), [
+    (["--steps", "300", "--set", "learning_starts=100", "--episodes", "10"],
+     "warning: with the guard, updates wait until a window of 25 missions closes, and a "
+     "mission that reaches its goal takes at least 35 legs in world medium, so the first "
+     "window needs at least 875 steps and --steps 300 ends before"),
+    (["--steps", "600", "--set", "learning_starts=100", "--guard-window", "20"],
+     "window of 20 missions closes"),
+    (["--steps", "300"], "warning: --steps 300 ends before learning starts (after "
+                         "learning_starts = 1000 env steps)"),
+])
+def test_a_learn_run_too_short_to_learn_is_said_up_front(tmp_path, learning_stub, options,
+                                                         says):
+    code, lines, _ = in_process(["learn", *options, "--out", str(tmp_path / "run")])
+    assert code == 2 and len(lines) == 2 and lines[1].endswith("stub: no learning in this test")
+    assert says in lines[0], lines
+    assert learning_stub and says in learning_stub[0]  # before learning starts
+    assert "with train" not in lines[0] and "give learn more --steps" in lines[0]
+    assert ("--guard-window" in lines[0]) != ("learning_starts=N" in lines[0])
+
+
+@pytest.mark.parametrize("options", [
+    ["--steps", "300", "--set", "learning_starts=100", "--guard-window", "0"],
+    ["--steps", "900", "--set", "learning_starts=100"],
+])
+def test_a_learn_run_that_can_learn_gets_no_warning(tmp_path, learning_stub, options):
+    code, lines, _ = in_process(["learn", *options, "--out", str(tmp_path / "run")])
+    assert code == 2 and len(lines) == 1 and "stub" in lines[0], lines

@@ -26,6 +26,7 @@ from berry_edge.rl.ondevice import (
     Diverged,
     Interrupted,
     checkpoint_progress,
+    first_window_steps,
     load_run_config,
 )
 from berry_edge.runio import prepare_run_dir
@@ -123,7 +124,8 @@ def _learn(args: argparse.Namespace) -> int:
         dies = f"dies{args.die}-{args.die + cfg.dies - 1}" if cfg.dies > 1 else f"die{args.die}"
         out = Path(args.out or f"runs/learn-{Path(args.chip).stem}-{vdd:.2f}-{dies}")
         out = prepare_run_dir(out, args.force, command_line(["learn", "--resume", str(out)]))
-        warn_if_no_updates(cfg.steps, cfg.learning_starts)
+        if not warn_if_no_updates(cfg.steps, cfg.learning_starts, "learn"):
+            warn_if_no_window_closes(cfg)
     try:
         if cfg.dies > 1:
             return _learn_dies(cfg, out, args)
@@ -142,6 +144,19 @@ def _learn(args: argparse.Namespace) -> int:
     print(format_table(report["rows"]))
     print(f"\nrun directory: {out} (report.json, table.txt, metrics.csv, learning.png)")
     return 0
+
+
+def warn_if_no_window_closes(cfg: LearnConfig) -> None:
+    """With the guard, no update runs before its first window closes: a run too short for
+    that window, if its missions reach their goal, is said on stderr before it starts."""
+    needed = first_window_steps(cfg)
+    if cfg.steps < needed:
+        print(f"berry-edge: warning: with the guard, updates wait until a window of "
+              f"{cfg.guard_window} missions closes, and a mission that reaches its goal takes "
+              f"at least {needed // cfg.guard_window} legs in world {cfg.world}, so the first "
+              f"window needs at least {needed} steps and --steps {cfg.steps} ends before: the run "
+              "likely takes no update and deploys its warm start; give learn more --steps or "
+              "a smaller --guard-window (0: off)", file=sys.stderr)
 
 
 def interrupted_message(argv: list[str], out: Path, cfg: LearnConfig) -> str:

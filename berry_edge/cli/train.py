@@ -87,7 +87,7 @@ def _train(args: argparse.Namespace) -> int:
         print(interrupted_message(args.argv, out, cfg), file=sys.stderr)
         return stop_exit_code()
     print_json(summary)
-    warn_if_no_updates(cfg.steps, cfg.learning_starts)
+    warn_if_no_updates(cfg.steps, cfg.learning_starts, "train")
     return 0
 
 

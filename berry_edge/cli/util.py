@@ -143,13 +143,16 @@ def worker_count(text: str) -> int:
     return value
 
 
-def warn_if_no_updates(steps: int, learning_starts: int) -> None:
-    """A run whose steps end before learning starts takes no update: say so on stderr
-    (learn before it starts, train when it has finished, its input checked)."""
+def warn_if_no_updates(steps: int, learning_starts: int, command: str) -> bool:
+    """A run whose steps end before learning starts takes no update: say so on stderr,
+    naming the options of `command` that change it (learn before it starts, train when it
+    has finished, its input checked). Returns whether it warned."""
     import sys
 
     if steps <= learning_starts:
         print(f"berry-edge: warning: --steps {steps} ends before learning starts (after "
               f"learning_starts = {learning_starts} env steps): the run takes no update and "
-              f"its policy stays as it started; give more --steps (or --set "
-              f"learning_starts=N with train)", file=sys.stderr)
+              f"its policy stays as it started; give {command} more --steps or a lower "
+              f"--set learning_starts=N", file=sys.stderr)
+        return True
+    return False

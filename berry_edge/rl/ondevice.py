@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import time
 import zipfile
 from dataclasses import dataclass
@@ -39,7 +40,9 @@ from berry_edge.errors import BerryError
 from berry_edge.hw.chip import Chip
 from berry_edge.hw.protection import Protection
 from berry_edge.interrupts import handle_signals, requested
+from berry_edge.nav.actions import LEG_LENGTH_M
 from berry_edge.nav.env import UavNavEnv, nonnegative_observations
+from berry_edge.nav.world import World
 from berry_edge.nn.checkpoint import save_checkpoint
 from berry_edge.nn.summary import load_policy
 from berry_edge.rl.agent import DQNAgent
@@ -84,6 +87,20 @@ def check_learning_inputs(cfg: LearnConfig) -> Chip:
                          f"every other cell fails (give a vdd where the BER is below 50%)")
     check_policy_fits(cfg.init_from, cfg.world, cfg.uav)
     return chip
+
+
+def legs_to_goal(world: str) -> int:
+    """The fewest legs of a mission that reaches its goal in `world`: from the nearest start
+    the world draws to within its goal radius, LEG_LENGTH_M at most per leg."""
+    w = World.load(world)
+    return max(1, math.ceil((w.start_goal_m[0] - w.goal_radius_m) / LEG_LENGTH_M - 1e-9))
+
+
+def first_window_steps(cfg: LearnConfig) -> int:
+    """With the guard (`cfg.guard_window` > 0): the fewest learning steps after which its
+    first window can close if every mission reaches its goal (no update runs before); 0
+    without the guard."""
+    return cfg.guard_window * legs_to_goal(cfg.world) if cfg.guard_window else 0
 
 
 def load_run_config(out_dir: Path) -> LearnConfig:
