@@ -4,6 +4,7 @@ atomic writes (a reader never sees half a file; a crash leaves the old one in pl
 from __future__ import annotations
 
 import csv
+import dataclasses
 import hashlib
 import json
 import os
@@ -264,8 +265,6 @@ def check_resumable(out_dir: Path, command: str, config: Any, state_file: str | 
     recorded (`recorded_config`), with the config it was started with (`config`, a config
     dataclass with `from_dict`, against the recorded one: one line naming the first differing
     field) and, given a `state_file`, from its checkpoint."""
-    import dataclasses
-
     saved = type(config).from_dict(recorded_config(out_dir, command, what, guess_command))
     if saved != config:
         field = next(f.name for f in dataclasses.fields(config)
