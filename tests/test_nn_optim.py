@@ -3,8 +3,17 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
-from berry_edge.nn.optim import SGD, Adam, clip_grad_norm
+from berry_edge.nn.optim import (
+    SGD,
+    Adam,
+    clip_grad_norm,
+    lane_sum,
+    lane_sum_reference,
+    std,
+    sum_squares,
+)
 
 
 def test_adam_matches_reference_formula():
@@ -58,3 +67,27 @@ def test_fused_adam_kernel_equals_numpy_twin():
         adam_update_reference(*plain, *args)
         for a, b in zip(fused, plain, strict=True):
             assert np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_lane_sums_equal_their_twin_and_numpy_closely(seed):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(0, 200)) if seed % 3 else int(rng.integers(10_000, 50_000))
+    x = (rng.standard_normal(n) * 10.0 ** rng.integers(-4, 3) + seed).astype(
+        (np.float32, np.float64)[seed % 2])
+    center = float(rng.standard_normal())
+    for square in (False, True):
+        assert lane_sum(x, center, square) == lane_sum_reference(x, center, square)
+    assert sum_squares(x) == lane_sum_reference(x, 0.0, True)
+    assert sum_squares(x) == pytest.approx(float(np.sum(x.astype(np.float64) ** 2)), rel=1e-12)
+    if n:
+        assert std(x) == pytest.approx(float(np.std(x.astype(np.float64))), rel=1e-9)
+
+
+def test_lane_sum_order_is_the_stated_one():
+    # lane 0 holds 1e16 and -1e16 (index 0 and 16), lane 1 holds 1.0: folded by halves the
+    # 1.0 survives; a plain left-to-right sum would lose it to 1e16 first
+    x = np.zeros(32)
+    x[0], x[1], x[16] = 1e16, 1.0, -1e16
+    assert lane_sum(x) == 1.0
+    assert (1e16 + 1.0) - 1e16 != 1.0

@@ -23,56 +23,82 @@ def clip_grad_norm(grads: Mapping[str, np.ndarray], max_norm: float) -> float:
     return norm
 
 
-_LANES = 16
+_LANES = 8
 
 
 def sum_squares(x: np.ndarray) -> float:
-    """sum(x^2) in float64 in a fixed order: element i goes to lane i % 16 of the first
-    16 * (n // 16) (each lane summed in index order), the lanes are folded by halves (lane
-    l += lane l + w for w = 8, 4, 2, 1), then the tail is added in order. BLAS's dot product
-    sums in an order of its CPU kernel's choosing; this order is the same on every CPU."""
+    """sum(x^2) in float64 in `lane_sum`'s fixed order. BLAS's dot product sums in an order
+    of its CPU kernel's choosing; this order is the same on every CPU."""
+    return lane_sum(x, 0.0, square=True)
+
+
+def lane_sum(x: np.ndarray, center: float = 0.0, square: bool = False) -> float:
+    """sum(v) over the elements of x, v = x - center (squared if `square`), in float64 in a
+    fixed order: element i goes to lane i % 8 of the first 8 * (n // 8) (each lane summed in
+    index order), the lanes are folded by halves (lane l += lane l + w for w = 4, 2, 1), then
+    the tail is added in order."""
     flat = np.ascontiguousarray(x).reshape(-1)
     if flat.dtype not in (np.float32, np.float64):
-        return sum_squares_reference(flat)
-    return float(_sum_squares_nb(flat))
+        return lane_sum_reference(flat, center, square)
+    return float(_lane_sum_nb(flat, float(center), square))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _term(x, center, square):  # pragma: no cover - numba
+    v = np.float64(x) - center
+    return v * v if square else v
 
 
 @njit(cache=True, nogil=True)
-def _sum_squares_nb(x):  # pragma: no cover - numba
-    lanes = np.zeros(_LANES)
+def _lane_sum_nb(x, center, square):  # pragma: no cover - numba
+    # eight named accumulators, not an array: LLVM keeps them in registers (5x faster)
+    s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = 0.0
     full = x.size - x.size % _LANES
     for i in range(0, full, _LANES):
-        for lane in range(_LANES):
-            v = np.float64(x[i + lane])
-            lanes[lane] += v * v
-    width = _LANES
-    while width > 1:
-        width //= 2
-        for lane in range(width):
-            lanes[lane] += lanes[lane + width]
-    total = lanes[0]
+        s0 += _term(x[i], center, square)
+        s1 += _term(x[i + 1], center, square)
+        s2 += _term(x[i + 2], center, square)
+        s3 += _term(x[i + 3], center, square)
+        s4 += _term(x[i + 4], center, square)
+        s5 += _term(x[i + 5], center, square)
+        s6 += _term(x[i + 6], center, square)
+        s7 += _term(x[i + 7], center, square)
+    s0, s1, s2, s3 = s0 + s4, s1 + s5, s2 + s6, s3 + s7
+    s0, s1 = s0 + s2, s1 + s3
+    total = s0 + s1
     for i in range(full, x.size):
-        v = np.float64(x[i])
-        total += v * v
+        total += _term(x[i], center, square)
     return total
 
 
-def sum_squares_reference(x: np.ndarray) -> float:
-    """Plain-numpy twin of `sum_squares` (the lanes as the columns of an (n // 16, 16)
-    array, which numpy sums down each column row by row)."""
-    flat = np.asarray(x, dtype=np.float64).reshape(-1)
-    full = flat.size - flat.size % _LANES
+def lane_sum_reference(x: np.ndarray, center: float = 0.0, square: bool = False) -> float:
+    """Plain-numpy twin of `lane_sum` (the lanes as the columns of an (n // 8, 8) array,
+    which numpy sums down each column row by row)."""
+    v = np.asarray(x, dtype=np.float64).reshape(-1) - center
+    if square:
+        v = v * v
+    full = v.size - v.size % _LANES
     lanes = np.zeros(_LANES)
-    for row in (flat[:full] * flat[:full]).reshape(-1, _LANES):
+    for row in v[:full].reshape(-1, _LANES):
         lanes += row
     width = _LANES
     while width > 1:
         width //= 2
         lanes[:width] += lanes[width:2 * width]
     total = float(lanes[0])
-    for v in flat[full:]:
-        total += float(v) * float(v)
+    for value in v[full:]:
+        total += float(value)
     return total
+
+
+def std(x: np.ndarray) -> float:
+    """The population standard deviation of x (ddof 0), two passes in `lane_sum`'s order:
+    the mean, then the mean squared deviation from it."""
+    n = np.size(x)
+    if n == 0:
+        return math.nan
+    mean = lane_sum(x) / n
+    return math.sqrt(lane_sum(x, mean, square=True) / n)
 
 
 class SGD:

@@ -24,7 +24,7 @@ from berry_edge.accelerator import Accelerator
 from berry_edge.blas import available_cores
 from berry_edge.hw.biterrors import WEIGHTS, Corruptor, FreshBitErrors, Site
 from berry_edge.nn.losses import huber_loss
-from berry_edge.nn.optim import Adam, clip_grad_norm
+from berry_edge.nn.optim import Adam, clip_grad_norm, std
 
 
 @dataclass
@@ -59,7 +59,7 @@ def clip_weights(acc: Accelerator, k_std: float | None) -> None:
         return
     for name, w in acc.nets["q"].params().items():
         if name.endswith(".W"):
-            bound = k_std * float(w.std())
+            bound = k_std * std(w)  # fixed summation order (docs/architecture.md §9)
             np.clip(w, -bound, bound, out=w)
 
 
