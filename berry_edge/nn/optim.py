@@ -112,7 +112,9 @@ class SGD:
         for name, p in params.items():
             g = grads[name]
             if self.momentum:
-                v = self.velocity.setdefault(name, np.zeros_like(p))
+                if name not in self.velocity:
+                    self.velocity[name] = np.zeros_like(p)
+                v = self.velocity[name]
                 v *= self.momentum
                 v += g
                 g = v
@@ -136,8 +138,9 @@ class Adam:
         step_size = self.lr / (1.0 - b1 ** self.t)
         c2 = float(np.sqrt(1.0 - b2 ** self.t))
         for name, p in params.items():
-            m = self.m.setdefault(name, np.zeros_like(p))
-            v = self.v.setdefault(name, np.zeros_like(p))
+            if name not in self.m:  # (setdefault would allocate the zeros at every step)
+                self.m[name], self.v[name] = np.zeros_like(p), np.zeros_like(p)
+            m, v = self.m[name], self.v[name]
             update = adam_update_nb if p.dtype == np.float32 else adam_update_reference
             update(p.reshape(-1), np.ascontiguousarray(grads[name], p.dtype).reshape(-1),
                    m.reshape(-1), v.reshape(-1), b1, b2, step_size, c2, self.eps)
