@@ -219,3 +219,22 @@ print("exact")
     result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                             env=env, timeout=300)
     assert result.returncode == 0 and "exact" in result.stdout, result.stderr[-2000:]
+
+
+@pytest.mark.parametrize("seed", range(25))
+def test_avx2_pair_kernel_is_exact(seed):
+    rng = np.random.default_rng(seed)
+    m, n = (int(v) for v in rng.integers(1, 40, 2))
+    k = int(rng.integers(1, 70))
+    a = rng.integers(-128, 128, (m, k), dtype=np.int8)
+    bt = rng.integers(-128, 128, (n, k), dtype=np.int8)
+    if seed % 4 == 0:
+        a[:] = -128
+        bt[:] = -128
+    np.testing.assert_array_equal(kernels.gemm_int8_pairs(a, bt),
+                                  kernels.gemm_int8_reference(a, bt))
+
+
+def test_pair_kernel_is_chosen_only_without_vnni_for_small_k():
+    assert kernels.use_pairs(15488, 25, 16) == (kernels._HAS_AVX2 and not kernels._HAS_VNNI)
+    assert not kernels.use_pairs(32, 1028, 1024)

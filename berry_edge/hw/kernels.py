@@ -10,7 +10,7 @@ Integer addition is associative, so the order in which the systolic array folds 
 not change a single bit: the kernel is free to use the loop order that runs fastest here.
 Cycle and access counts of the array are computed in closed form (`berry_edge.hw.systolic`).
 
-Two kernels, both exact; numba cannot express vector types, so their tile bodies are LLVM IR
+Three kernels, all exact; numba cannot express vector types, so their tile bodies are LLVM IR
 (`numba.extending.intrinsic`).
 
 Dot-product kernel (any x86-64; the only one without AVX-512 VNNI): register-blocked output
@@ -51,6 +51,12 @@ every shape (1.0-2.5x), linear layers at batch 32 included; with fewer rows and 
 repacking of B^T (~50 us for 1 MiB) is not amortized, so batch-1 linear layers keep the
 dot-product kernel. For K < 32 the channel kernel always won (the dot-product tile pads K to
 32).
+
+Pair kernel (AVX2 without VNNI, K < 32: `use_pairs`): the channel kernel's shape with AVX2's
+vpmaddwd. A and B^T are widened to int16 and seen as int32 words of two (`_pairs`); B^T's
+words are regrouped 8 channels per vector; a word of A, broadcast, times a vector of B words
+gives 8 channels' sums of two products, added into 6 rows x 2 channel groups of
+accumulators. No reduction tree and no K padding beyond an even K.
 """
 
 from __future__ import annotations
@@ -516,6 +522,131 @@ def gemm_int8_vnni_into(a: np.ndarray, bt: np.ndarray, out: np.ndarray) -> None:
         _ntile_rows(a, s, pb, corr, out, m, g0, min(4, pb.shape[0] - g0), n)
 
 
+_PL = 8  # int32 lanes (output channels) of one AVX2 pair-kernel accumulator
+_PAIR_MR, _PAIR_NG = 6, 2  # rows x channel groups per tile: 12 of AVX2's 16 registers
+
+
+def _make_ptile(mr: int, ng: int):
+    """Intrinsic ptile(a32, pb, out, i, g0, n): AVX2 pair tile over channels.
+
+    out[i+r, 8g+l] = sum_q pmaddwd(a32[i+r, q], pb[g, q, l]) for r < mr and the ng groups g
+    from g0, stored where 8g+l < n; a32 and pb hold two int16 per int32 word (`_pairs`).
+    """
+
+    @intrinsic
+    def ptile(typingctx, a32, pb, out, i, g0, n):
+        sig = types.void(a32, pb, out, i, g0, n)
+
+        def codegen(context, builder, signature, args):
+            av, pv, ov = (context.make_array(t)(context, builder, v)
+                          for t, v in zip(signature.args[:3], args[:3], strict=True))
+            ii, gg, nn = args[3:]
+            i1, i8, i16, i32, i64 = (ir.IntType(b) for b in (1, 8, 16, 32, 64))
+            v32, v16 = ir.VectorType(i32, _PL), ir.VectorType(i16, 2 * _PL)
+
+            def const(x):
+                return ir.Constant(i64, x)
+
+            def at(base, off):
+                return builder.gep(base, [off])
+
+            qq = cgutils.unpack_tuple(builder, pv.shape)[1]
+            sa = cgutils.unpack_tuple(builder, av.strides)[0]
+            sg, sq = cgutils.unpack_tuple(builder, pv.strides)[:2]
+            so = cgutils.unpack_tuple(builder, ov.strides)[0]
+            abase, pbase, obase = (builder.bitcast(x.data, i8.as_pointer()) for x in (av, pv, ov))
+            arows = [at(abase, builder.mul(builder.add(ii, const(r)), sa)) for r in range(mr)]
+            pcols = [at(pbase, builder.mul(builder.add(gg, const(g)), sg)) for g in range(ng)]
+            madd = cgutils.get_or_insert_function(
+                builder.module, ir.FunctionType(v32, [v16, v16]), "llvm.x86.avx2.pmadd.wd")
+            accs = [[cgutils.alloca_once_value(builder, ir.Constant(v32, None))
+                     for _ in range(ng)] for _ in range(mr)]
+            with cgutils.for_range(builder, qq) as loop:
+                poff = builder.mul(loop.index, sq)
+                bs = [builder.bitcast(builder.load(builder.bitcast(at(pcols[g], poff),
+                                                                   v32.as_pointer()), align=4),
+                                      v16) for g in range(ng)]
+                aoff = builder.mul(loop.index, const(4))
+                for r in range(mr):
+                    word = builder.load(builder.bitcast(at(arows[r], aoff), i32.as_pointer()),
+                                        align=4)
+                    xv = builder.insert_element(ir.Constant(v32, None), word,
+                                                ir.Constant(i32, 0))
+                    xv = builder.bitcast(builder.shuffle_vector(
+                        xv, xv, ir.Constant(ir.VectorType(i32, _PL), None)), v16)
+                    for g in range(ng):
+                        acc = builder.add(builder.load(accs[r][g]),
+                                          builder.call(madd, [xv, bs[g]]))
+                        builder.store(acc, accs[r][g])
+            mstore = cgutils.get_or_insert_function(
+                builder.module, ir.FunctionType(ir.VoidType(), [v32, v32.as_pointer(), i32,
+                                                                ir.VectorType(i1, _PL)]),
+                "llvm.masked.store.v8i32.p0")
+            iota = ir.Constant(ir.VectorType(i64, _PL), list(range(_PL)))
+            col0 = builder.mul(gg, const(_PL))
+            for g in range(ng):
+                left = builder.sub(nn, builder.add(col0, const(_PL * g)))
+                splat = builder.insert_element(ir.Constant(ir.VectorType(i64, _PL), None), left,
+                                               ir.Constant(i32, 0))
+                splat = builder.shuffle_vector(splat, splat,
+                                               ir.Constant(ir.VectorType(i32, _PL), None))
+                mask = builder.icmp_signed("<", iota, splat)
+                for r in range(mr):
+                    orow = at(obase, builder.mul(builder.add(ii, const(r)), so))
+                    dst = at(builder.bitcast(orow, i32.as_pointer()),
+                             builder.add(col0, const(_PL * g)))
+                    builder.call(mstore, [builder.load(accs[r][g]),
+                                          builder.bitcast(dst, v32.as_pointer()),
+                                          ir.Constant(i32, 4), mask])
+            return context.get_dummy_value()
+
+        return sig, codegen
+
+    return ptile
+
+
+_ptile_mg, _ptile_m1 = _make_ptile(_PAIR_MR, _PAIR_NG), _make_ptile(_PAIR_MR, 1)
+_ptile_1g, _ptile_11 = _make_ptile(1, _PAIR_NG), _make_ptile(1, 1)
+
+
+@numba.njit(cache=True, nogil=True)
+def _pairs(x: np.ndarray) -> np.ndarray:
+    # (R, K) int8 -> (R, ceil(K/2)) int32: word t holds x[:, 2t] (low int16) and x[:, 2t+1]
+    # (high int16, 0 past K): a widening copy into int16, seen as int32 (little-endian)
+    r, k = x.shape
+    wide = np.zeros((r, 2 * ((k + 1) // 2)), dtype=np.int16)
+    wide[:, :k] = x
+    return wide.reshape(-1).view(np.int32).reshape(r, (k + 1) // 2)
+
+
+@numba.njit(cache=True, nogil=True)
+def _gemm_int8_pairs_nb(a: np.ndarray, bt: np.ndarray, out: np.ndarray) -> None:
+    # out (M, N) = A @ B through the AVX2 pair kernel; a (M, K), bt (N, K) C-contiguous
+    m = a.shape[0]
+    n = bt.shape[0]
+    a32 = _pairs(a)
+    words = _pairs(bt)  # (N, Q)
+    ng = (n + _PL - 1) // _PL
+    pb = np.zeros((ng, words.shape[1], _PL), dtype=np.int32)  # channel groups contiguous
+    for j in range(n):
+        pb[j // _PL, :, j % _PL] = words[j]
+    for g0 in range(0, ng, _PAIR_NG):
+        wide = g0 + _PAIR_NG <= ng
+        if m >= _PAIR_MR:
+            for blk in range((m + _PAIR_MR - 1) // _PAIR_MR):
+                i = min(blk * _PAIR_MR, m - _PAIR_MR)  # the last block overlaps
+                if wide:
+                    _ptile_mg(a32, pb, out, i, g0, n)
+                else:
+                    _ptile_m1(a32, pb, out, i, g0, n)
+        else:
+            for i in range(m):
+                if wide:
+                    _ptile_1g(a32, pb, out, i, g0, n)
+                else:
+                    _ptile_11(a32, pb, out, i, g0, n)
+
+
 @numba.njit(cache=True, inline="always")
 def _dot_int8(x: np.ndarray, y: np.ndarray) -> np.int32:
     acc = np.int32(0)
@@ -580,11 +711,20 @@ def use_vnni(m: int, k: int, n: int) -> bool:
     return _HAS_VNNI and (k < _VL or m >= 16) and n * ((k + 3) // 4) < 2**31
 
 
+def use_pairs(m: int, k: int, n: int) -> bool:
+    """The AVX2 pair kernel's dispatch rule: without VNNI, for K < 32, where the dot-product
+    tile's 16-int8 chunks pad or overlap K (the K = 25 first convolutions: 1.35-1.6x the
+    dot-product tile under `hw.cpu.AVX2_ENVIRONMENT`; from K = 144 on it lost, 0.6-0.96x)."""
+    return _HAS_AVX2 and not _HAS_VNNI and k < 32
+
+
 def kernel_name(m: int, k: int, n: int) -> str:
     """Which kernel `gemm_int8` runs for an (M, K) x (K, N) GEMM on this target (for
     benchmarks and reports)."""
     if use_vnni(m, k, n):
         return "vnni-channel"
+    if use_pairs(m, k, n):
+        return "pairs-avx2"
     isa = "avx512bw" if _HAS_AVX512BW else ("avx2" if _HAS_AVX2 else "plain")
     return f"dot-{isa}-{_MR}x{_NR}"
 
@@ -601,7 +741,17 @@ def gemm_int8(a: np.ndarray, bt: np.ndarray) -> np.ndarray:
         out = np.empty((m, n), dtype=np.int32)
         gemm_int8_vnni_into(np.ascontiguousarray(a), np.ascontiguousarray(bt), out)
         return out
+    if m and n and k and use_pairs(m, k, n):
+        return gemm_int8_pairs(a, bt)
     return _gemm(a, bt, False)
+
+
+def gemm_int8_pairs(a: np.ndarray, bt: np.ndarray) -> np.ndarray:
+    """C = A @ B through the AVX2 pair kernel (any target with AVX2; `gemm_int8` chooses it
+    by `use_pairs`), for checked operands with M, N, K >= 1."""
+    out = np.empty((a.shape[0], bt.shape[0]), dtype=np.int32)
+    _gemm_int8_pairs_nb(np.ascontiguousarray(a), np.ascontiguousarray(bt), out)
+    return out
 
 
 def _gemm(a: np.ndarray, bt: np.ndarray, vnni: bool) -> np.ndarray:
