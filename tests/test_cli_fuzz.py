@@ -190,6 +190,7 @@ def run_cli(argv: list[str]) -> tuple[int | str, str]:
     return code, err.getvalue()
 
 
+@pytest.mark.slow
 @FUZZ
 @given(argv=argument_vectors())
 def test_fuzzed_arguments_exit_0_or_2_without_traceback(sandbox, argv):
@@ -297,6 +298,7 @@ NPZ_MEMBERS = {  # what a damaged archive may hold in place of one of its member
 @FUZZ
 @given(how=st.sampled_from(["truncate", "flip", "member"]), where=st.integers(0, 10**7),
        bit=st.integers(0, 7), member=st.sampled_from(sorted(NPZ_MEMBERS)))
+@pytest.mark.slow
 def test_damaged_policy_npz_is_loaded_or_one_clear_error(tmp_path_factory, policy_bytes, how,
                                                          where, bit, member):
     path = tmp_path_factory.mktemp("npz") / "damaged.npz"

@@ -53,6 +53,7 @@ def test_sweep_resumes_and_skips_done_tasks(tmp_path, tiny_policy):
     assert "robust BER" in robustness_markdown(again)
 
 
+@pytest.mark.slow
 def test_dask_gives_the_same_rows_as_local_processes(tiny_policy):
     distributed = pytest.importorskip("distributed")
     case = Case(policy=tiny_policy, ber=0.02, world=EASY_WORLD, episodes=2)
@@ -63,6 +64,7 @@ def test_dask_gives_the_same_rows_as_local_processes(tiny_policy):
     assert remote == local
 
 
+@pytest.mark.slow
 def test_unreachable_scheduler_is_one_line(tiny_policy, capsys):
     pytest.importorskip("distributed")
     from berry_edge.cli import main

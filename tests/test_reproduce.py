@@ -200,6 +200,7 @@ def test_kill_and_resume_gives_the_same_numbers_bit_for_bit(tiny_policy, tmp_pat
                 == (tmp_path / "whole" / table / name).read_bytes()), (table, name)
 
 
+@pytest.mark.slow
 def test_dask_local_cluster_gives_the_same_rows(tiny_policy, tmp_path):
     distributed = pytest.importorskip("distributed")
     budget = replace(TINY_BUDGET, maps=2)

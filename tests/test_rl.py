@@ -169,6 +169,7 @@ def test_berry_update_differs_from_a_classical_one():
     assert np.array_equal(accs[1].read_weights("q", 0), quantize(w).codes)
 
 
+@pytest.mark.slow
 def test_short_training_learns(tmp_path, tiny_policy):
     cfg = TrainConfig(init_from=tiny_policy, world=EASY_WORLD, steps=4000, learning_starts=500,
                       buffer_size=10_000, eval_every=10**6, target_update=100,
