@@ -436,9 +436,10 @@ _NTILE_MR = (8, 8, 6, 6)  # rows per register block for 1..4 channel groups (<= 
 
 
 @numba.njit(cache=True, inline="always")
-def _block_start(b, nb, m, mr):
-    # row of block b of nb: full blocks of mr rows, a last partial one overlapping the
-    # previous (its rows are rewritten with the same values); -1 past the last
+def block_start(b: int, nb: int, m: int, mr: int) -> int:
+    """Row of block b of nb over m >= mr rows: full blocks of mr rows, a last partial one
+    overlapping the previous (its rows are computed again, with the same values); -1 past
+    the last. For numba callers (the tiled kernels here and in `berry_edge.nn.gemm`)."""
     if b >= nb:
         return -1
     return b * mr if (b + 1) * mr <= m else m - mr
@@ -454,8 +455,8 @@ def _make_rows(tile, row_tile, mr: int):
             nb = (m + mr - 1) // mr
             _xor_block(a, s, 0, mr)
             for b in range(nb):
-                tile(a, s, b % 2, pb, corr, out, _block_start(b, nb, m, mr),
-                     _block_start(b + 1, nb, m, mr), g0, n)
+                tile(a, s, b % 2, pb, corr, out, block_start(b, nb, m, mr),
+                     block_start(b + 1, nb, m, mr), g0, n)
         else:
             _xor_block(a, s, 0, 1)
             for b in range(m):
@@ -605,8 +606,7 @@ def _make_ptile(mr: int, ng: int):
     return ptile
 
 
-_ptile_mg, _ptile_m1 = _make_ptile(_PAIR_MR, _PAIR_NG), _make_ptile(_PAIR_MR, 1)
-_ptile_1g, _ptile_11 = _make_ptile(1, _PAIR_NG), _make_ptile(1, 1)
+_ptile_rows, _ptile_row = _make_ptile(_PAIR_MR, _PAIR_NG), _make_ptile(1, _PAIR_NG)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -626,25 +626,20 @@ def _gemm_int8_pairs_nb(a: np.ndarray, bt: np.ndarray, out: np.ndarray) -> None:
     n = bt.shape[0]
     a32 = _pairs(a)
     words = _pairs(bt)  # (N, Q)
-    ng = (n + _PL - 1) // _PL
-    pb = np.zeros((ng, words.shape[1], _PL), dtype=np.int32)  # channel groups contiguous
+    # channel groups contiguous, their count rounded up to whole tiles: a tile's missing
+    # group reads zeros and stores nothing (its channels are >= n)
+    ng = -(-n // (_PL * _PAIR_NG)) * _PAIR_NG
+    pb = np.zeros((ng, words.shape[1], _PL), dtype=np.int32)
     for j in range(n):
         pb[j // _PL, :, j % _PL] = words[j]
+    nb = (m + _PAIR_MR - 1) // _PAIR_MR
     for g0 in range(0, ng, _PAIR_NG):
-        wide = g0 + _PAIR_NG <= ng
         if m >= _PAIR_MR:
-            for blk in range((m + _PAIR_MR - 1) // _PAIR_MR):
-                i = min(blk * _PAIR_MR, m - _PAIR_MR)  # the last block overlaps
-                if wide:
-                    _ptile_mg(a32, pb, out, i, g0, n)
-                else:
-                    _ptile_m1(a32, pb, out, i, g0, n)
+            for b in range(nb):
+                _ptile_rows(a32, pb, out, block_start(b, nb, m, _PAIR_MR), g0, n)
         else:
             for i in range(m):
-                if wide:
-                    _ptile_1g(a32, pb, out, i, g0, n)
-                else:
-                    _ptile_11(a32, pb, out, i, g0, n)
+                _ptile_row(a32, pb, out, i, g0, n)
 
 
 @numba.njit(cache=True, inline="always")

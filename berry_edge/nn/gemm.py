@@ -30,6 +30,7 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 
 from berry_edge.hw.cpu import target_features
+from berry_edge.hw.kernels import block_start
 
 _VECTOR_BYTES = 64 if "avx512f" in target_features() else 32
 # tile: _MR rows x _NV vectors of accumulators (24 of AVX-512's 32 registers, 12 of AVX2's 16)
@@ -138,22 +139,20 @@ _tile_row, _tile_row_masked = _make_tile(1, False), _make_tile(1, True)
 
 @numba.njit(cache=True, nogil=True)
 def _panel(a, b, c, j, n, masked):
-    # c[:, j:j+w] for every row: tiles of _MR rows, the last one overlapping the one before
-    # (its rows are computed again, with the same bits); single rows when M < _MR
+    # c[:, j:j+w] for every row: tiles of _MR rows (`block_start`), single rows when M < _MR
     m = a.shape[0]
-    if m >= _MR:
-        for blk in range((m + _MR - 1) // _MR):
-            i = min(blk * _MR, m - _MR)
-            if masked:
-                _tile_rows_masked(a, b, c, i, j, n)
-            else:
-                _tile_rows(a, b, c, i, j, n)
-    else:
-        for i in range(m):
-            if masked:
-                _tile_row_masked(a, b, c, i, j, n)
-            else:
-                _tile_row(a, b, c, i, j, n)
+    nb = (m + _MR - 1) // _MR if m >= _MR else 0
+    for blk in range(nb):
+        i = block_start(blk, nb, m, _MR)
+        if masked:
+            _tile_rows_masked(a, b, c, i, j, n)
+        else:
+            _tile_rows(a, b, c, i, j, n)
+    for i in range(m if nb == 0 else 0):
+        if masked:
+            _tile_row_masked(a, b, c, i, j, n)
+        else:
+            _tile_row(a, b, c, i, j, n)
 
 
 @numba.njit(cache=True, nogil=True)
