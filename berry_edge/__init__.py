@@ -4,6 +4,9 @@
 without importing Gymnasium: Gymnasium imports numpy, and the `berry-edge` command must set
 its BLAS thread count before numpy loads (berry_edge.cli). If Gymnasium is already imported
 the env is registered at once, otherwise as soon as Gymnasium finishes importing.
+
+`berry_edge.nav` (the worlds, the env and the flight chain) is an attribute of the package
+from its first use, imported then: `import berry_edge` itself stays free of numpy.
 """
 
 import sys
@@ -46,6 +49,22 @@ class _RegisterAfterGymnasium:
 
             spec.loader.exec_module = exec_then_register
         return spec
+
+
+LAZY_SUBPACKAGES = ("nav",)
+"""Subpackages `berry_edge.<name>` resolves on first attribute access (PEP 562)."""
+
+
+def __getattr__(name: str) -> object:
+    if name in LAZY_SUBPACKAGES:
+        import importlib
+
+        return importlib.import_module(f"{__name__}.{name}")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(LAZY_SUBPACKAGES))
 
 
 if "gymnasium" in sys.modules:

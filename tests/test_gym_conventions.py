@@ -56,6 +56,15 @@ def test_import_berry_edge_loads_neither_gymnasium_nor_numpy():
     assert out.split() == ["False", "False"]
 
 
+def test_import_berry_edge_exposes_nav_on_first_use():
+    out = run_python("import sys, berry_edge\nprint('berry_edge.nav' in sys.modules, "
+                     "'nav' in dir(berry_edge))\nprint(berry_edge.nav.UavNavEnv.__name__, "
+                     "berry_edge.nav.ENV_ID)\ntry:\n    berry_edge.navigation\n"
+                     "except AttributeError as exc:\n    print(exc)")
+    assert out.splitlines() == ["False True", f"UavNavEnv {berry_edge.ENV_ID}",
+                                "module 'berry_edge' has no attribute 'navigation'"]
+
+
 def test_registered_time_limit_truncates_with_the_env():
     assert {World.load(w).max_steps for w in BUNDLED_WORLDS} == {berry_edge.MAX_EPISODE_STEPS}
     ends = []
