@@ -15,8 +15,13 @@ __version__ = "0.1.0"
 
 ENV_ID = "berry_edge/UavNav-v0"
 MAX_EPISODE_STEPS = 100
-"""The registered TimeLimit: the bundled worlds' `mission.max_steps`, at which the env
-truncates by itself too (tests hold the two equal)."""
+"""The registered TimeLimit: the bundled worlds' `mission.max_steps` (tests hold the two
+equal). gym.make's `max_episode_steps` overrides it, above or below the world's limit."""
+REGISTERED_KWARGS = {"depth_format": "uint8", "world_time_limit": False}
+"""The registered env's defaults, which differ from UavNavEnv's own (the project's pipeline
+constructs UavNavEnv directly and keeps float32 depth and the world's time limit): uint8
+depth, the image convention of RL libraries, and the episode length left to gym.make's
+TimeLimit alone. gym.make's keyword arguments override them."""
 
 
 def _register_env() -> None:
@@ -24,7 +29,7 @@ def _register_env() -> None:
 
     if ENV_ID not in gymnasium.registry:
         gymnasium.register(id=ENV_ID, entry_point="berry_edge.nav.env:UavNavEnv",
-                           max_episode_steps=MAX_EPISODE_STEPS)
+                           max_episode_steps=MAX_EPISODE_STEPS, kwargs=dict(REGISTERED_KWARGS))
 
 
 class _RegisterAfterGymnasium:

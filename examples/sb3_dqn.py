@@ -64,7 +64,9 @@ class TrainingMaps(gym.Wrapper):
 
 
 def make_env(world: str) -> gym.Env:
-    return FlattenObservation(gym.make(berry_edge.ENV_ID, world=world))
+    """The registered env with the float32 depth in [0, 1] the project's networks see (the
+    registered default is uint8), flattened to one Box."""
+    return FlattenObservation(gym.make(berry_edge.ENV_ID, world=world, depth_format="float32"))
 
 
 class C3F2(BaseFeaturesExtractor):

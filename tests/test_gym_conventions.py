@@ -1,6 +1,7 @@
 """Gymnasium conventions and what other RL libraries read: registration on `import
-berry_edge`, bounded spaces, the registered time limit, rgb_array rendering, check_env without
-warnings, the uint8 depth option and info["is_success"]."""
+berry_edge`, bounded spaces, the registered time limit and gym.make's max_episode_steps, the
+registered env's uint8 depth, rgb_array rendering, check_env without warnings, the uint8 depth
+option and info["is_success"]."""
 
 from __future__ import annotations
 
@@ -79,6 +80,53 @@ def test_registered_time_limit_truncates_with_the_env():
     assert ends[0][:3] == (berry_edge.MAX_EPISODE_STEPS, False, True)
 
 
+def circle_until_the_end(env: gym.Env) -> tuple[int, bool, bool]:
+    """Fly CIRCLE on the hand layout until the episode ends: (steps, terminated, truncated)."""
+    env.reset(seed=0, options={"layout": hand_layout(env.unwrapped.world)})
+    steps, terminated, truncated = 0, False, False
+    while not (terminated or truncated):
+        _, _, terminated, truncated, _ = env.step(CIRCLE)
+        steps += 1
+    return steps, terminated, truncated
+
+
+@pytest.mark.parametrize("limit", [40, 2 * berry_edge.MAX_EPISODE_STEPS])
+def test_max_episode_steps_is_honoured_above_and_below_the_worlds_limit(limit):
+    env = gym.make(berry_edge.ENV_ID, world="sparse", max_episode_steps=limit)
+    assert limit != env.unwrapped.world.max_steps
+    assert circle_until_the_end(env) == (limit, False, True)
+
+
+def test_max_episode_steps_minus_one_lifts_the_limit():
+    env = gym.make(berry_edge.ENV_ID, world="sparse", max_episode_steps=-1)
+    env.reset(seed=0, options={"layout": hand_layout(env.unwrapped.world)})
+    ends = [env.step(CIRCLE)[2:4] for _ in range(berry_edge.MAX_EPISODE_STEPS + 20)]
+    assert not any(any(end) for end in ends)
+
+
+def test_direct_env_keeps_the_worlds_time_limit():
+    assert circle_until_the_end(UavNavEnv("sparse")) == (100, False, True)
+    env = UavNavEnv("sparse", world_time_limit=False)
+    env.reset(seed=0, options={"layout": hand_layout(env.world)})
+    assert not any(any(env.step(CIRCLE)[2:4]) for _ in range(120))
+    with pytest.raises(BerryError, match="world_time_limit must be True or False, got 'no'"):
+        UavNavEnv("sparse", world_time_limit="no")
+
+
+def test_registered_env_defaults_to_uint8_depth_and_the_direct_env_to_float32():
+    made = gym.make(berry_edge.ENV_ID, world="sparse")
+    assert made.spec.kwargs["depth_format"] == "uint8"
+    obs, _ = made.reset(seed=3)
+    assert made.observation_space["depth"].dtype == np.uint8 and obs["depth"].dtype == np.uint8
+    float_made = gym.make(berry_edge.ENV_ID, world="sparse", depth_format="float32")
+    direct = UavNavEnv("sparse")
+    for env in (float_made, direct):
+        assert env.observation_space["depth"].dtype == np.float32
+    depth = direct.reset(seed=3)[0]["depth"]
+    np.testing.assert_array_equal(obs["depth"], encode_depth(depth))
+    np.testing.assert_array_equal(float_made.reset(seed=3)[0]["depth"], depth)
+
+
 @pytest.mark.parametrize("world", BUNDLED_WORLDS)
 def test_goal_bounds_hold_and_are_reached(world):
     """Random flights (some climbing and some diving all the way) stay inside the bounds, and
@@ -137,6 +185,7 @@ def test_uint8_depth_is_an_image_to_stable_baselines3():
     preprocessing = pytest.importorskip("stable_baselines3.common.preprocessing")
     coded = UavNavEnv("medium", depth_format="uint8").observation_space["depth"]
     assert preprocessing.is_image_space(coded)
+    assert preprocessing.is_image_space(gym.make(berry_edge.ENV_ID).observation_space["depth"])
     assert not preprocessing.is_image_space(UavNavEnv("medium").observation_space["depth"])
 
 

@@ -87,9 +87,9 @@ class UavNavEnv(gym.Env):
       (berry_edge.nav.actions). Altitude is clipped to the world's altitude band.
     Reward (the world's `reward:` block; defaults): 0.25 x metres gained toward the goal per
       0.4 m, -0.01 per step, +10 on reaching the goal, -10 on a collision.
-    Terminated on goal or collision, truncated after the world's `max_steps` (gym.make's
-      TimeLimit of berry_edge.MAX_EPISODE_STEPS truncates at the same step in the bundled
-      worlds; for a world with another `max_steps`, pass it as gym.make's max_episode_steps).
+    Terminated on goal or collision; truncated after the world's `max_steps` when
+      `world_time_limit` (the default), otherwise only by a wrapper such as gym.make's
+      TimeLimit.
     `reset(options={"layout": layout})` flies a given `Layout` instead of a generated one.
     Info, every step (cumulative over the episode): success (and is_success, the same, the
       key Stable-Baselines3 reads), collided, flight_distance_m, flight_time_s,
@@ -97,6 +97,19 @@ class UavNavEnv(gym.Env):
       (berry_edge.nav.flight). All randomness comes from `reset(seed=...)`.
     `render_mode="rgb_array"`: render() returns a top-down uint8 frame (H, W, 3) of the layout,
       the path flown, the UAV and the goal (berry_edge.nav.picture.frame).
+
+    Made directly, the env has float32 depth and the world's time limit: what the project's
+    pipeline (training, evaluation, on-device learning) constructs. The registered env
+    (`gym.make("berry_edge/UavNav-v0")`) defaults instead to berry_edge.REGISTERED_KWARGS:
+      - `depth_format="uint8"`, chosen over a warning on float depth because a default is
+        what RL libraries act on without being told: Stable-Baselines3's MultiInputPolicy
+        builds its CNN only on a uint8 image space and silently builds an MLP on 2,304 raw
+        pixels otherwise, and a warning cannot tell whether the policy is an image policy.
+        `gym.make(..., depth_format="float32")` restores the float image;
+      - `world_time_limit=False`: the episode length is gym.make's `max_episode_steps`
+        (default berry_edge.MAX_EPISODE_STEPS, the bundled worlds' `max_steps`), honoured
+        above the world's `max_steps` as well as below it; `max_episode_steps=-1` removes the
+        limit. For a world with another `max_steps`, pass it as `max_episode_steps`.
     """
 
     metadata: dict[str, Any] = {  # noqa: RUF012 (Gymnasium convention)
@@ -105,8 +118,10 @@ class UavNavEnv(gym.Env):
     def __init__(self, world: str | Path | World = "medium",
                  uav: str | Path | Airframe = "crazyflie", vdd: float | str = "nominal",
                  velocity_mode: str | None = None, depth_format: str = "float32",
-                 render_mode: str | None = None):
+                 render_mode: str | None = None, world_time_limit: bool = True):
         modes = self.metadata["render_modes"]
+        if not isinstance(world_time_limit, bool):
+            raise BerryError(f"world_time_limit must be True or False, got {world_time_limit!r}")
         if render_mode is not None and render_mode not in modes:
             raise BerryError(f"render_mode must be None or {' or '.join(modes)}, "
                              f"got '{render_mode}'")
@@ -119,6 +134,7 @@ class UavNavEnv(gym.Env):
         self._space = LayoutSpace(self.world)
         self.observation_space = observation_space(self.world, depth_format)
         self.depth_format = depth_format
+        self.world_time_limit = world_time_limit
         self.action_space = spaces.Discrete(actions.N_ACTIONS)
         self.layout: Layout | None = None
 
@@ -168,7 +184,8 @@ class UavNavEnv(gym.Env):
         reward = r.progress * (before - self._goal_distance()) / actions.LEG_LENGTH_M + r.step
         reward += r.goal * self.success + r.collision * self.collided
         terminated = self.success or self.collided
-        truncated = not terminated and self.steps >= self.world.max_steps
+        truncated = (self.world_time_limit and not terminated
+                     and self.steps >= self.world.max_steps)
         return self._observation(), float(reward), terminated, truncated, self._info()
 
     def render(self) -> np.ndarray | None:
