@@ -17,6 +17,7 @@ from berry_edge.hw.chip import parse_vdd
 from berry_edge.nav import actions
 from berry_edge.nav.camera import HEIGHT, WIDTH, DepthCamera
 from berry_edge.nav.flight import Airframe, fly_leg, mission_energy
+from berry_edge.nav.raster import TopDown
 from berry_edge.nav.world import WALL, Layout, LayoutSpace, World
 
 GOAL_DISTANCE_SCALE_M = 15.0
@@ -96,7 +97,8 @@ class UavNavEnv(gym.Env):
       flight_energy_J, the time and energy from the airframe's flight chain at `vdd`
       (berry_edge.nav.flight). All randomness comes from `reset(seed=...)`.
     `render_mode="rgb_array"`: render() returns a top-down uint8 frame (H, W, 3) of the layout,
-      the path flown, the UAV and the goal (berry_edge.nav.picture.frame).
+      the path flown, the UAV and its altitude gauge, and the goal (berry_edge.nav.raster),
+      drawn with numpy (no matplotlib).
 
     Made directly, the env has float32 depth and the world's time limit: what the project's
     pipeline (training, evaluation, on-device learning) constructs. The registered env
@@ -137,6 +139,7 @@ class UavNavEnv(gym.Env):
         self.world_time_limit = world_time_limit
         self.action_space = spaces.Discrete(actions.N_ACTIONS)
         self.layout: Layout | None = None
+        self._top: TopDown | None = None
 
     # -- Gymnasium API ------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -191,9 +194,9 @@ class UavNavEnv(gym.Env):
     def render(self) -> np.ndarray | None:
         if self.render_mode is None or self.layout is None:
             return None
-        from berry_edge.nav.picture import frame  # matplotlib only when rendering
-
-        return frame(self.layout, np.array(self._path), self.altitude, self.heading)
+        if self._top is None or self._top.layout is not self.layout:
+            self._top = TopDown(self.layout)          # the layout's background, once
+        return self._top.frame(np.array(self._path), self.altitude, self.heading)
 
     # -- internals ----------------------------------------------------------------------------
     def _fly(self, run: float, rise: float) -> None:

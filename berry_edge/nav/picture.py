@@ -1,14 +1,13 @@
-"""Top-down pictures of a layout and a flight: `world show --png` and the env's rgb_array."""
+"""Top-down pictures of a layout and a flight for `world show --png` (matplotlib; the env's
+rgb_array frames are berry_edge.nav.raster's)."""
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
 from matplotlib import colormaps
 from matplotlib.axes import Axes
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.cm import ScalarMappable
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
@@ -19,8 +18,6 @@ from berry_edge.nav.planner import Episode
 from berry_edge.nav.world import CYLINDER, Layout, box_corners
 
 STRIP_FRAMES = 8
-FRAME_PX = 400
-"""Side of an env render frame in pixels."""
 
 
 def _height_scale(layout: Layout) -> tuple[object, Normalize]:
@@ -73,22 +70,3 @@ def draw(layout: Layout, episode: Episode, title: str, path: Path) -> None:
         fig.savefig(path, dpi=110)
     except (OSError, ValueError) as exc:  # ValueError: a suffix matplotlib cannot write
         raise BerryError(f"cannot write --png {path}: {exc}") from None
-
-
-def frame(layout: Layout, path: np.ndarray, altitude: float, heading: float) -> np.ndarray:
-    """An (FRAME_PX, FRAME_PX, 3) uint8 top-down frame: the layout, the path flown so far and
-    the UAV (its disc, heading and altitude) at the path's last point."""
-    fig = Figure(figsize=(4, 4), dpi=FRAME_PX / 4)
-    canvas = FigureCanvasAgg(fig)
-    ax = fig.add_axes((0.02, 0.02, 0.96, 0.9))
-    draw_top(ax, layout, path, "path")
-    x, y = path[-1, :2]
-    radius = layout.world.uav_radius_m
-    ax.add_patch(Circle((x, y), radius, color="tab:red"))
-    ax.plot([x, x + 3 * radius * math.cos(heading)], [y, y + 3 * radius * math.sin(heading)],
-            "-", color="black", lw=1.5)
-    ax.set_title(f"altitude {altitude:.2f} m", fontsize=9)
-    ax.set_xticks([])
-    ax.set_yticks([])
-    canvas.draw()
-    return np.asarray(canvas.buffer_rgba())[:, :, :3].copy()
