@@ -1,6 +1,7 @@
 """Stable-Baselines3 DQN on berry_edge/UavNav-v0 with the project's recipe, evaluated on the
 200 report missions of `berry-edge evaluate --policy P --ber 0 --maps 100 --episodes 2`.
 
+    pip install torch --index-url https://download.pytorch.org/whl/cpu   (no CUDA wheels)
     pip install ".[sb3]"
     python examples/sb3_dqn.py --steps 60000 --out runs/sb3-dqn   (the policy: best.zip)
 
@@ -12,20 +13,19 @@ here, no int8 and no accelerator), one environment instead of 8 lock-step ones (
 one update per 4 env steps), and the checkpoint kept is the best on 100 held-out selection
 maps, evaluated every 10,000 steps. Stock SB3 DQN is not Double DQN (its target takes the
 max of the target network); DoubleDQN below changes only that line. SB3's n-step replay
-takes one Box observation, so the Dict observation is flattened and the network splits it
-again.
+takes one Box observation, so the Dict observation (float32 depth, as the project's networks
+see it) is flattened and the network splits it again.
 
-Measured, `python examples/sb3_dqn.py --steps 60000 --seed 1` (SB3 2.9.2, torch 2.13.0 CPU,
-one torch thread, 17.9 min on a shared 2-core machine; best selection evaluation at step
-40,000): 90.5 % +- 4.1 (95 % CI) on the 200 report missions, successful missions 11.62 s and
-90.74 J on average; the shipped c3f2-classical policy: 91.5 % +- 3.9, 10.83 s, 84.59 J.
+The script prints the success rate on the report missions with its 95 % Wilson interval, and
+the mean flight time and energy of the successful missions; it quotes no figures itself.
+`--report-missions`, `--selection-missions` and `--learning-starts` shrink a run to a smoke
+test (tests/test_examples.py).
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
-import math
 import time
 from pathlib import Path
 
@@ -41,6 +41,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
 import berry_edge
+from berry_edge.experiments.tune import wilson, z_for
 from berry_edge.nav.camera import HEIGHT, WIDTH
 from berry_edge.rl.rollout import REPORT_SEED_BASE, SELECTION_SEED_BASE, training_seed
 
@@ -131,9 +132,9 @@ class KeepBestOnSelectionMaps(BaseCallback):
     """Every `every` env steps and at the end, flies the selection missions and keeps the
     best weights."""
 
-    def __init__(self, world: str, every: int):
+    def __init__(self, world: str, every: int, missions: int = SELECTION_MISSIONS):
         super().__init__()
-        self.env, self.every = make_env(world), every
+        self.env, self.every, self.missions = make_env(world), every, missions
         self.best, self.weights = -1.0, None
 
     def _on_step(self) -> bool:
@@ -146,48 +147,63 @@ class KeepBestOnSelectionMaps(BaseCallback):
             self._evaluate()
 
     def _evaluate(self) -> None:
-        seeds = range(SELECTION_SEED_BASE, SELECTION_SEED_BASE + SELECTION_MISSIONS)
+        seeds = range(SELECTION_SEED_BASE, SELECTION_SEED_BASE + self.missions)
         rate = np.mean([i["success"] for i in fly(self.model, self.env, seeds)])
         print(f"step {self.num_timesteps}: {100 * rate:.0f} % on the selection maps", flush=True)
         if rate > self.best:
             self.best, self.weights = rate, copy.deepcopy(self.model.policy.state_dict())
 
 
-def main() -> None:
+def positive(text: str) -> int:
+    """An argparse type: an integer >= 1."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+    return value
+
+
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--steps", type=int, default=60_000)
+    parser.add_argument("--steps", type=positive, default=60_000)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--world", default="medium")
-    parser.add_argument("--eval-every", type=int, default=10_000,
+    parser.add_argument("--eval-every", type=positive, default=10_000,
                         help="env steps between selection evaluations")
+    parser.add_argument("--learning-starts", type=positive, default=5_000,
+                        help="env steps before the first update")
+    parser.add_argument("--selection-missions", type=positive, default=SELECTION_MISSIONS)
+    parser.add_argument("--report-missions", type=positive, default=REPORT_MISSIONS,
+                        help="report missions flown at the end (seeds REPORT_SEED_BASE + i)")
     parser.add_argument("--out", type=Path, default=Path("runs/sb3-dqn"))
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     torch.set_num_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     env = TrainingMaps(make_env(args.world), args.seed)
     model = DoubleDQN(
-        "MlpPolicy", env, learning_rate=2.5e-4, buffer_size=args.steps, learning_starts=5_000,
-        batch_size=32, gamma=0.98, train_freq=4, gradient_steps=1, n_steps=3,
-        target_update_interval=4 * 1_000, exploration_fraction=0.4,
+        "MlpPolicy", env, learning_rate=2.5e-4, buffer_size=args.steps,
+        learning_starts=args.learning_starts, batch_size=32, gamma=0.98, train_freq=4,
+        gradient_steps=1, n_steps=3, target_update_interval=4 * 1_000, exploration_fraction=0.4,
         exploration_initial_eps=1.0, exploration_final_eps=0.05, max_grad_norm=10.0,
         policy_kwargs={"features_extractor_class": C3F2, "net_arch": [1024],
                        "optimizer_kwargs": {"eps": 1e-4}},
         seed=args.seed, device="cpu")
-    keep_best = KeepBestOnSelectionMaps(args.world, args.eval_every)
+    keep_best = KeepBestOnSelectionMaps(args.world, args.eval_every, args.selection_missions)
     model.learn(args.steps, callback=keep_best)
     model.policy.load_state_dict(keep_best.weights)
     model.save(args.out / "best.zip")
     ends = fly(model, make_env(args.world), range(REPORT_SEED_BASE,
-                                                  REPORT_SEED_BASE + REPORT_MISSIONS))
-    rate = float(np.mean([i["success"] for i in ends]))
+                                                  REPORT_SEED_BASE + args.report_missions))
+    successes = sum(bool(i["success"]) for i in ends)
+    low, high = wilson(successes, len(ends), z_for(0.95))
     ok = [i for i in ends if i["success"]] or ends
     minutes = (time.perf_counter() - started) / 60
     print(f"SB3 {stable_baselines3.__version__}, torch {torch.__version__}, {args.steps} steps, "
           f"seed {args.seed}, {minutes:.1f} min")
-    print(f"success on the {REPORT_MISSIONS} report missions: {100 * rate:.1f} % "
-          f"+- {100 * 1.96 * math.sqrt(rate * (1 - rate) / len(ends)):.1f} (95 % CI)")
-    print(f"successful missions: {np.mean([i['flight_time_s'] for i in ok]):.2f} s, "
+    print(f"success on the {len(ends)} report missions: {100 * successes / len(ends):.1f} % "
+          f"({successes}/{len(ends)}, 95 % Wilson interval {100 * low:.1f}-{100 * high:.1f})")
+    print(f"{'successful' if successes else 'all'} missions: "
+          f"{np.mean([i['flight_time_s'] for i in ok]):.2f} s, "
           f"{np.mean([i['flight_energy_J'] for i in ok]):.2f} J on average")
 
 

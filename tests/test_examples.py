@@ -1,0 +1,53 @@
+"""Smoke tests of the scripts in examples/, each with a tiny budget; skipped when the
+library a script needs is not installed."""
+
+from __future__ import annotations
+
+import importlib.util
+import re
+from pathlib import Path
+
+import pytest
+
+from berry_edge.experiments.tune import wilson, z_for
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+
+def load_example(name: str):
+    spec = importlib.util.spec_from_file_location(f"example_{name}", EXAMPLES / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_sb3_dqn_trains_saves_and_reports_a_wilson_interval(tmp_path, capsys):
+    pytest.importorskip("stable_baselines3")
+    example = load_example("sb3_dqn")
+    example.main(["--steps", "240", "--learning-starts", "100", "--eval-every", "120",
+                  "--selection-missions", "2", "--report-missions", "4", "--world", "sparse",
+                  "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert (tmp_path / "best.zip").stat().st_size > 0
+    assert out.count("% on the selection maps") == 2                 # steps 120 and 240
+    found = re.search(r"success on the 4 report missions: ([\d.]+) % \((\d)/4, 95 % Wilson "
+                      r"interval ([\d.]+)-([\d.]+)\)", out)
+    assert found, out
+    successes = int(found[2])
+    low, high = wilson(successes, 4, z_for(0.95))
+    assert [float(found[k]) for k in (1, 3, 4)] == [round(100 * v, 1)
+                                                    for v in (successes / 4, low, high)]
+    assert "+-" not in out
+
+
+def test_sb3_dqn_refuses_a_nonpositive_budget(capsys):
+    pytest.importorskip("stable_baselines3")
+    with pytest.raises(SystemExit):
+        load_example("sb3_dqn").main(["--steps", "0"])
+    assert "argument --steps: must be a positive integer, got 0" in capsys.readouterr().err
+
+
+def test_the_wilson_interval_is_not_walds():
+    """191/200 (the issue's PPO figure): Wilson 91.7-97.6 %, where Wald would give 92.6-98.4."""
+    low, high = wilson(191, 200, z_for(0.95))
+    assert (round(100 * low, 1), round(100 * high, 1)) == (91.7, 97.6)
