@@ -274,3 +274,72 @@ def check_resumable(out_dir: Path, command: str, config: Any, state_file: str | 
                          f"{CONFIG_FILE}")
     if state_file is not None and not (out_dir / state_file).is_file():
         raise BerryError(f"{out_dir} has no checkpoint yet: start it again with --force")
+
+
+def claim_dir(path: str | Path, command: str, settings: Mapping[str, Any], force: bool,
+              guess: Callable[[Path], tuple[str, Mapping[str, Any] | None] | None],
+              keep_on_force: Sequence[str] = (), differs: str = "other settings") -> Path:
+    """The output directory of a command that continues into an existing one (sweep,
+    reproduce), marked with run.json (`command` and its `settings`): a new or empty
+    directory is created and marked; one made by `command` with the same settings is
+    continued; one another command made (run.json, else `guess` of its files: the command
+    and, if known, the settings; None: not a berry-edge directory) or one of `command` with
+    other settings is refused in one line with nothing written, unless `force`: then a
+    directory of another command is emptied, and one of other settings keeps only the
+    entries named in `keep_on_force`. `differs` names what the settings are in the message."""
+    out = check_output_location(path)
+    if out.is_dir() and any(out.iterdir()):
+        maker = made_by(out)
+        recorded: Mapping[str, Any] | None = None
+        if maker is not None:
+            record = _read_json(out / RUN_FILE)
+            recorded = record.get("config") if isinstance(record, dict) else None
+        else:
+            guessed = guess(out)
+            maker, recorded = guessed if guessed is not None else (None, None)
+        if maker != command:
+            made = (f"was made by `berry-edge {maker}`, not" if maker is not None
+                    else "is not empty and was not made by")
+            if not force:
+                raise BerryError(f"{out} {made} `berry-edge {command}`: give another --out "
+                                 "(or --force to replace it)")
+            prepare_run_dir(out, force=True)
+        elif recorded is not None and dict(recorded) != dict(settings):
+            if not force:
+                field = first_difference(recorded, settings).replace(
+                    "the run was started with", "the directory holds")
+                raise BerryError(f"{out} holds a `berry-edge {command}` run of {differs}: "
+                                 f"{field}; give another --out, the same {differs}, or "
+                                 "--force to rewrite it")
+            for entry in out.iterdir():
+                if entry.name not in keep_on_force:
+                    shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
+    else:
+        prepare_run_dir(out)
+    record = {"command": command, "config_sha256": config_digest(settings),
+              "config": dict(settings)}
+    write_text_atomic(out / RUN_FILE, json.dumps(record, indent=2) + "\n")
+    return out
+
+
+def guess_maker(out: Path, tasks_mean: str) -> tuple[str, Mapping[str, Any] | None] | None:
+    """The command that made a directory without run.json (made before run.json existed),
+    from its files: config.json a learn or train run, invocations.csv a reproduce run, a
+    summary.csv or table.md a sweep (its grid unknown), a task store alone `tasks_mean`;
+    None: none of these."""
+    if (out / CONFIG_FILE).is_file():
+        from berry_edge.rl.config import command_of
+
+        try:
+            config = _read_json(out / CONFIG_FILE)
+        except (OSError, ValueError):
+            config = None
+        command = command_of(config) if isinstance(config, dict) else None
+        return command or "learn or train", None
+    if (out / "invocations.csv").is_file():
+        return "reproduce", None
+    if any((out / name).is_file() for name in ("summary.csv", "table.md")):
+        return "sweep", None
+    if (out / "tasks").is_dir():
+        return tasks_mean, None
+    return None

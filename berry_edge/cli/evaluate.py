@@ -23,7 +23,7 @@ from berry_edge.errors import BerryError
 from berry_edge.experiments.evaluate import MAX_MAPS, Case, check_count, evaluate
 from berry_edge.hw.chip import Chip
 from berry_edge.interrupts import Stopped
-from berry_edge.runio import write_csv
+from berry_edge.runio import write_csv, write_text_atomic
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -123,12 +123,16 @@ def register_sweep(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes", type=int, default=2, help="missions per map (default 2)")
     _add_deployment_arguments(p)
     p.add_argument("--out", type=Path, required=True, help="sweep directory (resumed if it exists)")
+    p.add_argument("--force", action="store_true",
+                   help="replace an --out that another command or another grid made")
     p.set_defaults(func=_sweep)
 
 
 def _sweep(args: argparse.Namespace) -> int:
     from berry_edge.experiments.sweep import (
         GRIDS,
+        check_sweep,
+        claim_sweep_dir,
         markdown,
         plot_protection,
         run_sweep,
@@ -138,6 +142,8 @@ def _sweep(args: argparse.Namespace) -> int:
     base = Case(policy=args.policies[0], world=args.world, uav=args.uav,
                 episodes=args.episodes, unsigned_activations=args.unsigned_activations)
     cases = GRIDS[args.grid](args.policies, base)
+    check_sweep(cases, args.maps)
+    claim_sweep_dir(args.out, args.grid, args.force)
     try:
         summaries = run_sweep(cases, args.maps, args.out, args.workers, args.scheduler)
     except Stopped:
@@ -146,7 +152,7 @@ def _sweep(args: argparse.Namespace) -> int:
               f"{command_line(args.argv)}", file=sys.stderr)
         return stop_exit_code()
     table = markdown(args.grid, summaries, cases)
-    (args.out / "table.md").write_text(table)
+    write_text_atomic(args.out / "table.md", table)
     if args.grid == "protection":
         plot_protection(summaries, cases, args.out / "success_vs_voltage.png")
     print(table)

@@ -49,6 +49,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dies", type=int, help="on-device: dies of chip 2 (default 10; --quick: 2)")
     p.add_argument("--out", type=Path, default=Path("results/paper"),
                    help="output directory, resumed if it exists (default results/paper)")
+    p.add_argument("--force", action="store_true",
+                   help="write into an --out of another budget (its tables and index are "
+                        "rewritten, its task files reused) or replace one another command made")
     p.add_argument("--quick", action="store_true",
                    help="smoke budget (4 maps x 2 missions, 2 dies, a tenth of the learning "
                         "steps): the whole paper in minutes, marked as a smoke run everywhere")
@@ -76,7 +79,8 @@ def _reproduce(args: argparse.Namespace) -> int:
         outcomes = reproduce(tables, budget, args.out, workers=args.workers,
                              scheduler=args.scheduler,
                              policies=Policies(parse_policy_files(args.policy)),
-                             progress=not args.no_progress, command=command)
+                             progress=not args.no_progress, command=command,
+                             force=args.force)
     except Interrupted as exc:
         print(interrupted_message(exc, args.argv), file=sys.stderr)
         return exc.exit_code

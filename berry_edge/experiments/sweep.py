@@ -30,7 +30,7 @@ from berry_edge.experiments.evaluate import (
 )
 from berry_edge.hw.chip import Chip
 from berry_edge.hw.protection import NO_PROTECTION, Protection
-from berry_edge.runio import atomic_path, write_csv
+from berry_edge.runio import atomic_path, claim_dir, guess_maker, write_csv
 
 ROBUSTNESS_BERS = (0.0, 1e-4, 5e-4, 1e-3, 5e-3, 1e-2, 2e-2, 5e-2, 1e-1)
 """The paper's grid (0 to 1 %) extended to 2, 5 and 10 % (docs/training-notes.md, Bit errors)."""
@@ -149,12 +149,30 @@ def _read_task(path: Path) -> list[dict[str, Any]]:
                          "sweep command again to redo that task") from None
 
 
-def run_sweep(cases: Sequence[Case], maps: int, out_dir: Path, workers: int | None = None,
-              scheduler: Any = None, progress: bool = True) -> list[dict[str, Any]]:
-    """Runs every (case, map) task not yet on disk, then summarises each case."""
+def check_sweep(cases: Sequence[Case], maps: int) -> None:
+    """Every bad-input check of a sweep, before anything is written."""
     check_count("--maps", maps, MAX_MAPS)
     for case in {replace(c, ber=0.0 if c.ber is not None else None) for c in cases}:
         validate_case(case)
+
+
+def claim_sweep_dir(out_dir: Path, grid: str, force: bool = False) -> Path:
+    """The directory of `sweep GRID`, marked as such in its run.json: a sweep of the same
+    grid continues (task by task), a directory another command or another grid made is
+    refused in one line (`runio.claim_dir`), unless `force` replaces it."""
+    command = f"sweep {grid}"
+
+    def guess(out: Path) -> tuple[str, Any] | None:
+        made = guess_maker(out, command)
+        return (command, None) if made is not None and made[0] == "sweep" else made
+
+    return claim_dir(out_dir, command, {"grid": grid}, force, guess)
+
+
+def run_sweep(cases: Sequence[Case], maps: int, out_dir: Path, workers: int | None = None,
+              scheduler: Any = None, progress: bool = True) -> list[dict[str, Any]]:
+    """Runs every (case, map) task not yet on disk, then summarises each case."""
+    check_sweep(cases, maps)
     tasks_dir = out_dir / "tasks"
     try:
         tasks_dir.mkdir(parents=True, exist_ok=True)

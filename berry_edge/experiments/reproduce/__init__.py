@@ -21,8 +21,10 @@ from berry_edge.experiments.backends import connect_dask
 from berry_edge.experiments.evaluate import validate_case
 from berry_edge.experiments.reproduce.budget import Budget
 from berry_edge.experiments.reproduce.policies import Policies
-from berry_edge.experiments.reproduce.report import Outcome, write_index, write_table
+from berry_edge.experiments.reproduce.report import REPORT, Outcome, write_index, write_table
 from berry_edge.experiments.reproduce.runner import (
+    INVOCATIONS_FILE,
+    RUNS_DIR,
     TASKS_DIR,
     LearnTask,
     Task,
@@ -39,7 +41,7 @@ from berry_edge.interrupts import Stopped, requested
 from berry_edge.nav.flight import Airframe
 from berry_edge.rl.ondevice import STATE_FILE, check_learning_inputs
 from berry_edge.rl.ondevice import Interrupted as LearningInterrupted
-from berry_edge.runio import check_output_location
+from berry_edge.runio import check_output_location, claim_dir, guess_maker
 
 __all__ = ["TABLES", "Budget", "Interrupted", "Policies", "reproduce"]
 
@@ -72,9 +74,11 @@ def _results(plan: Plan, budget: Budget, out: Path) -> tuple[Results, dict[str, 
 
 def reproduce(tables: Sequence[str], budget: Budget, out: Path, workers: int = 1,
               scheduler: Any = None, policies: Policies | None = None,
-              progress: bool = True, command: str = "") -> list[Outcome]:
+              progress: bool = True, command: str = "", force: bool = False) -> list[Outcome]:
     """Runs the tasks of `tables` not yet in `out`, then writes each table's outputs to
-    out/TABLE/ and, for more than one table, the index out/report.md."""
+    out/TABLE/ and, for more than one table, the index out/report.md. `out` is a reproduce
+    directory of this budget or a new one (`claim_reproduce_dir`; `force`: replace another
+    command's directory, or rewrite the tables and index of another budget's)."""
     budget.validate()
     unknown = [t for t in tables if t not in TABLES]
     if unknown:
@@ -87,6 +91,12 @@ def reproduce(tables: Sequence[str], budget: Budget, out: Path, workers: int = 1
     _validate(plans)
     tasks = {key_of(t): t for name in tables for t in _tasks(plans[name], budget, out)}
     client = connect_dask(scheduler) if scheduler is not None else None
+    try:
+        claim_reproduce_dir(out, budget, force)
+    except BerryError:
+        if isinstance(scheduler, str):
+            client.close()
+        raise
     started, finished_before = time.perf_counter(), finished_tasks(out / TASKS_DIR)
     try:
         execute(list(tasks.values()), out / TASKS_DIR, workers, client, progress)
@@ -108,6 +118,35 @@ def reproduce(tables: Sequence[str], budget: Budget, out: Path, workers: int = 1
     except (KeyboardInterrupt, LearningInterrupted) as exc:
         raise Interrupted.of(exc, tasks, out / TASKS_DIR) from None
     return outcomes
+
+
+def claim_reproduce_dir(out: Path, budget: Budget, force: bool = False) -> Path:
+    """The output directory of `reproduce`, marked in its run.json with its budget (the
+    line every output carries): one of the same budget continues task by task; one of
+    another budget is refused in one line, so that its tables and index never mix budgets,
+    unless `force`, which removes its tables and index and keeps its task store, learning
+    runs and invocations (tasks are the same under any budget); one another command made is
+    refused, unless `force` replaces it (`runio.claim_dir`)."""
+
+    def guess(root: Path) -> tuple[str, Any] | None:
+        made = guess_maker(root, "reproduce")
+        if made is None or made[0] != "reproduce":
+            return made
+        label = _index_label(root / REPORT)
+        return "reproduce", None if label is None else {"budget": label}
+
+    return claim_dir(out, "reproduce", {"budget": budget.label}, force, guess,
+                     keep_on_force=(TASKS_DIR, RUNS_DIR, INVOCATIONS_FILE),
+                     differs="another budget")
+
+
+def _index_label(index: Path) -> str | None:
+    """The budget line of an index written before run.json existed (None: no index)."""
+    try:
+        line = index.read_text().splitlines()[2]
+    except (OSError, IndexError, UnicodeDecodeError):
+        return None
+    return line.strip("*").removeprefix("Budget: ").removesuffix(".")
 
 
 class Interrupted(Stopped):
