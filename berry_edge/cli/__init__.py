@@ -46,8 +46,9 @@ def one_line(message: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Runs one subcommand. Bad input: one line, exit 2; a failing file system: one line,
-    exit 3 (a checkpoint that cannot be written: exit 2, the previous one intact). The first
+    """Runs one subcommand. Bad input: one line, exit 2; a failing file system (a read-only
+    output, a full disk): one line, exit 2 too (a checkpoint that cannot be written: the
+    previous one intact). The first
     Ctrl-C or SIGTERM stops it (the long commands say what they saved and how to continue):
     exit 130 or 143."""
     exiting = argv is None  # the program itself, not a call from Python
@@ -65,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
         where = f" ({exc.filename})" if exc.filename else ""
         print(f"berry-edge: error: {one_line(f'{exc.strerror or exc}{where}')}",
               file=sys.stderr)
-        return 3
+        return 2
     except MemoryError:  # the last guard: a size or count given that nothing caught before
         print(f"berry-edge: error: out of memory for `{' '.join(argv)}` (is a size or count "
               "too large?)", file=sys.stderr)
