@@ -171,13 +171,21 @@ def run_task(case: Case, map_index: int) -> list[dict[str, Any]]:
 def run_all(tasks: Sequence[tuple[Case, int]], workers: int | None = None,
             scheduler: Any = None, progress: bool = False, desc: str | None = None
             ) -> list[list[dict[str, Any]]]:
-    """Runs (case, map) tasks locally or on Dask; results in task order."""
+    """Runs (case, map) tasks locally or on Dask; results in task order. The progress bar
+    counts missions (`mission_bar`)."""
     results: list[Any] = [None] * len(tasks)
-    with tqdm(total=len(tasks), disable=not progress, unit="map", desc=desc) as bar:
+    with mission_bar(tasks, progress, desc) as bar:
         for i, rows in run_tasks(run_task, tasks, workers, scheduler):
             results[i] = rows
-            bar.update()
+            bar.update(tasks[i][0].episodes)
     return results
+
+
+def mission_bar(tasks: Sequence[tuple[Case, int]], progress: bool, desc: str | None) -> tqdm:
+    """The progress bar of an evaluation: the missions of `tasks` (each task a map flown
+    case.episodes times), not the tasks, whose count says little when they are few."""
+    return tqdm(total=sum(case.episodes for case, _ in tasks), disable=not progress,
+                unit="mission", desc=desc)
 
 
 def validate_case(case: Case) -> Case:

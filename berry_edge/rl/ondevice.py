@@ -212,8 +212,8 @@ def learning_loop(run: OnDeviceRun, progress: bool = True) -> None:
     cfg, agent, counters, guard = run.cfg, run.agent, run.counters, run.guard
     state_path = run.out_dir / STATE_FILE
     loop = Lockstep(agent, [run.env], cfg.seed, counters["env_step"], counters["episode"])
-    bar = tqdm(total=cfg.steps, initial=counters["env_step"], disable=not progress,
-               unit="step", desc=f"learn {run.chip.name} {cfg.vdd_rel:g} Vmin die {cfg.die}")
+    bar = learning_bar(cfg, run.chip.name, counters["env_step"], progress)
+    show_guard = progress and guard is not None
     loss = counters.get("last_loss", float("nan"))  # a resumed run goes on from its last loss
     spent, started = counters.get("wall_time_s", 0.0), time.perf_counter()
     with (handle_signals(defer=True), (run.out_dir / METRICS_FILE).open("a", newline="") as fh,
@@ -227,6 +227,8 @@ def learning_loop(run: OnDeviceRun, progress: bool = True) -> None:
                 for episode in ended:
                     guard.record(episode.info["success"])
                 if guard.due(agent.due_updates(loop.env_step)):
+                    if show_guard:  # the updates owed run now: say so while they do
+                        bar.set_postfix(guard_postfix(guard, agent, loop.env_step, True))
                     guard.close(run.acc)
                     learn_now = True
             try:
@@ -237,6 +239,8 @@ def learning_loop(run: OnDeviceRun, progress: bool = True) -> None:
                 raise Diverged(f"{exc}; the last good checkpoint is {state_path}") from None
             if guard is not None and learn_now:
                 guard.open(loop.env_step, agent.updates)
+            if show_guard:
+                bar.set_postfix(guard_postfix(guard, agent, loop.env_step), refresh=False)
             bar.update()
             if loop.env_step >= cfg.steps:
                 ended += loop.cut_episodes()
@@ -264,6 +268,23 @@ def learning_loop(run: OnDeviceRun, progress: bool = True) -> None:
                     _save_state(state_path, agent, counters, guard)
                 if requested():
                     raise Interrupted(str(run.out_dir))
+
+
+def learning_bar(cfg: LearnConfig, chip: str, initial: int, progress: bool) -> tqdm:
+    """The progress bar of a learning run: its env steps (cfg.steps), from `initial` on."""
+    return tqdm(total=cfg.steps, initial=initial, disable=not progress, unit="step",
+                desc=f"learn {chip} {cfg.vdd_rel:g} Vmin die {cfg.die}")
+
+
+def guard_postfix(guard: PolicyGuard, agent: Any, env_step: int, updating: bool = False
+                  ) -> dict[str, Any]:
+    """What the guard holds back, for the learning bar: windows closed, the open window's
+    missions, updates done and updates owed (they run when the window closes, which is
+    where the steps stall; `updating`: they are running now)."""
+    owed = agent.due_updates(env_step)
+    return {"windows": len(guard.closed), "window": f"{guard.current.missions}/{guard.window}",
+            "updates": agent.updates,
+            ("updating" if updating else "owed"): owed}
 
 
 def save_learned_policy(run: OnDeviceRun) -> Path:
