@@ -35,6 +35,8 @@ def resolve(kind: str, name_or_path: str | Path, suffix: str, what: str) -> Path
     text = str(name_or_path)
     path = Path(text).expanduser()
     if text.endswith(suffix) or path.parent != Path("."):
+        if path.is_dir():
+            raise BerryError(f"{what} {text!r} is a directory, not a {suffix} file")
         if not path.is_file():
             raise BerryError(f"{what} file not found: {text!r}")
         return path

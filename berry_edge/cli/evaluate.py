@@ -15,6 +15,7 @@ from berry_edge.cli.util import (
     add_vdd_argument,
     command_line,
     emit,
+    output_path,
     protection_from,
     stop_exit_code,
     worker_count,
@@ -62,7 +63,7 @@ def register_evaluate(sub: argparse._SubParsersAction) -> None:
     _add_deployment_arguments(p)
     add_protection_arguments(p)
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    p.add_argument("--out", type=Path, metavar="FILE.csv", help="write the per-episode rows")
+    p.add_argument("--out", type=output_path, metavar="FILE.csv", help="write the per-episode rows")
     p.set_defaults(func=_evaluate)
 
 
@@ -122,7 +123,8 @@ def register_sweep(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--maps", type=int, default=100, help="fault maps per point (default 100)")
     p.add_argument("--episodes", type=int, default=2, help="missions per map (default 2)")
     _add_deployment_arguments(p)
-    p.add_argument("--out", type=Path, required=True, help="sweep directory (resumed if it exists)")
+    p.add_argument("--out", type=output_path, required=True,
+                   help="sweep directory (resumed if it exists)")
     p.add_argument("--force", action="store_true",
                    help="replace an --out that another command or another grid made")
     p.set_defaults(func=_sweep)
@@ -181,7 +183,8 @@ def register_tune(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--chip", required=True, help="bundled chip name or profile YAML")
     p.add_argument("--policy", required=True, help="bundled policy name or FILE.npz")
     dies = p.add_mutually_exclusive_group()
-    dies.add_argument("--die", type=int, default=0, help="the die (default 0)")
+    dies.add_argument("--die", type=int, help="the die (default 0)")  # None: argparse sees
+    # a --die 0 given with --dies only if its default is not 0
     dies.add_argument("--dies", type=int, metavar="K", help="dies 0..K-1, each on its own")
     p.add_argument("--target", type=float, default=None,
                    help="fraction of the nominal success rate to keep (default 0.85)")
@@ -213,8 +216,8 @@ def _tune(args: argparse.Namespace) -> int:
                 protection=protection_from(args))
     if args.dies is not None:
         check_count("--dies", args.dies, MAX_MAPS)
-    dies = range(args.dies) if args.dies is not None else [args.die]
-    high, reports = chip.parse_vdd(args.high), []
+    dies = range(args.dies) if args.dies is not None else [args.die or 0]
+    high, reports = chip.parse_vdd(args.high, "--high"), []
     try:
         for die in dies:
             reports.append(tune_vdd(case, die, target, high=high, confidence=args.confidence,

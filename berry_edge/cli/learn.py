@@ -11,6 +11,7 @@ from berry_edge.cli.util import (
     add_unsigned_argument,
     add_vdd_argument,
     command_line,
+    output_text,
     stop_exit_code,
     warn_if_no_updates,
     worker_count,
@@ -90,7 +91,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--uav", default=d.uav, help=f"airframe name or YAML (default {d.uav})")
     p.add_argument("--seed", type=int, default=d.seed,
                    help="seeds exploration, replay sampling and the learning missions")
-    p.add_argument("--out", help="run directory (default runs/learn-CHIP-VDD-dieD)")
+    p.add_argument("--out", type=output_text,
+                   help="run directory (default runs/learn-CHIP-VDD-dieD)")
     p.add_argument("--force", action="store_true", help="replace an existing run directory")
     p.add_argument("--resume", metavar="RUN_DIR",
                    help="continue an interrupted run with its saved config (other options "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from berry_edge.cli.util import add_group, add_vdd_argument, emit
 from berry_edge.errors import BerryError
@@ -37,5 +38,7 @@ def _array(text: str, dataflow: str) -> ArrayConfig:
 
 def _show(args: argparse.Namespace) -> int:
     row = policy_summary(args.policy, args.vdd, args.chip, _array(args.array, args.dataflow))
-    emit(row, args.json, f"policy {row['policy']}")
+    given = Path(args.policy).stem if args.policy.endswith(".npz") else args.policy
+    title = given if given == row["policy"] else f"{given} (architecture {row['policy']})"
+    emit(row, args.json, f"policy {title}")
     return 0

@@ -9,7 +9,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from berry_edge.blas import available_cores
-from berry_edge.cli.util import add_unsigned_argument, command_line
+from berry_edge.cli.util import add_unsigned_argument, command_line, output_path
 from berry_edge.experiments.reproduce import TABLES, Budget, Interrupted, Policies, reproduce
 from berry_edge.experiments.reproduce.policies import parse_policy_files
 from berry_edge.experiments.reproduce.runner import TASKS_DIR
@@ -47,7 +47,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                                             "--quick: 4)")
     p.add_argument("--episodes", type=int, help="missions per map (default 2)")
     p.add_argument("--dies", type=int, help="on-device: dies of chip 2 (default 10; --quick: 2)")
-    p.add_argument("--out", type=Path, default=Path("results/paper"),
+    p.add_argument("--out", type=output_path, default=Path("results/paper"),
                    help="output directory, resumed if it exists (default results/paper)")
     p.add_argument("--force", action="store_true",
                    help="write into an --out of another budget (its tables and index are "
@@ -74,6 +74,7 @@ def _reproduce(args: argparse.Namespace) -> int:
                                ("dies", args.dies)) if v is not None}
     budget = replace(budget, unsigned_activations=args.unsigned_activations, **given)
     command = _command(args)
+    budget.validate()  # bad input: its one line, not after the banner
     print(budget.label)
     try:
         outcomes = reproduce(tables, budget, args.out, workers=args.workers,

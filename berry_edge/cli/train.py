@@ -13,6 +13,7 @@ import numpy as np
 from berry_edge.cli.util import (
     add_unsigned_argument,
     command_line,
+    output_text,
     print_json,
     stop_exit_code,
     warn_if_no_updates,
@@ -20,7 +21,13 @@ from berry_edge.cli.util import (
 from berry_edge.errors import BerryError
 from berry_edge.interrupts import Stopped
 from berry_edge.rl.config import TrainConfig
-from berry_edge.rl.train import STATE_FILE, Interrupted, load_run_config, train
+from berry_edge.rl.train import (
+    STATE_FILE,
+    Interrupted,
+    initial_network,
+    load_run_config,
+    train,
+)
 from berry_edge.runio import prepare_run_dir
 
 
@@ -54,7 +61,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=defaults.seed)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override any other config field, e.g. --set lr=1e-4 (repeatable)")
-    p.add_argument("--out", help="run directory (must not exist, or --force)")
+    p.add_argument("--out", type=output_text, help="run directory (must not exist, or --force)")
     p.add_argument("--force", action="store_true", help="replace an existing run directory")
     p.add_argument("--resume", metavar="RUN_DIR",
                    help="continue an interrupted run with its saved config (other options "
@@ -79,6 +86,7 @@ def _train(args: argparse.Namespace) -> int:
                           init_from=args.init_from, world=args.world, uav=args.uav,
                           steps=args.steps, seed=args.seed, weight_clip_std=clip or None)
         cfg = apply_overrides(cfg, args.set).validate()
+        initial_network(cfg)  # a bad --policy or --from: one line before --out is made
         out = prepare_run_dir(args.out, args.force,
                               command_line(["train", "--resume", args.out]))
     try:

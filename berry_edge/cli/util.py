@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 
@@ -141,6 +142,21 @@ def worker_count(text: str) -> int:
     if not 1 <= value <= MAX_WORKERS:
         raise argparse.ArgumentTypeError(f"must be from 1 to {MAX_WORKERS}, got {value}")
     return value
+
+
+def output_text(text: str) -> str:
+    """argparse type of a learn or train --out: a path, not an empty one (which would mean
+    the current directory or, silently, the default)."""
+    import argparse
+
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty path names no directory: give a path")
+    return text
+
+
+def output_path(text: str) -> Path:
+    """argparse type of the --out of evaluate, sweep and reproduce (`output_text`)."""
+    return Path(output_text(text))
 
 
 def warn_if_no_updates(steps: int, learning_starts: int, command: str) -> bool:

@@ -88,14 +88,15 @@ class Chip:
     def to_volts(self, vdd_rel: float) -> float:
         return vdd_rel * self.vmin_volts
 
-    def parse_vdd(self, text: str | float) -> float:
+    def parse_vdd(self, text: str | float, option: str = "--vdd") -> float:
         """'0.70' (multiples of V_min), '0.49V' (volts) or 'nominal' -> multiples of V_min.
 
-        The result is checked against the profile's valid range.
+        The result is checked against the profile's valid range; `option` names the
+        command-line option it came from in the message.
         """
-        return self.check_vdd(parse_vdd(text, self.vmin_volts, self.nominal_volts))
+        return self.check_vdd(parse_vdd(text, self.vmin_volts, self.nominal_volts), option)
 
-    def check_vdd(self, vdd_rel: float) -> float:
+    def check_vdd(self, vdd_rel: float, option: str = "--vdd") -> float:
         lo, hi = self.vdd_range_rel
         if not math.isfinite(vdd_rel) or vdd_rel <= 0:
             raise BerryError(f"vdd must be a positive voltage, got {vdd_rel}")
@@ -103,7 +104,7 @@ class Chip:
             raise BerryError(
                 f"vdd {vdd_rel:.4g} Vmin ({self.to_volts(vdd_rel):.4g} V) is outside the "
                 f"profiled range of chip {self.name}, {lo:g}..{hi:g} Vmin (its field "
-                f"vdd_range_rel): give a --vdd in that range")
+                f"vdd_range_rel): give a {option} in that range")
         return float(vdd_rel)
 
     # -- the curve and the energy -----------------------------------------------------------

@@ -38,7 +38,7 @@ def chip_report(chip: Chip, vdd_rel: float, die: int = 0,
         "name": chip.name,
         "source": chip.source,
         "die": die,
-        "vdd_rel": vdd_rel,
+        "vdd_rel": round(vdd_rel, 12),  # 0.49V: 0.7, not 0.7000000000000001
         "vdd_volts": chip.to_volts(vdd_rel),
         "ber": chip.ber(vdd_rel),
         "measured_faulty_fraction": faulty / cells,

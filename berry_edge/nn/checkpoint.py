@@ -108,6 +108,8 @@ def _weight_scales(path: Path, rows: np.ndarray, network: Network) -> dict[int, 
 def load_checkpoint(path: str | Path) -> Checkpoint:
     """Reads a checkpoint; a missing, corrupt or mismatched file is a `BerryError`."""
     path = Path(path)
+    if path.is_dir():
+        raise BerryError(f"{path} is a directory, not a .npz checkpoint")
     if not path.is_file():
         raise BerryError(f"checkpoint file not found: {path}")
     if not zipfile.is_zipfile(path):

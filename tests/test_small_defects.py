@@ -1,0 +1,53 @@
+"""The smaller defects of issue 26 (item 8): each one line and exit 2, or the output it
+should have been."""
+
+import json
+
+import pytest
+from test_cli_messages import in_process
+
+
+@pytest.fixture
+def here(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "adir.yaml").mkdir()
+    (tmp_path / "adir.npz").mkdir()
+    return tmp_path
+
+
+@pytest.mark.parametrize(("argv", "says"), [
+    (["tune-vdd", "--chip", "chip2", "--policy", "c3f2-berry", "--die", "0", "--dies", "2"],
+     "not allowed with argument"),
+    (["tune-vdd", "--chip", "chip2", "--policy", "c3f2-berry", "--high", "5"],
+     "give a --high in that range"),
+    (["chip", "show", "./adir.yaml"], "'./adir.yaml' is a directory"),
+    (["policy", "show", "./adir.npz"], "'./adir.npz' is a directory"),
+    (["evaluate", "--policy", "c3f2-berry", "--ber", "0.01", "--world", "./adir.yaml"],
+     "'./adir.yaml' is a directory"),
+    (["evaluate", "--policy", "c3f2-berry", "--ber", "0.01", "--out", ""], "empty path"),
+    (["learn", "--out", ""], "empty path"),
+    (["train", "--out", ""], "empty path"),
+    (["sweep", "robustness", "--policies", "c3f2-berry", "--out", ""], "empty path"),
+    (["reproduce", "robustness", "--out", ""], "empty path"),
+    (["reproduce", "robustness", "--quick", "--maps", "0"], "--maps must be >= 1"),
+    (["train", "--policy", "c9f9", "--out", "t2"], "unknown policy architecture 'c9f9'"),
+])
+def test_each_is_one_line_exit_2_and_writes_nothing(argv, says, here):
+    code, lines, out = in_process(argv)
+    assert code == 2 and len(lines) == 1, lines
+    assert says in lines[0], lines
+    assert "file not found" not in lines[0]
+    assert out == "", "no banner or output before the error"
+    assert sorted(p.name for p in here.iterdir()) == ["adir.npz", "adir.yaml"]
+
+
+def test_policy_show_prints_the_policys_own_name():
+    code, _, out = in_process(["policy", "show", "c3f2-berry"])
+    assert code == 0
+    assert out.splitlines()[0] == "policy c3f2-berry (architecture c3f2)"
+
+
+def test_chip_show_in_volts_gives_a_rounded_vdd_rel():
+    code, _, out = in_process(["chip", "show", "chip2", "--vdd", "0.49V", "--json"])
+    assert code == 0
+    assert json.loads(out)["vdd_rel"] == 0.7 and '"vdd_rel": 0.7,' in out
