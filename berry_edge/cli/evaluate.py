@@ -15,6 +15,7 @@ from berry_edge.cli.util import (
     add_vdd_argument,
     command_line,
     emit,
+    output_path,
     protection_from,
     stop_exit_code,
     worker_count,
@@ -23,7 +24,7 @@ from berry_edge.errors import BerryError
 from berry_edge.experiments.evaluate import MAX_MAPS, Case, check_count, evaluate
 from berry_edge.hw.chip import Chip
 from berry_edge.interrupts import Stopped
-from berry_edge.runio import write_csv
+from berry_edge.runio import write_csv, write_text_atomic
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -62,7 +63,7 @@ def register_evaluate(sub: argparse._SubParsersAction) -> None:
     _add_deployment_arguments(p)
     add_protection_arguments(p)
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    p.add_argument("--out", type=Path, metavar="FILE.csv", help="write the per-episode rows")
+    p.add_argument("--out", type=output_path, metavar="FILE.csv", help="write the per-episode rows")
     p.set_defaults(func=_evaluate)
 
 
@@ -122,13 +123,18 @@ def register_sweep(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--maps", type=int, default=100, help="fault maps per point (default 100)")
     p.add_argument("--episodes", type=int, default=2, help="missions per map (default 2)")
     _add_deployment_arguments(p)
-    p.add_argument("--out", type=Path, required=True, help="sweep directory (resumed if it exists)")
+    p.add_argument("--out", type=output_path, required=True,
+                   help="sweep directory (resumed if it exists)")
+    p.add_argument("--force", action="store_true",
+                   help="replace an --out that another command or another grid made")
     p.set_defaults(func=_sweep)
 
 
 def _sweep(args: argparse.Namespace) -> int:
     from berry_edge.experiments.sweep import (
         GRIDS,
+        check_sweep,
+        claim_sweep_dir,
         markdown,
         plot_protection,
         run_sweep,
@@ -138,6 +144,8 @@ def _sweep(args: argparse.Namespace) -> int:
     base = Case(policy=args.policies[0], world=args.world, uav=args.uav,
                 episodes=args.episodes, unsigned_activations=args.unsigned_activations)
     cases = GRIDS[args.grid](args.policies, base)
+    check_sweep(cases, args.maps)
+    claim_sweep_dir(args.out, args.grid, args.force)
     try:
         summaries = run_sweep(cases, args.maps, args.out, args.workers, args.scheduler)
     except Stopped:
@@ -146,7 +154,7 @@ def _sweep(args: argparse.Namespace) -> int:
               f"{command_line(args.argv)}", file=sys.stderr)
         return stop_exit_code()
     table = markdown(args.grid, summaries, cases)
-    (args.out / "table.md").write_text(table)
+    write_text_atomic(args.out / "table.md", table)
     if args.grid == "protection":
         plot_protection(summaries, cases, args.out / "success_vs_voltage.png")
     print(table)
@@ -175,7 +183,8 @@ def register_tune(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--chip", required=True, help="bundled chip name or profile YAML")
     p.add_argument("--policy", required=True, help="bundled policy name or FILE.npz")
     dies = p.add_mutually_exclusive_group()
-    dies.add_argument("--die", type=int, default=0, help="the die (default 0)")
+    dies.add_argument("--die", type=int, help="the die (default 0)")  # None: argparse sees
+    # a --die 0 given with --dies only if its default is not 0
     dies.add_argument("--dies", type=int, metavar="K", help="dies 0..K-1, each on its own")
     p.add_argument("--target", type=float, default=None,
                    help="fraction of the nominal success rate to keep (default 0.85)")
@@ -207,8 +216,8 @@ def _tune(args: argparse.Namespace) -> int:
                 protection=protection_from(args))
     if args.dies is not None:
         check_count("--dies", args.dies, MAX_MAPS)
-    dies = range(args.dies) if args.dies is not None else [args.die]
-    high, reports = chip.parse_vdd(args.high), []
+    dies = range(args.dies) if args.dies is not None else [args.die or 0]
+    high, reports = chip.parse_vdd(args.high, "--high"), []
     try:
         for die in dies:
             reports.append(tune_vdd(case, die, target, high=high, confidence=args.confidence,

@@ -9,7 +9,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from berry_edge.blas import available_cores
-from berry_edge.cli.util import add_unsigned_argument, command_line
+from berry_edge.cli.util import add_unsigned_argument, command_line, output_path
 from berry_edge.experiments.reproduce import TABLES, Budget, Interrupted, Policies, reproduce
 from berry_edge.experiments.reproduce.policies import parse_policy_files
 from berry_edge.experiments.reproduce.runner import TASKS_DIR
@@ -47,8 +47,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                                             "--quick: 4)")
     p.add_argument("--episodes", type=int, help="missions per map (default 2)")
     p.add_argument("--dies", type=int, help="on-device: dies of chip 2 (default 10; --quick: 2)")
-    p.add_argument("--out", type=Path, default=Path("results/paper"),
+    p.add_argument("--out", type=output_path, default=Path("results/paper"),
                    help="output directory, resumed if it exists (default results/paper)")
+    p.add_argument("--force", action="store_true",
+                   help="write into an --out of another budget (its tables and index are "
+                        "rewritten, its task files reused) or replace one another command made")
     p.add_argument("--quick", action="store_true",
                    help="smoke budget (4 maps x 2 missions, 2 dies, a tenth of the learning "
                         "steps): the whole paper in minutes, marked as a smoke run everywhere")
@@ -71,12 +74,14 @@ def _reproduce(args: argparse.Namespace) -> int:
                                ("dies", args.dies)) if v is not None}
     budget = replace(budget, unsigned_activations=args.unsigned_activations, **given)
     command = _command(args)
+    budget.validate()  # bad input: its one line, not after the banner
     print(budget.label)
     try:
         outcomes = reproduce(tables, budget, args.out, workers=args.workers,
                              scheduler=args.scheduler,
                              policies=Policies(parse_policy_files(args.policy)),
-                             progress=not args.no_progress, command=command)
+                             progress=not args.no_progress, command=command,
+                             force=args.force)
     except Interrupted as exc:
         print(interrupted_message(exc, args.argv), file=sys.stderr)
         return exc.exit_code
