@@ -322,14 +322,14 @@ def claim_dir(path: str | Path, command: str, settings: Mapping[str, Any], force
     return out
 
 
-def guess_maker(out: Path, tasks_mean: str) -> tuple[str, Mapping[str, Any] | None] | None:
+def guess_maker(out: Path, tasks_mean: str,
+                command_of: Callable[[Mapping[str, Any]], str | None]
+                ) -> tuple[str, Mapping[str, Any] | None] | None:
     """The command that made a directory without run.json (made before run.json existed),
-    from its files: config.json a learn or train run, invocations.csv a reproduce run, a
-    summary.csv or table.md a sweep (its grid unknown), a task store alone `tasks_mean`;
-    None: none of these."""
+    from its files: config.json a learn or train run (`command_of` its keys), invocations.csv
+    a reproduce run, a summary.csv or table.md a sweep (its grid unknown), a task store alone
+    `tasks_mean`; None: none of these."""
     if (out / CONFIG_FILE).is_file():
-        from berry_edge.rl.config import command_of
-
         try:
             config = _read_json(out / CONFIG_FILE)
         except (OSError, ValueError):

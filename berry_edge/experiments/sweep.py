@@ -30,6 +30,7 @@ from berry_edge.experiments.evaluate import (
 )
 from berry_edge.hw.chip import Chip
 from berry_edge.hw.protection import NO_PROTECTION, Protection
+from berry_edge.rl.config import command_of
 from berry_edge.runio import atomic_path, claim_dir, guess_maker, write_csv
 
 ROBUSTNESS_BERS = (0.0, 1e-4, 5e-4, 1e-3, 5e-3, 1e-2, 2e-2, 5e-2, 1e-1)
@@ -163,7 +164,7 @@ def claim_sweep_dir(out_dir: Path, grid: str, force: bool = False) -> Path:
     command = f"sweep {grid}"
 
     def guess(out: Path) -> tuple[str, Any] | None:
-        made = guess_maker(out, command)
+        made = guess_maker(out, command, command_of)
         return (command, None) if made is not None and made[0] == "sweep" else made
 
     return claim_dir(out_dir, command, {"grid": grid}, force, guess)

@@ -39,6 +39,7 @@ from berry_edge.experiments.reproduce.stats import Missions, Resampler
 from berry_edge.experiments.reproduce.tables import TABLES, Plan, Results
 from berry_edge.interrupts import Stopped, requested
 from berry_edge.nav.flight import Airframe
+from berry_edge.rl.config import command_of
 from berry_edge.rl.ondevice import STATE_FILE, check_learning_inputs
 from berry_edge.rl.ondevice import Interrupted as LearningInterrupted
 from berry_edge.runio import check_output_location, claim_dir, guess_maker
@@ -129,7 +130,7 @@ def claim_reproduce_dir(out: Path, budget: Budget, force: bool = False) -> Path:
     refused, unless `force` replaces it (`runio.claim_dir`)."""
 
     def guess(root: Path) -> tuple[str, Any] | None:
-        made = guess_maker(root, "reproduce")
+        made = guess_maker(root, "reproduce", command_of)
         if made is None or made[0] != "reproduce":
             return made
         label = _index_label(root / REPORT)
