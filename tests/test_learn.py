@@ -289,3 +289,18 @@ def test_unsigned_activation_decoding_reaches_learning_and_the_table(uninterrupt
     signed = json.loads((uninterrupted / "report.json").read_text())["rows"]
     assert [r["mode"] for r in report["rows"]] == [r["mode"] for r in signed]
     assert report["rows"] != signed  # chip 2 at 0.66 Vmin: the decoding changes what is flown
+
+
+def test_no_keep_checkpoint_deletes_the_checkpoint_of_a_finished_run_only(tiny_policy, tmp_path,
+                                                                           uninterrupted):
+    out = tmp_path / "dropped"
+    result = subprocess.run(learn_cmd(tiny_policy, out, "--no-keep-checkpoint"),
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert not (out / "state.npz").exists()
+    assert "checkpoint deleted" in result.stdout
+    for name in ("config.json", "metrics.csv", "ondevice.npz", "report.json", "table.txt",
+                 "learning.png"):
+        assert (out / name).is_file(), name
+    assert _rows(out / "table.txt") == _rows(uninterrupted / "table.txt")
+    assert (uninterrupted / "state.npz").is_file()  # the default keeps it

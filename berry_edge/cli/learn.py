@@ -17,8 +17,19 @@ from berry_edge.cli.util import (
     worker_count,
 )
 from berry_edge.errors import BerryError
-from berry_edge.experiments.ondevice import check_inputs, format_table, learn
-from berry_edge.experiments.ondevice_dies import format_dies_table, learn_dies
+from berry_edge.experiments.ondevice import (
+    REPORT_FILE,
+    TABLE_FILE,
+    check_inputs,
+    format_table,
+    learn,
+)
+from berry_edge.experiments.ondevice_dies import (
+    die_configs,
+    die_dir,
+    format_dies_table,
+    learn_dies,
+)
 from berry_edge.hw.chip import Chip
 from berry_edge.interrupts import Stopped
 from berry_edge.rl.config import LearnConfig
@@ -96,7 +107,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--force", action="store_true", help="replace an existing run directory")
     p.add_argument("--resume", metavar="RUN_DIR",
                    help="continue an interrupted run with its saved config (other options "
-                        "but --workers and --no-progress are ignored)")
+                        "but --workers, --no-progress and --no-keep-checkpoint are ignored)")
+    p.add_argument("--keep-checkpoint", action=argparse.BooleanOptionalAction, default=True,
+                   help=f"keep the resume checkpoint ({STATE_FILE}) of a finished run; "
+                        "--no-keep-checkpoint deletes it once report.json and table.txt are "
+                        "written (default: keep)")
     add_unsigned_argument(p)
     p.add_argument("--workers", type=worker_count, default=None,
                    help="processes for the dies of --dies and for the final evaluation, also "
@@ -133,6 +148,7 @@ def _learn(args: argparse.Namespace) -> int:
             return _learn_dies(cfg, out, args)
         report = learn(cfg, out, resume=bool(args.resume), progress=not args.no_progress,
                        workers=args.workers)
+        dropped = drop_checkpoints(out, cfg) if not args.keep_checkpoint else []
     except (Interrupted, Stopped):
         print(interrupted_message(args.argv, out, cfg), file=sys.stderr)
         return stop_exit_code()
@@ -145,7 +161,23 @@ def _learn(args: argparse.Namespace) -> int:
           "missions)")
     print(format_table(report["rows"]))
     print(f"\nrun directory: {out} (report.json, table.txt, metrics.csv, learning.png)")
+    if dropped:
+        print(f"checkpoint deleted ({STATE_FILE}, --no-keep-checkpoint)")
     return 0
+
+
+def drop_checkpoints(out: Path, cfg: LearnConfig) -> list[Path]:
+    """Deletes the resume checkpoint of a finished run (each die's with --dies), only where
+    the run's report.json is written, and returns the files deleted."""
+    dirs = ([die_dir(out, c.die) for c in die_configs(cfg)] if cfg.dies > 1 else [out])
+    dropped = []
+    for run_dir in dirs:
+        state = run_dir / STATE_FILE
+        if (run_dir / REPORT_FILE).is_file() and (run_dir / TABLE_FILE).is_file() \
+                and state.is_file():
+            state.unlink()
+            dropped.append(state)
+    return dropped
 
 
 def warn_if_no_window_closes(cfg: LearnConfig) -> None:
@@ -183,6 +215,7 @@ def interrupted_message(argv: list[str], out: Path, cfg: LearnConfig) -> str:
 def _learn_dies(cfg: LearnConfig, out: Path, args: argparse.Namespace) -> int:
     report = learn_dies(cfg, out, resume=bool(args.resume), workers=args.workers,
                         progress=not args.no_progress)
+    dropped = drop_checkpoints(out, cfg) if not args.keep_checkpoint else []
     decoding = ", unsigned activation decoding" if cfg.unsigned_activations else ""
     print(f"on-device learning on {cfg.dies} dies of {report['chip']} at {cfg.vdd_rel:g} Vmin, "
           f"{report['uav']}{decoding}, {report['eval_missions']} missions per die and policy "
@@ -190,4 +223,6 @@ def _learn_dies(cfg: LearnConfig, out: Path, args: argparse.Namespace) -> int:
     print(format_dies_table(report))
     print(f"\nrun directory: {out} (report.json, table.txt, learning.png; die-D/: each die's "
           "run)")
+    if dropped:
+        print(f"checkpoints deleted ({len(dropped)} x die-D/{STATE_FILE}, --no-keep-checkpoint)")
     return 0
