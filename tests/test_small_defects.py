@@ -51,3 +51,24 @@ def test_chip_show_in_volts_gives_a_rounded_vdd_rel():
     code, _, out = in_process(["chip", "show", "chip2", "--vdd", "0.49V", "--json"])
     assert code == 0
     assert json.loads(out)["vdd_rel"] == 0.7 and '"vdd_rel": 0.7,' in out
+
+
+def test_learning_png_labels_the_energy_it_plots(tmp_path, monkeypatch):
+    import matplotlib.figure
+
+    from berry_edge.rl.plots import plot_on_device
+
+    (tmp_path / "metrics.csv").write_text(
+        "episode,env_step,success,learning_energy_J\n0,100,0,115.7\n1,200,1,226.7\n")
+    labels: list[str] = []
+    save = matplotlib.figure.Figure.savefig
+
+    def spy(fig, *args, **kwargs):
+        labels.extend(ax.get_ylabel() for ax in fig.axes)
+        return save(fig, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
+    plot_on_device(tmp_path)
+    assert (tmp_path / "learning.png").is_file()
+    assert "learning energy (J)" not in labels
+    assert any("flight" in label and "cumulative" in label for label in labels), labels

@@ -8,6 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
+ENERGY_LABEL = "learning missions' flight + chip energy, cumulative"
+"""The right axis of learning.png: metrics.csv's learning_energy_J."""
+
 
 def _read(path: Path) -> dict[str, np.ndarray]:
     if not path.is_file():
@@ -51,8 +54,10 @@ def plot_learning_curve(run_dir: Path, window: int = 100) -> Path:
 
 
 def plot_on_device(run_dir: Path, window: int = 20) -> Path:
-    """Success rate (moving average) and cumulative learning energy over the on-device
-    learning steps, saved as learning.png."""
+    """Success rate (moving average) and the cumulative energy of the learning missions
+    (metrics.csv's learning_energy_J: their flight plus the chip's inference energy, almost all
+    flight; not the table's `learning compute J`) over the on-device learning steps, saved
+    as learning.png."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -67,8 +72,8 @@ def plot_on_device(run_dir: Path, window: int = 20) -> Path:
                 label=f"success ({k}-episode mean)")
         energy = ax.twinx()
         energy.plot(rows["env_step"], rows["learning_energy_J"], color="tab:red",
-                    label="learning energy")
-        energy.set_ylabel("learning energy (J)", color="tab:red")
+                    label=ENERGY_LABEL)
+        energy.set_ylabel(f"{ENERGY_LABEL} (J)", color="tab:red")
     ax.set_xlabel("on-device learning steps")
     ax.set_ylabel("success rate", color="tab:blue")
     return _save_success_axes(fig, ax, f"on-device learning: {run_dir.name}",
