@@ -72,3 +72,24 @@ def test_learning_png_labels_the_energy_it_plots(tmp_path, monkeypatch):
     assert (tmp_path / "learning.png").is_file()
     assert "learning energy (J)" not in labels
     assert any("flight" in label and "cumulative" in label for label in labels), labels
+
+
+def test_the_on_device_figure_legend_gives_the_steps_the_runs_took(tmp_path, monkeypatch):
+    from types import SimpleNamespace
+
+    from berry_edge.experiments.reproduce import figures
+
+    def run(steps: int) -> dict:
+        return {"curve": [[100, 0], [steps, 1]],
+                "report": {"rows": [{"mode": "on_device_berry", "learning_steps": steps},
+                                    {"mode": "offline_berry", "learning_steps": 0}]}}
+
+    res = SimpleNamespace(budget=SimpleNamespace(label="quick"), learned={
+        "4000 steps @0.70 die 0": run(400), "4000 steps @0.70 die 1": run(400),
+        "6000 steps @0.70 die 0": run(600)})
+    saved = []
+    monkeypatch.setattr(figures, "_save", lambda fig, path: saved.append(fig) or path)
+    figures.on_device(res, [], tmp_path)
+    legend = [t.get_text() for t in saved[0].axes[0].get_legend().get_texts()]
+    assert legend == ["400 steps (paper: 4000 steps), 2 dies",
+                      "600 steps (paper: 6000 steps), 1 die"]

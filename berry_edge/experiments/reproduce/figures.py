@@ -183,6 +183,12 @@ def _running_success(curve: np.ndarray, grid: np.ndarray, window: int = 10) -> n
     return np.interp(grid, ends, mean)
 
 
+def _learned_steps(learned: dict) -> int:
+    """The learning steps a run took (its report's on-device row), not the paper's."""
+    return int(next(r["learning_steps"] for r in learned["report"]["rows"]
+                    if r["mode"] == "on_device_berry"))
+
+
 def on_device(res: Results, rows: list[Comparison], out: Path) -> list[Path]:
     if not res.learned:
         return []
@@ -191,15 +197,20 @@ def on_device(res: Results, rows: list[Comparison], out: Path) -> list[Path]:
                              "learning episodes, mean over dies", len(vdds))
     for ax, vdd in zip(axes, vdds, strict=True):
         runs: dict[str, list[np.ndarray]] = {}
+        steps: dict[str, set[int]] = {}
         for key, learned in res.learned.items():
             if f"@{vdd} " in key:
                 curve = np.array(learned["curve"], dtype=float).reshape(-1, 2)
                 if len(curve):
                     runs.setdefault(key.split(" @")[0], []).append(curve)
-        for label, curves in sorted(runs.items()):
+                    steps.setdefault(key.split(" @")[0], set()).add(_learned_steps(learned))
+        for paper, curves in sorted(runs.items()):
             grid = np.linspace(1, max(c[-1, 0] for c in curves), 100)
             mean = np.mean([_running_success(c, grid) for c in curves], axis=0)
-            ax.plot(grid, 100 * mean, label=f"{label} ({len(curves)} dies)")
+            ran = "/".join(str(n) for n in sorted(steps[paper]))
+            label = f"{ran} steps" + ("" if f"{ran} steps" == paper else f" (paper: {paper})")
+            dies = f"{len(curves)} die" + ("s" if len(curves) > 1 else "")
+            ax.plot(grid, 100 * mean, label=f"{label}, {dies}")
         ax.set_title(f"{vdd} Vmin", fontsize=9)
         ax.set_xlabel("learning steps")
         ax.set_ylabel("success % (learning episodes)")
