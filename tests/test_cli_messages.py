@@ -73,7 +73,10 @@ def test_a_run_too_short_to_learn_is_said_after_train(tmp_path, tiny_policy):
                                    "--steps", "64", "--set", "num_envs=2", "--set",
                                    "eval_episodes=1", "--no-progress", "--out",
                                    str(tmp_path / "run")])
-    assert code == 0 and '"updates": 0' in out
+    assert code == 0 and "{" not in out  # a summary line, not raw JSON
+    assert out.startswith(f"trained classical, from {tiny_policy}, in world {EASY_WORLD}")
+    assert ": 64 steps, 0 updates, " in out.splitlines()[0]
+    assert out.splitlines()[1].startswith(f"run directory: {tmp_path / 'run'} (best.npz")
     assert len(lines) == 1 and "warning: --steps 64 ends before learning starts" in lines[0]
     assert "learning_starts = 5000" in lines[0] and "takes no update" in lines[0]
     assert "give train more --steps or a lower --set learning_starts=N" in lines[0]

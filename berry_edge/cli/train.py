@@ -7,6 +7,7 @@ import dataclasses
 import sys
 import zipfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -14,7 +15,6 @@ from berry_edge.cli.util import (
     add_unsigned_argument,
     command_line,
     output_text,
-    print_json,
     stop_exit_code,
     warn_if_no_updates,
 )
@@ -94,9 +94,22 @@ def _train(args: argparse.Namespace) -> int:
     except (Interrupted, Stopped):
         print(interrupted_message(args.argv, out, cfg), file=sys.stderr)
         return stop_exit_code()
-    print_json(summary)
+    print(summary_line(cfg, summary))
     warn_if_no_updates(cfg.steps, cfg.learning_starts, "train")
     return 0
+
+
+def summary_line(cfg: TrainConfig, summary: dict[str, Any]) -> str:
+    """What a finished `train` prints: what it trained, how far, and where it is."""
+    best = summary["best_selection_success"]
+    chosen = ("no selection evaluation, best.npz is the final weights" if best is None
+              else f"best selection success {100 * best:.1f} %")
+    start = f"from {cfg.init_from}" if cfg.init_from else f"a fresh {cfg.policy}"
+    return (f"trained {cfg.mode}, {start}, in world {cfg.world} with {cfg.uav}: "
+            f"{summary['env_steps']} steps, {summary['updates']} updates, "
+            f"{summary['episodes']} episodes, {summary['wall_time_s']:g} s; {chosen}\n"
+            f"run directory: {summary['out_dir']} (best.npz, last.npz, config.json, "
+            "metrics.csv, eval.csv, learning_curve.png)")
 
 
 def interrupted_message(argv: list[str], out: Path, cfg: TrainConfig) -> str:
