@@ -93,3 +93,19 @@ def test_the_on_device_figure_legend_gives_the_steps_the_runs_took(tmp_path, mon
     legend = [t.get_text() for t in saved[0].axes[0].get_legend().get_texts()]
     assert legend == ["400 steps (paper: 4000 steps), 2 dies",
                       "600 steps (paper: 6000 steps), 1 die"]
+
+
+@pytest.mark.parametrize("command", ["evaluate", "sweep", "tune-vdd", "learn", "train"])
+def test_world_uav_and_seed_have_help_with_their_default(command):
+    from berry_edge.cli import build_parser
+
+    parser = build_parser()._subparsers._group_actions[0].choices[command]
+    actions = {a.option_strings[0]: a for a in parser._actions if a.option_strings}
+    checked = [flag for flag in ("--world", "--uav", "--seed") if flag in actions]
+    assert {"--world", "--uav"} <= set(checked)
+    text = " ".join(parser.format_help().split())
+    for flag in checked:
+        action = actions[flag]
+        assert action.help, flag
+        assert f"(default {action.default})" in " ".join((action.help % vars(action)).split())
+    assert "(default medium)" in text and "(default crazyflie)" in text

@@ -35,8 +35,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _add_deployment_arguments(p: argparse.ArgumentParser) -> None:
     """Where the missions are flown and on what: shared by evaluate and sweep."""
-    p.add_argument("--world", default="medium")
-    p.add_argument("--uav", default="crazyflie")
+    p.add_argument("--world", default="medium",
+                   help="world name (sim/worlds) or YAML (default %(default)s)")
+    p.add_argument("--uav", default="crazyflie",
+                   help="airframe name or YAML (default %(default)s)")
     add_unsigned_argument(p)
     p.add_argument("--workers", type=worker_count, default=available_cores(),
                    help="processes, >= 1 (default: all cores)")

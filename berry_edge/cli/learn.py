@@ -101,7 +101,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--world", default=d.world, help=f"world name or YAML (default {d.world})")
     p.add_argument("--uav", default=d.uav, help=f"airframe name or YAML (default {d.uav})")
     p.add_argument("--seed", type=int, default=d.seed,
-                   help="seeds exploration, replay sampling and the learning missions")
+                   help="seeds exploration, replay sampling and the learning missions "
+                        "(default %(default)s)")
     p.add_argument("--out", type=output_text,
                    help="run directory (default runs/learn-CHIP-VDD-dieD)")
     p.add_argument("--force", action="store_true", help="replace an existing run directory")

@@ -55,10 +55,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--clip-std", type=float, default=None, metavar="K",
                    help="clip each layer's master weights to +-K std after every step "
                         "(default: 3 in berry mode, off in classical mode; 0 turns it off)")
-    p.add_argument("--world", default=defaults.world)
-    p.add_argument("--uav", default=defaults.uav)
-    p.add_argument("--steps", type=int, default=defaults.steps, help="total env steps")
-    p.add_argument("--seed", type=int, default=defaults.seed)
+    p.add_argument("--world", default=defaults.world,
+                   help="world name (sim/worlds) or YAML (default %(default)s)")
+    p.add_argument("--uav", default=defaults.uav,
+                   help="airframe name or YAML (default %(default)s)")
+    p.add_argument("--steps", type=int, default=defaults.steps,
+                   help="total env steps (default %(default)s)")
+    p.add_argument("--seed", type=int, default=defaults.seed,
+                   help="seeds the network, exploration, replay and missions "
+                        "(default %(default)s)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override any other config field, e.g. --set lr=1e-4 (repeatable)")
     p.add_argument("--out", type=output_text, help="run directory (must not exist, or --force)")
