@@ -109,3 +109,36 @@ def test_world_uav_and_seed_have_help_with_their_default(command):
         assert action.help, flag
         assert f"(default {action.default})" in " ".join((action.help % vars(action)).split())
     assert "(default medium)" in text and "(default crazyflie)" in text
+
+
+def _tune_report(lowest, verdicts):
+    report = {"policy": "c3f2-berry", "chip": "chip2", "die": 0, "target": ">= 85%",
+              "threshold": 0.776, "reference_success_rate": 0.9, "reference_ci": [0.88, 0.93],
+              "confidence": 0.95, "lowest_vdd_rel": lowest, "next_lower_vdd_rel": None,
+              "probes": [{"verdict": v} for v in verdicts], "evaluations": len(verdicts),
+              "missions_flown": 700}
+    if lowest is not None:
+        report |= {"verdict": verdicts[-1], "success_rate": 0.8, "success_ci": [0.7, 0.86],
+                   "ber": 0.05, "energy_savings_vs_nominal": 4.5, "flight_energy_J": 63.0,
+                   "missions_per_battery": 43.0}
+    return report
+
+
+def test_tune_vdd_wording_is_consistent_and_grammatical():
+    from berry_edge.cli.evaluate import format_dies_summary, format_tune
+
+    undecided = format_tune(_tune_report(0.67, ["meets", "misses", "meets (undecided)"]))
+    assert "(undecided)" not in undecided and "voltages decided" not in undecided
+    assert "meets on the point estimate, undecided at --max-missions" in undecided
+    assert "3 voltages searched (2 decided, 1 undecided at --max-missions)" in undecided
+    decided = format_tune(_tune_report(0.67, ["meets", "misses", "meets"]))
+    assert "(meets; success" in decided and "3 voltages decided, 700 missions flown" in decided
+
+    assert "nowhere" not in format_dies_summary([_tune_report(0.67, ["meets"])] * 2)
+    assert format_dies_summary([_tune_report(0.67, ["meets"]), _tune_report(0.7, ["meets"])]) \
+        == ("over 2 dies: lowest voltage 0.67 to 0.7 Vmin (every die meets the target "
+            "somewhere on the grid)")
+    assert format_dies_summary([_tune_report(0.67, ["meets"]), _tune_report(None, ["misses"])]) \
+        .endswith("(no voltage of the grid meets the target on 1 of the 2 dies)")
+    assert format_dies_summary([_tune_report(None, ["misses"])] * 2) \
+        == "over 2 dies: no voltage of the grid meets the target on any die"

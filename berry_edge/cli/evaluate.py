@@ -236,11 +236,41 @@ def _tune(args: argparse.Namespace) -> int:
     for r in reports:
         print(format_tune(r))
     if len(reports) > 1:
-        found = [r["lowest_vdd_rel"] for r in reports if r["lowest_vdd_rel"] is not None]
-        print(f"over {len(reports)} dies: lowest voltage {min(found, default=float('nan')):g} "
-              f"to {max(found, default=float('nan')):g} Vmin "
-              f"({len(reports) - len(found)} dies meet the target nowhere on the grid)")
+        print(format_dies_summary(reports))
     return 0
+
+
+def format_dies_summary(reports: list[dict]) -> str:
+    """The closing line of tune-vdd --dies K: the range of the dies' lowest voltages and on
+    how many dies no voltage of the grid meets the target."""
+    found = [r["lowest_vdd_rel"] for r in reports if r["lowest_vdd_rel"] is not None]
+    n, missing = len(reports), len(reports) - len(found)
+    if not found:
+        return f"over {n} dies: no voltage of the grid meets the target on any die"
+    where = ("every die meets the target somewhere on the grid" if missing == 0 else
+             f"no voltage of the grid meets the target on {missing} of the {n} dies")
+    return f"over {n} dies: lowest voltage {min(found):g} to {max(found):g} Vmin ({where})"
+
+
+UNDECIDED = " (undecided)"
+"""How tune's verdict marks a voltage the mission budget left undecided."""
+
+
+def verdict_text(verdict: str) -> str:
+    """A voltage's verdict for the text output: an undecided one says what decided it."""
+    if verdict.endswith(UNDECIDED):
+        return (f"{verdict.removesuffix(UNDECIDED)} on the point estimate, undecided at "
+                "--max-missions")
+    return verdict
+
+
+def searched_text(r: dict) -> str:
+    """How many voltages the search flew and how many of them it decided."""
+    undecided = sum(p["verdict"].endswith(UNDECIDED) for p in r["probes"])
+    if not undecided:
+        return f"{r['evaluations']} voltages decided, {r['missions_flown']} missions flown"
+    return (f"{r['evaluations']} voltages searched ({r['evaluations'] - undecided} decided, "
+            f"{undecided} undecided at --max-missions), {r['missions_flown']} missions flown")
 
 
 def format_tune(r: dict) -> str:
@@ -248,15 +278,15 @@ def format_tune(r: dict) -> str:
             f"({100 * r['threshold']:.1f} %; nominal {100 * r['reference_success_rate']:.1f} %, "
             f"95 % CI {100 * r['reference_ci'][0]:.1f}-{100 * r['reference_ci'][1]:.1f})")
     if r["lowest_vdd_rel"] is None:
-        return head + "\n  meets the target at no voltage of the grid"
+        return head + f"\n  meets the target at no voltage of the grid\n  {searched_text(r)}"
     lo, hi = r["success_ci"]
     below = r["next_lower_vdd_rel"]
     return "\n".join([
         head,
-        f"  lowest voltage {r['lowest_vdd_rel']:g} Vmin ({r['verdict']}; success "
+        f"  lowest voltage {r['lowest_vdd_rel']:g} Vmin ({verdict_text(r['verdict'])}; success "
         f"{100 * r['success_rate']:.1f} %, {100 * r['confidence']:.0f} % CI {100 * lo:.1f}-"
         f"{100 * hi:.1f}; faulty cells {100 * r['ber']:.3g} %)"
         + (f"; {below:g} Vmin misses" if below is not None else ""),
         f"  processing energy savings {r['energy_savings_vs_nominal']:.2f}x, mission "
         f"{r['flight_energy_J']:.2f} J, {r['missions_per_battery']:.1f} missions per battery",
-        f"  {r['evaluations']} voltages decided, {r['missions_flown']} missions flown"])
+        f"  {searched_text(r)}"])
