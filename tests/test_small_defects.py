@@ -142,3 +142,21 @@ def test_tune_vdd_wording_is_consistent_and_grammatical():
         .endswith("(no voltage of the grid meets the target on 1 of the 2 dies)")
     assert format_dies_summary([_tune_report(None, ["misses"])] * 2) \
         == "over 2 dies: no voltage of the grid meets the target on any die"
+
+
+def test_evaluate_ber_says_where_its_voltage_and_savings_come_from(capsys):
+    from conftest import EASY_WORLD
+
+    from berry_edge import cli
+
+    argv = ["evaluate", "--policy", "c3f2-berry", "--maps", "1", "--episodes", "1",
+            "--workers", "1", "--world", EASY_WORLD]
+    assert cli.main([*argv, "--ber", "0.01"]) == 0
+    out = capsys.readouterr().out
+    vdd = next(line.split()[1] for line in out.splitlines() if line.split()[:1] == ["vdd_rel"])
+    assert (f"note: with --ber the flight chain runs at {vdd} Vmin, where chip1's BER curve "
+            "reaches p = 0.01") in out
+    assert cli.main([*argv, "--ber", "0.01", "--json"]) == 0
+    assert "note:" not in capsys.readouterr().out  # JSON stays one object
+    assert cli.main([*argv, "--chip", "chip2", "--vdd", "0.70"]) == 0
+    assert "note:" not in capsys.readouterr().out

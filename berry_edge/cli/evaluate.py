@@ -22,7 +22,7 @@ from berry_edge.cli.util import (
 )
 from berry_edge.errors import BerryError
 from berry_edge.experiments.evaluate import MAX_MAPS, Case, check_count, evaluate
-from berry_edge.hw.chip import Chip
+from berry_edge.hw.chip import REFERENCE_CHIP, Chip
 from berry_edge.interrupts import Stopped
 from berry_edge.runio import write_csv, write_text_atomic
 
@@ -96,7 +96,17 @@ def _evaluate(args: argparse.Namespace) -> int:
         write_rows(args.out, rows)
         summary["rows_csv"] = str(args.out)
     emit({"summary": summary} if args.json else summary, args.json, "evaluation")
+    if args.ber is not None and not args.json:
+        print(ber_voltage_note(summary["ber"], summary["vdd_rel"]))
     return 0
+
+
+def ber_voltage_note(ber: float, vdd_rel: float) -> str:
+    """Why a --ber case reports a vdd_rel and savings: the voltage chip 1's curve maps p to."""
+    where = ("nominal, as for p = 0" if ber == 0 else
+             f"{vdd_rel:.6g} Vmin, where {REFERENCE_CHIP}'s BER curve reaches p = {ber:g}")
+    return (f"note: with --ber the flight chain runs at {where} (the paper's mapping): the "
+            f"vdd_rel above, and energy_savings_vs_nominal is {REFERENCE_CHIP}'s at it")
 
 
 def write_rows(path: Path, rows: list[dict]) -> None:
