@@ -160,3 +160,17 @@ def test_evaluate_ber_says_where_its_voltage_and_savings_come_from(capsys):
     assert "note:" not in capsys.readouterr().out  # JSON stays one object
     assert cli.main([*argv, "--chip", "chip2", "--vdd", "0.70"]) == 0
     assert "note:" not in capsys.readouterr().out
+
+
+def test_no_keep_checkpoint_drops_only_finished_dies_checkpoints(tmp_path):
+    from berry_edge.cli.learn import drop_checkpoints
+    from berry_edge.rl.config import LearnConfig
+
+    for die, files in ((0, ("report.json", "table.txt", "state.npz")), (1, ("state.npz",))):
+        (tmp_path / f"die-{die}").mkdir()
+        for name in files:
+            (tmp_path / f"die-{die}" / name).write_text("x")
+    dropped = drop_checkpoints(tmp_path, LearnConfig(dies=2))
+    assert dropped == [tmp_path / "die-0" / "state.npz"]
+    assert not dropped[0].exists()
+    assert (tmp_path / "die-1" / "state.npz").is_file()  # unfinished: its checkpoint stays
