@@ -232,3 +232,50 @@ def test_bad_access_and_types():
         sram.read(10, 10)
     with pytest.raises(TypeError):
         sram.write(0, np.zeros(2, np.float32))
+
+
+def test_measured_maps_for_any_die_replace_only_those_dies(tmp_path):
+    cells = np.array([0, 9, 17, 5, 40], dtype=np.uint64)
+    np.savez(tmp_path / "map.npz", cell=cells, die=np.array([3, 3, 3, 5, 5]),
+             critical_vdd_rel=np.array([0.9, 0.7, 0.65, 0.8, 0.8]),
+             stuck=np.array([1, 0, 1, 1, 0], dtype=np.uint8))
+    profile = yaml.safe_load(open(CHIP1.source))
+    profile["frozen_map"] = "map.npz"
+    (tmp_path / "measured.yaml").write_text(yaml.safe_dump(profile))
+    chip = Chip.load(tmp_path / "measured.yaml")
+    assert chip.frozen_map.dies == {3, 5}
+    assert np.flatnonzero(bits(fault_map(chip, 3, 0.70, 0, 200)[0])).tolist() == [0, 9]
+    assert np.flatnonzero(bits(fault_map(chip, 5, 0.70, 0, 200)[0])).tolist() == [5, 40]
+    model = dataclasses.replace(chip, frozen_map=None)  # die 0 is not listed: the model
+    for a, b in zip(fault_map(chip, 0, 0.70, 0, 200), fault_map(model, 0, 0.70, 0, 200),
+                    strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_chip_show_reports_a_measured_die_s_own_ber(tmp_path):
+    from berry_edge.hw.report import chip_report
+
+    np.savez(tmp_path / "map.npz", cell=np.array([0, 9, 17], dtype=np.uint64),
+             die=np.array([2, 2, 2]), critical_vdd_rel=np.array([0.9, 0.7, 0.65]),
+             stuck=np.array([1, 0, 1], dtype=np.uint8))
+    profile = yaml.safe_load(open(CHIP1.source))
+    profile["frozen_map"] = "map.npz"
+    (tmp_path / "measured.yaml").write_text(yaml.safe_dump(profile))
+    chip = Chip.load(tmp_path / "measured.yaml")
+    measured = chip_report(chip, 0.70, die=2, nbytes=64)
+    assert measured["ber_source"] == "measured map"
+    assert measured["ber"] == 2 / chip.geometry.cells
+    assert measured["model_ber"] == chip.ber(0.70) != measured["ber"]
+    assert chip_report(chip, 0.70, die=1, nbytes=64)["ber_source"] == "model"
+
+
+def test_a_measured_map_with_a_negative_die_is_one_error(tmp_path):
+    from berry_edge.errors import BerryError
+
+    np.savez(tmp_path / "map.npz", cell=np.array([0], dtype=np.uint64), die=np.array([-1]),
+             critical_vdd_rel=np.array([0.9]), stuck=np.array([1], dtype=np.uint8))
+    profile = yaml.safe_load(open(CHIP1.source))
+    profile["frozen_map"] = "map.npz"
+    (tmp_path / "measured.yaml").write_text(yaml.safe_dump(profile))
+    with pytest.raises(BerryError, match="die values"):
+        Chip.load(tmp_path / "measured.yaml")

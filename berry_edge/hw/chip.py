@@ -50,11 +50,23 @@ class Geometry:
 
 @dataclass(frozen=True)
 class FrozenMap:
-    """A measured fault map for die 0: the listed cells fail at and below their voltage."""
+    """Measured fault maps: cell `cell[i]` of die `die[i]` fails at and below
+    `critical_vdd_rel[i]`, stuck at `stuck[i]`. A die the map lists uses it instead of the
+    model (every cell it does not list is good); the other dies keep the model."""
 
     cell: np.ndarray
     critical_vdd_rel: np.ndarray
     stuck: np.ndarray
+    die: np.ndarray
+
+    @property
+    def dies(self) -> frozenset[int]:
+        """The dies with a measured map."""
+        return frozenset(int(d) for d in np.unique(self.die))
+
+    def faulty_fraction(self, die: int, vdd_rel: float, cells: int) -> float:
+        """The measured map's own BER of `die` at `vdd_rel`: its faulty cells over `cells`."""
+        return int(np.count_nonzero((self.die == die) & (vdd_rel <= self.critical_vdd_rel))) / cells
 
 
 @dataclass(frozen=True)
@@ -178,15 +190,20 @@ def _parse_frozen_map(path: Path, top: Section) -> FrozenMap | None:
             cell = z["cell"].astype(np.uint64)
             crit = z["critical_vdd_rel"].astype(np.float64)
             stuck = z["stuck"].astype(np.uint8)
+            die = (z["die"] if "die" in z.files else np.zeros(cell.shape, np.int64))
     except (OSError, KeyError, ValueError) as exc:
         top.fail("frozen_map", f"cannot load {file}: {exc}")
-    if not (cell.shape == crit.shape == stuck.shape) or cell.ndim != 1:
-        top.fail("frozen_map", "arrays cell, critical_vdd_rel and stuck must be 1-D, same length")
+    if not (cell.shape == crit.shape == stuck.shape == die.shape) or cell.ndim != 1:
+        top.fail("frozen_map", "arrays cell, critical_vdd_rel, stuck (and die) must be 1-D, "
+                 "same length")
     if np.any(stuck > 1):
         top.fail("frozen_map", "stuck values must be 0 or 1")
-    for array in (cell, crit, stuck):
+    if not np.issubdtype(die.dtype, np.integer) or np.any(die < 0):
+        top.fail("frozen_map", "die values must be integers >= 0")
+    die = die.astype(np.int64)
+    for array in (cell, crit, stuck, die):
         array.flags.writeable = False  # loaded profiles are shared (`Chip.load` caches them)
-    return FrozenMap(cell, crit, stuck)
+    return FrozenMap(cell, crit, stuck, die)
 
 
 def _parse_profile(path: Path) -> Chip:

@@ -123,12 +123,13 @@ def _fault_bytes_nb(key_cell, key_stuck, first_byte, nbytes, msb_first, thr, col
 
 def _apply_frozen(chip: Chip, die: int, vdd_rel: float, first_byte: int, nbytes: int,
                   mask: np.ndarray, stuck: np.ndarray) -> bool:
-    """Die 0 of a chip with a measured map uses that map instead of the model."""
+    """A die the chip's measured map lists uses that map instead of the model."""
     frozen = chip.frozen_map
-    if frozen is None or die != 0:
+    if frozen is None or die not in frozen.dies:
         return False
     lo, hi = 8 * first_byte, 8 * (first_byte + nbytes)
-    sel = (frozen.cell >= lo) & (frozen.cell < hi) & (vdd_rel <= frozen.critical_vdd_rel)
+    sel = ((frozen.die == die) & (frozen.cell >= lo) & (frozen.cell < hi)
+           & (vdd_rel <= frozen.critical_vdd_rel))
     local = (frozen.cell[sel] - np.uint64(lo)).astype(np.int64)
     pos = local % 8
     bit = (7 - pos) if chip.geometry.bit_order == "msb_first" else pos

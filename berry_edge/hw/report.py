@@ -40,7 +40,7 @@ def chip_report(chip: Chip, vdd_rel: float, die: int = 0,
         "die": die,
         "vdd_rel": round(vdd_rel, 12),  # 0.49V: 0.7, not 0.7000000000000001
         "vdd_volts": chip.to_volts(vdd_rel),
-        "ber": chip.ber(vdd_rel),
+        **_ber(chip, vdd_rel, die),
         "measured_faulty_fraction": faulty / cells,
         "observed_flip_rate": flips / cells,
         "stuck_at_1_fraction": ones / faulty if faulty else float("nan"),
@@ -49,6 +49,17 @@ def chip_report(chip: Chip, vdd_rel: float, die: int = 0,
         "faulty_cells": faulty,
         "pattern": chip.pattern,
     }
+
+
+def _ber(chip: Chip, vdd_rel: float, die: int) -> dict[str, Any]:
+    """The BER of the die: its measured map's own where the profile has one for it, else
+    the model's curve (always given as model_ber)."""
+    frozen = chip.frozen_map
+    model = chip.ber(vdd_rel)
+    if frozen is not None and die in frozen.dies:
+        measured = frozen.faulty_fraction(die, vdd_rel, chip.geometry.cells)
+        return {"ber": measured, "ber_source": "measured map", "model_ber": model}
+    return {"ber": model, "ber_source": "model", "model_ber": model}
 
 
 def plot_chip(chip: Chip, vdd_rel: float, path: Path, die: int = 0,
