@@ -304,3 +304,19 @@ def test_no_keep_checkpoint_deletes_the_checkpoint_of_a_finished_run_only(tiny_p
         assert (out / name).is_file(), name
     assert _rows(out / "table.txt") == _rows(uninterrupted / "table.txt")
     assert (uninterrupted / "state.npz").is_file()  # the default keeps it
+
+
+def test_the_readme_s_checkpoint_sizes_are_the_arrays_it_holds():
+    """The README's state.npz breakdown is what the learner stores: both C3F2 networks'
+    masters with Adam's two moments, the guard's copy of both networks, and the replay
+    buffer's bytes per transition."""
+    from berry_edge.nn.policies import ARCHITECTURES
+    from berry_edge.rl.replay import ReplayBuffer
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    params = Network(ARCHITECTURES["c3f2"]()).n_params()
+    replay = ReplayBuffer(1, (1, 48, 48), 4)
+    per_step = sum(a.nbytes for a in vars(replay).values() if isinstance(a, np.ndarray))
+    assert f"both networks with Adam's moments, {4 * 4 * params / 1e6:.1f} MB" in readme
+    assert f"networks, {2 * 4 * params / 1e6:.1f} MB" in readme
+    assert f"the replay buffer, {per_step / 1e3:.1f} kB per learning step" in readme
