@@ -141,8 +141,8 @@ def test_a_second_ctrl_c_in_the_final_evaluation_leaves_at_once(tiny_policy, tmp
         assert json.loads(str(state["progress"]))["env_step"] == int(STEPS)
 
 
-def test_the_readme_names_every_file_of_a_finished_run(uninterrupted):
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+def test_the_docs_name_every_file_of_a_finished_run(uninterrupted):
+    readme = (Path(__file__).resolve().parents[1] / "docs" / "running.md").read_text()
     section = readme[readme.index("A finished run directory"):]
     section = section[:section.index("Ctrl-C or SIGTERM")]
     for path in uninterrupted.iterdir():
@@ -306,14 +306,14 @@ def test_no_keep_checkpoint_deletes_the_checkpoint_of_a_finished_run_only(tiny_p
     assert (uninterrupted / "state.npz").is_file()  # the default keeps it
 
 
-def test_the_readme_s_checkpoint_sizes_are_the_arrays_it_holds():
-    """The README's state.npz breakdown is what the learner stores: both C3F2 networks'
-    masters with Adam's two moments, the guard's copy of both networks, and the replay
-    buffer's bytes per transition."""
+def test_the_documented_checkpoint_sizes_are_the_arrays_it_holds():
+    """The state.npz breakdown in docs/running.md is what the learner stores: both C3F2
+    networks' masters with Adam's two moments, the guard's copy of both networks, and the
+    replay buffer's bytes per transition."""
     from berry_edge.nn.policies import ARCHITECTURES
     from berry_edge.rl.replay import ReplayBuffer
 
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    readme = (Path(__file__).resolve().parents[1] / "docs" / "running.md").read_text()
     params = Network(ARCHITECTURES["c3f2"]()).n_params()
     replay = ReplayBuffer(1, (1, 48, 48), 4)
     per_step = sum(a.nbytes for a in vars(replay).values() if isinstance(a, np.ndarray))

@@ -294,12 +294,13 @@ def test_an_interrupted_invocation_keeps_its_row(tiny_policy, tmp_path, monkeypa
     assert "over 2 invocations" in (tmp_path / "report.md").read_text()
 
 
-def test_the_readme_quotes_reproduce_outputs_verbatim():
-    """Every table line the README quotes from a committed report is a line of that report
-    (blocks `<!-- quoted: PATH -->` .. `<!-- /quoted -->`), so no quoted number is typed."""
-    readme = (ROOT / "README.md").read_text()
+def test_the_readme_and_docs_quote_reproduce_outputs_verbatim():
+    """Every table line the README and docs/results.md quote from a committed report is a
+    line of that report (blocks `<!-- quoted: PATH -->` .. `<!-- /quoted -->`), so no quoted
+    number is typed."""
+    readme = (ROOT / "README.md").read_text() + (ROOT / "docs" / "results.md").read_text()
     blocks = re.findall(r"<!-- quoted: (\S+) -->\n(.*?)<!-- /quoted -->", readme, re.S)
-    assert blocks, "the README quotes the paper's tables from results/paper"
+    assert blocks, "docs/results.md quotes the paper's tables from results/paper"
     for path, block in blocks:
         source = set((ROOT / path).read_text().splitlines())
         quoted = [line for line in block.splitlines() if line.startswith("|")]

@@ -2,7 +2,7 @@
 
 `DQNConfig` holds what offline training and on-device learning share; `TrainConfig`
 (`berry-edge train`) and `LearnConfig` (`berry-edge learn`) add their own. Defaults follow
-the feasibility study's measured recipe (reproduced in the README): Double DQN with 3-step
+the feasibility study's measured recipe (docs/training-notes.md): Double DQN with 3-step
 returns, batch 32, one update per 4 env steps.
 """
 
