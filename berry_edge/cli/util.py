@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 from collections.abc import Mapping
@@ -133,8 +134,6 @@ MAX_WORKERS = 1024
 def worker_count(text: str) -> int:
     """argparse type of --workers: a whole number from 1 to MAX_WORKERS (a usage error, exit
     2, otherwise)."""
-    import argparse
-
     try:
         value = int(text)
     except ValueError:
@@ -147,8 +146,6 @@ def worker_count(text: str) -> int:
 def output_text(text: str) -> str:
     """argparse type of a learn or train --out: a path, not an empty one (which would mean
     the current directory or, silently, the default)."""
-    import argparse
-
     if not text.strip():
         raise argparse.ArgumentTypeError("an empty path names no directory: give a path")
     return text
