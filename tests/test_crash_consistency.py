@@ -25,6 +25,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -169,27 +170,50 @@ def same_train_run(a: Path, b: Path) -> bool:
                                  for n in ("metrics.csv", "eval.csv"))
 
 
-COMMANDS = {  # how each command starts, resumes and is compared, and the kill windows (of a
-    # launch, and of a fresh start one time in two) as fractions of the uninterrupted run's
-    # wall time; a train launch is mostly its start-up, which kills it early anyway
+COMMANDS = {  # how each command starts, resumes and is compared, and the kill window of a
+    # resumed launch as a fraction of the uninterrupted run's wall time (a train launch is
+    # mostly its start-up, which kills it early anyway)
     "learn": (learn_config, _start_learn, ["--workers", "1"], same_learn_run,
-              ("no checkpoint yet", "not a learning run"), (1 / 3, 1 / 9)),
+              ("no checkpoint yet", "not a learning run"), 1 / 3),
     "train": (train_config, _start_train, [], same_train_run,
-              ("no checkpoint yet", "not a training run"), (1.0, 1.0)),
+              ("no checkpoint yet", "not a training run"), 1.0),
 }
 
 
+class WholeRun(NamedTuple):
+    """An uninterrupted run: its directory, its wall time, and when its first checkpoint
+    landed (s after launch), both measured here so the kill windows follow this machine."""
+
+    out: Path
+    span: float
+    first_checkpoint: float
+
+    def fresh_window(self, early: bool, resumed_fraction: float) -> float:
+        """A fresh start's kill window: before its first checkpoint when `early`, else up
+        to the first checkpoint and then as far on as a resumed launch's window goes."""
+        if early:
+            return self.first_checkpoint
+        return self.first_checkpoint + (self.span - self.first_checkpoint) * resumed_fraction
+
+
 @pytest.fixture(scope="module")
-def whole_runs(forks, tiny_policy, tmp_path_factory) -> dict[str, tuple[Path, float]]:
-    """Each command's uninterrupted run and its wall time."""
+def whole_runs(forks, tiny_policy, tmp_path_factory) -> dict[str, WholeRun]:
+    """Each command's uninterrupted run, timed."""
     runs = {}
     for command, (config, start, *_) in COMMANDS.items():
         whole = tmp_path_factory.mktemp(command) / "whole"
         err = str(whole.parent / "stderr.txt")
         started = time.monotonic()
-        code = run_to_end(forks, start, config(tiny_policy).to_dict(), str(whole), err)
-        assert code == 0, Path(err).read_text()
-        runs[command] = whole, time.monotonic() - started
+        proc = launch(forks, start, config(tiny_policy).to_dict(), str(whole), err)
+        first = None
+        while proc.is_alive():
+            if first is None and (whole / "state.npz").is_file():
+                first = time.monotonic() - started
+            time.sleep(0.001)
+        proc.join()
+        assert proc.exitcode == 0, Path(err).read_text()
+        span = time.monotonic() - started
+        runs[command] = WholeRun(whole, span, span if first is None else first)
     return runs
 
 
@@ -197,10 +221,10 @@ def whole_runs(forks, tiny_policy, tmp_path_factory) -> dict[str, tuple[Path, fl
 @pytest.mark.parametrize("command", sorted(COMMANDS))
 def test_killed_at_random_moments_a_run_resumes_to_the_same_numbers(
         forks, tiny_policy, tmp_path, whole_runs, command):
-    config, start, resume_options, same_run, refusals_say, windows = COMMANDS[command]
+    config, start, resume_options, same_run, refusals_say, resumed = COMMANDS[command]
     cfg = config(tiny_policy).to_dict()
     err = str(tmp_path / "stderr.txt")
-    whole, span = whole_runs[command]
+    run = whole_runs[command]
     rng = random.Random(command)
     landed: dict[str, int] = {}
     resumes = refusals = chains = kills = 0
@@ -212,8 +236,10 @@ def test_killed_at_random_moments_a_run_resumes_to_the_same_numbers(
             if kills == KILLS[command]:
                 break
             # a fresh start is killed early one time in two (before its first checkpoint)
-            early = not (out / "state.npz").is_file() and rng.random() < 0.5
-            how = kill_at_random(proc, out, rng, span * windows[early])
+            fresh = not (out / "state.npz").is_file()
+            window = (run.fresh_window(rng.random() < 0.5, resumed) if fresh
+                      else run.span * resumed)
+            how = kill_at_random(proc, out, rng, window)
             if how == "finished":
                 break
             kills += 1
@@ -230,7 +256,7 @@ def test_killed_at_random_moments_a_run_resumes_to_the_same_numbers(
                 proc = launch(forks, start, cfg, str(out), err)
         proc.join(300)
         assert proc.exitcode == 0, Path(err).read_text()
-        assert same_run(out, whole), f"chain {chains} differs from the uninterrupted run"
+        assert same_run(out, run.out), f"chain {chains} differs from the uninterrupted run"
         assert not list(out.glob(".*.tmp*")), "stale temporary files are cleaned on resume"
     print(f"\n{command}: {kills} SIGKILLs ({landed}), {resumes} resumes, {refusals} "
           f"refusals, {chains} chains, each equal to the uninterrupted run")
@@ -241,7 +267,7 @@ def test_a_write_that_fails_is_one_line_and_keeps_the_previous_checkpoint(forks,
                                                                           tmp_path, whole_runs):
     cfg = learn_config(tiny_policy).to_dict()
     err = str(tmp_path / "stderr.txt")
-    whole, out = whole_runs["learn"][0], tmp_path / "cut"
+    whole, out = whole_runs["learn"].out, tmp_path / "cut"
     proc = launch(forks, _start_learn, cfg, str(out), err)
     while proc.is_alive() and not (out / "state.npz").is_file():
         time.sleep(0.005)
