@@ -52,12 +52,12 @@ def make_batch(rng: np.random.Generator, batch: int = 32) -> dict[str, np.ndarra
 def berry_update(acc, opt: Adam, b: dict, p: float, seed: int) -> float:
     """One update through the library's `dqn_update`, as training runs it (numba is imported
     only in the parent process)."""
-    from berry_edge.rl.update import dqn_update
+    from berry_edge.rl.update import BerryPass, dqn_update
 
     batch = {"obs": b["s"], "next_obs": b["s2"], "action": b["a"], "ret": b["r"],
              "discount": (GAMMA * (1 - b["done"])).astype(np.float32)}
     return dqn_update(acc, opt, batch, update=seed, delta=1.0, max_grad_norm=10.0,
-                      weight_clip_std=None, berry_p=p, perturb_activations=False,
+                      weight_clip_std=None, berry=BerryPass(p, activations=False),
                       seed=0).loss
 
 

@@ -30,7 +30,7 @@ def profile_update(policy: str, n: int) -> cProfile.Profile:
     from berry_edge.nn.network import Network
     from berry_edge.nn.optim import Adam
     from berry_edge.nn.policies import ARCHITECTURES
-    from berry_edge.rl.update import dqn_update
+    from berry_edge.rl.update import BerryPass, dqn_update
 
     rng = np.random.default_rng(0)
 
@@ -43,8 +43,8 @@ def profile_update(policy: str, n: int) -> cProfile.Profile:
     acc = Accelerator()
     acc.load(Network(ARCHITECTURES[policy](), seed=0))
     opt = Adam()
-    kw = {"delta": 1.0, "max_grad_norm": 10.0, "weight_clip_std": 3.0, "berry_p": 0.01,
-          "perturb_activations": True, "seed": 1}
+    kw = {"delta": 1.0, "max_grad_norm": 10.0, "weight_clip_std": 3.0,
+          "berry": BerryPass(0.01, activations=True), "seed": 1}
     for i in range(3):
         dqn_update(acc, opt, batches[i % 4], update=i, **kw)
     profile = cProfile.Profile()

@@ -33,7 +33,11 @@ def update_digest() -> str:
     from berry_edge.nn.network import Network
     from berry_edge.nn.optim import Adam
     from berry_edge.nn.policies import ARCHITECTURES
-    from berry_edge.rl.update import dqn_update
+    from berry_edge.rl.update import BerryPass, dqn_update
+
+    # the arithmetic the digest was pinned with (per-sample activation flips, the
+    # accelerator's clean pass): a change of semantics elsewhere leaves it as it was
+    per_sample = BerryPass(0.01, activations=True, shared_activations=False)
 
     rng = np.random.default_rng(0)
     acc = Accelerator()
@@ -47,8 +51,8 @@ def update_digest() -> str:
                  "discount": np.full(32, 0.98, np.float32)}
         berry = update >= 3
         dqn_update(acc, opt, batch, update=update, delta=1.0, max_grad_norm=10.0,
-                   weight_clip_std=3.0 if berry else None, berry_p=0.01 if berry else None,
-                   perturb_activations=True, seed=7)
+                   weight_clip_std=3.0 if berry else None, seed=7,
+                   berry=per_sample if berry else None)
     digest = hashlib.sha256()
     for name, w in sorted(acc.nets["q"].params().items()):
         digest.update(name.encode() + np.ascontiguousarray(w).tobytes())

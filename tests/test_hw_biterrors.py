@@ -7,7 +7,9 @@ from hypothesis import strategies as st
 
 from berry_edge.hw.biterrors import (
     FreshBitErrors,
+    PersistentBitErrors,
     Site,
+    StuckAtBitErrors,
     flip_count,
     flip_random_bits,
     flip_random_bits_reference,
@@ -69,11 +71,55 @@ def test_fresh_pattern_per_pass_and_site_and_reproducible():
     for other in (Site("target", "weights", 2, 5), Site("q", "weights", 1, 2)):
         assert not np.array_equal(berr(data, other), first)
     # activations: off by default, and one pattern per layer whatever the network
+    batch = np.zeros((4, 25_000), np.int8)
     act = Site("q", "activations", 2, 5)
-    assert np.array_equal(berr(data, act), data)
+    assert np.array_equal(berr(batch, act), batch)
     both = FreshBitErrors(0.01, seed=5, pass_key=0, activations=True)
-    assert np.array_equal(both(data, act), both(data, Site("target", "activations", 2, 5)))
-    assert not np.array_equal(both(data, act), data)
+    assert np.array_equal(both(batch, act), both(batch, Site("target", "activations", 2, 5)))
+    assert not np.array_equal(both(batch, act), batch)
+
+
+def test_fresh_activation_mask_is_shared_by_the_batch_or_drawn_per_sample():
+    """Shared (the default): every sample of a batch gets the same flips, a mask the size of
+    one sample (as a persistent buffer's faults); per sample: each row its own flips."""
+    rng = np.random.default_rng(3)
+    batch = rng.integers(-128, 128, (6, 20_000)).astype(np.int8)
+    site = Site("q", "activations", 1, 3)
+    shared = FreshBitErrors(0.02, seed=8, pass_key=4, activations=True)(batch, site)
+    flips = shared.view(np.uint8) ^ batch.view(np.uint8)
+    assert flips.any() and all(np.array_equal(row, flips[0]) for row in flips)
+    want = flip_random_bits_reference(np.zeros(20_000, np.uint8), 0.02, 8,
+                                      FreshBitErrors(0.02, 8, 4).stream(site))
+    np.testing.assert_array_equal(flips[0], want)
+    fresh = FreshBitErrors(0.02, seed=8, pass_key=4, activations=True,
+                           shared_activations=False)(batch, site)
+    per_row = fresh.view(np.uint8) ^ batch.view(np.uint8)
+    assert not np.array_equal(per_row[0], per_row[1])
+    bits = np.unpackbits(per_row).mean()
+    assert 0.017 < bits < 0.023, bits
+
+
+def test_stuck_at_map_reads_the_stuck_value_of_faulty_cells():
+    """p as a faulty-cell fraction: the faulty cells are PersistentBitErrors' flips at p,
+    each stuck at 0 or 1; a bit reads wrong where the stuck value differs from the data,
+    about p / 2 of random bits, and the same way at every read."""
+    rng = np.random.default_rng(5)
+    codes = rng.integers(-128, 128, 400_000).astype(np.int8)
+    site = Site("q", "weights", 0, 0)
+    stuck_map = StuckAtBitErrors(0.02, seed=11, map_index=3)
+    read = stuck_map(codes, site)
+    np.testing.assert_array_equal(read, stuck_map(codes.copy(), site))
+    faulty = PersistentBitErrors(0.02, seed=11, map_index=3).mask("weights", 0, codes.size)
+    wrong = read.view(np.uint8) ^ codes.view(np.uint8)
+    assert not np.any(wrong & ~faulty), "only faulty cells read wrong"
+    stuck = stuck_map.stuck("weights", 0, codes.size)
+    np.testing.assert_array_equal(read.view(np.uint8) & faulty, stuck & faulty)
+    rate = np.unpackbits(wrong).mean()
+    assert 0.0095 < rate < 0.0105, rate
+    ones = np.full((2, 1000), -1, np.int8)  # all ones: only stuck-at-0 cells read wrong
+    act = StuckAtBitErrors(1.0, seed=11, map_index=3)(ones, Site("q", "activations", 1, 2))
+    assert np.array_equal(act[0], act[1]) and 0.45 < np.unpackbits(
+        act.view(np.uint8) ^ 0xFF).mean() < 0.55
 
 
 def test_fresh_weight_pattern_of_a_repeated_read_is_kept():

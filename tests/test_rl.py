@@ -13,12 +13,13 @@ from berry_edge.experiments.evaluate import Case, evaluate
 from berry_edge.hw.biterrors import FreshBitErrors, Site
 from berry_edge.hw.quant import quantize
 from berry_edge.nav.env import decode_depth, encode_depth
+from berry_edge.nn.checkpoint import load_checkpoint
 from berry_edge.nn.network import Network
 from berry_edge.nn.optim import Adam
 from berry_edge.rl.config import TrainConfig
 from berry_edge.rl.replay import NStep, ReplayBuffer
 from berry_edge.rl.train import train
-from berry_edge.rl.update import dqn_update, td_pass
+from berry_edge.rl.update import BerryPass, dqn_update, td_pass
 
 
 def _obs(value: float) -> dict:
@@ -103,7 +104,8 @@ def _berry_errors(p: float, seed: int, update: int, perturb_activations: bool):
     """The corruptor of BERRY's perturbed pass, as `dqn_update` builds it for (p, seed,
     update): fresh patterns for the weights of 'q' and 'target', and for the activations
     only with perturb_activations."""
-    return FreshBitErrors(p, seed, pass_key=update, activations=perturb_activations)
+    return FreshBitErrors(p, seed, pass_key=update, activations=perturb_activations,
+                          shared_activations=False)
 
 
 @pytest.mark.parametrize("perturb_activations", [False, True])
@@ -124,8 +126,9 @@ def test_berry_update_steps_from_the_exact_average_of_clean_and_perturbed_gradie
     perturbed_loss, perturbed_q, perturbed = td_pass(acc, batch, 1.0, errors)
 
     stats = dqn_update(acc, Adam(lr=lr), batch, update=update, delta=1.0, max_grad_norm=1e9,
-                       weight_clip_std=None, berry_p=p,
-                       perturb_activations=perturb_activations, seed=seed)
+                       weight_clip_std=None,
+                       berry=BerryPass(p, perturb_activations, shared_activations=False),
+                       seed=seed)
     after = acc.nets["q"].params()
 
     def adam_step(grads):
@@ -160,7 +163,8 @@ def test_berry_update_differs_from_a_classical_one():
         acc = Accelerator()
         acc.load(net)
         dqn_update(acc, Adam(lr=1e-2), batch, update=0, delta=1.0, max_grad_norm=10.0,
-                   weight_clip_std=None, berry_p=p, perturb_activations=False, seed=4)
+                   weight_clip_std=None, seed=4,
+                   berry=None if p is None else BerryPass(p, activations=False))
         accs.append(acc)
     q0, q1 = (a.nets["q"].params() for a in accs)
     assert any(not np.array_equal(q0[k], q1[k]) for k in q0)
@@ -209,7 +213,7 @@ def test_berry_warmup_runs_classical_unclipped_updates_first(monkeypatch):
     calls = []
 
     def record(acc, opt, batch, **kw):
-        calls.append((kw["berry_p"], kw["weight_clip_std"]))
+        calls.append((kw["berry"] and kw["berry"].p, kw["weight_clip_std"]))
         return None
 
     monkeypatch.setattr(agent_module, "dqn_update", record)
@@ -217,7 +221,7 @@ def test_berry_warmup_runs_classical_unclipped_updates_first(monkeypatch):
     acc = Accelerator()
     acc.load(net)
     cfg = TrainConfig(weight_clip_std=3.0, batch_size=4, learning_starts=4, buffer_size=16)
-    agent = DQNAgent(acc, cfg, seed=0, berry_p=0.01, berry_from_update=2)
+    agent = DQNAgent(acc, cfg, seed=0, berry=BerryPass(0.01), berry_from_update=2)
     for k in range(8):
         agent.observe(0, _obs(k / 10), k, 1.0, _obs(k / 10), True, False)
     for _ in range(4):
@@ -251,7 +255,8 @@ def test_unsigned_decoding_without_activation_errors_is_refused():
     from berry_edge.errors import BerryError
 
     for cfg in (TrainConfig(unsigned_activations=True),
-                TrainConfig(mode="berry", unsigned_activations=True)):
+                TrainConfig(mode="berry", perturb_activations=False,
+                            unsigned_activations=True)):
         with pytest.raises(BerryError, match="perturb-activations"):
             cfg.validate()
 
@@ -263,7 +268,7 @@ def test_berry_run_never_keeps_a_warmup_checkpoint(monkeypatch, tmp_path, tiny_p
     monkeypatch.setattr(train_module, "selection_success", lambda acc, cfg: (next(rates), 0.0))
     cfg = TrainConfig(mode="berry", init_from=tiny_policy, world=EASY_WORLD, steps=160,
                       learning_starts=96, batch_size=8, eval_every=4, berry_warmup_updates=8,
-                      seed=3)
+                      seed=3, selection="error_free")
     summary = train(cfg, tmp_path / "run", progress=False)
     with (tmp_path / "run" / "eval.csv").open() as f:
         rows = list(csv.DictReader(f))
@@ -271,3 +276,100 @@ def test_berry_run_never_keeps_a_warmup_checkpoint(monkeypatch, tmp_path, tiny_p
     assert [(int(r["update"]), r["best"]) for r in rows[:4]] == [
         (4, "0"), (8, "0"), (12, "1"), (16, "1")]
     assert summary["best_selection_success"] == 0.6
+
+
+def test_robust_selection_keeps_the_best_mean_and_the_error_free_best_apart(
+        monkeypatch, tmp_path, tiny_policy):
+    """A berry run (selection auto = robust) keeps as best.npz the evaluation with the best
+    mean of error-free and faulty success, and as best-error-free.npz the one with the best
+    error-free success; each file holds the weights of its evaluation."""
+    import berry_edge.rl.train as train_module
+
+    clean = iter([0.9, 0.5, 0.8, 0.4])
+    faulty = iter([0.1, 0.7, 0.6, 0.2])
+    seen = []
+
+    def clean_rate(acc, cfg):
+        seen.append({k: v.copy() for k, v in acc.nets["q"].params().items()})
+        return next(clean), 0.0
+
+    monkeypatch.setattr(train_module, "selection_success", clean_rate)
+    monkeypatch.setattr(train_module, "faulty_selection_success", lambda acc, cfg: next(faulty))
+    cfg = TrainConfig(mode="berry", init_from=tiny_policy, world=EASY_WORLD, steps=160,
+                      learning_starts=96, batch_size=8, eval_every=4, seed=3)
+    assert cfg.robust_selection
+    train(cfg, tmp_path / "run", progress=False)
+    with (tmp_path / "run" / "eval.csv").open() as f:
+        rows = list(csv.DictReader(f))[:4]
+    assert [float(r["score"]) for r in rows] == pytest.approx([0.5, 0.6, 0.7, 0.3])
+    assert [r["best"] for r in rows] == ["1", "1", "1", "0"]
+    assert [r["best_error_free"] for r in rows] == ["1", "0", "0", "0"]
+    best = load_checkpoint(tmp_path / "run" / "best.npz").network.params()
+    error_free = load_checkpoint(tmp_path / "run" / "best-error-free.npz").network.params()
+    assert all(np.array_equal(best[k], seen[2][k]) for k in best)
+    assert all(np.array_equal(error_free[k], seen[0][k]) for k in error_free)
+    assert not TrainConfig(mode="classical").robust_selection
+
+
+def test_selection_rules_are_checked():
+    from berry_edge.errors import BerryError
+
+    with pytest.raises(BerryError, match="selection must be"):
+        TrainConfig(selection="best").validate()
+    with pytest.raises(BerryError, match="needs --mode berry"):
+        TrainConfig(mode="classical", selection="robust").validate()
+
+
+def test_a_config_recorded_before_the_paper_faithful_fields_runs_as_it_did():
+    """config.json / policy metadata without quantization_aware are older runs: they ran
+    quantization-aware, with per-sample activation flips and error-free selection."""
+    old = TrainConfig(mode="berry").to_dict()
+    for key in ("quantization_aware", "shared_activation_errors", "selection"):
+        del old[key]
+    cfg = TrainConfig.from_dict(old)
+    assert (cfg.quantization_aware, cfg.shared_activation_errors, cfg.selection) == (
+        True, False, "error_free")
+    fresh = TrainConfig.from_dict(TrainConfig(mode="berry").to_dict())
+    assert (fresh.quantization_aware, fresh.shared_activation_errors, fresh.selection) == (
+        False, True, "auto")
+
+
+def test_float_clean_pass_is_the_float_networks_td_gradient():
+    """The paper's classical step: with `clean=FloatPasses`, dqn_update takes the Adam step
+    on the gradient of the float networks' TD loss (Double DQN target from the float
+    target network), then writes the post-training-quantized codes of the new weights;
+    it differs from the quantization-aware step through the int8 accelerator."""
+    from berry_edge.nn.losses import huber_loss
+    from berry_edge.rl.float_pass import FloatPasses
+
+    batch = _batch(np.random.default_rng(8))
+    lr = 1e-2
+    steps = {}
+    for clean in ("float", "int8"):
+        net = Network(TINY_ARCH, seed=2).astype(np.float32)
+        acc = Accelerator()
+        acc.load(net)
+        passes = FloatPasses(acc) if clean == "float" else None
+        dqn_update(acc, Adam(lr=lr), batch, update=0, delta=1.0, max_grad_norm=1e9,
+                   weight_clip_std=None, berry=None, seed=0, clean=passes)
+        steps[clean] = acc
+    ref_q, ref_t = Network(TINY_ARCH, seed=2).astype(np.float32), None
+    ref_t = ref_q.clone()
+    before = {k: v.copy() for k, v in ref_q.params().items()}
+    rows = np.arange(batch["action"].size)
+    best = np.argmax(ref_q.forward(batch["next_obs"]), axis=1)
+    y = batch["ret"] + batch["discount"] * ref_t.forward(batch["next_obs"])[rows, best]
+    q = ref_q.forward(batch["obs"])
+    _, dq_sa = huber_loss(q[rows, batch["action"]], y.astype(np.float32), 1.0)
+    dq = np.zeros_like(q)
+    dq[rows, batch["action"]] = dq_sa
+    ref_q.backward(dq)
+    Adam(lr=lr).step(before, ref_q.grads())
+    after = steps["float"].nets["q"].params()
+    for k in after:
+        np.testing.assert_array_equal(after[k], before[k], err_msg=k)
+    assert np.array_equal(steps["float"].read_weights("q", 0), quantize(after["0.W"]).codes)
+    int8 = steps["int8"].nets["q"].params()
+    assert any(not np.array_equal(after[k], int8[k]) for k in after)
+    with pytest.raises(ValueError, match="no SRAM"):
+        FloatPasses(steps["float"]).forward(batch["obs"], "q", FreshBitErrors(0.1, 0))

@@ -36,19 +36,37 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "train", help="offline DQN training, classical or BERRY, on error-free hardware",
         description="Train a policy offline on the emulated accelerator without chip faults. "
-                    "--mode berry is the paper's Algorithm 1: each update averages the "
-                    "gradient of a clean pass and of a pass in which the int8 weights of the "
-                    "Q and target networks carry fresh random bit errors at rate --ber. "
-                    "Every hyperparameter is in the resolved config.json of the run.")
+                    "The DQN trains in float and is deployed on the int8 accelerator by "
+                    "post-training quantization (the paper's classical DQN). --mode berry is "
+                    "the paper's Algorithm 1: each update averages the gradient of the clean "
+                    "pass and of a pass in which the quantized weights of the Q and target "
+                    "networks (and the activations) carry fresh random bit errors at rate "
+                    "--ber, from the first update on. Every hyperparameter is in the "
+                    "resolved config.json of the run.")
     p.add_argument("--mode", choices=("classical", "berry"), default=defaults.mode)
     p.add_argument("--ber", type=float, default=defaults.ber,
                    help=f"BErr_p of the perturbed pass (default {defaults.ber})")
-    p.add_argument("--perturb-activations", action="store_true",
-                   help="berry mode: also flip activation bits in the perturbed pass")
+    p.add_argument("--quantization-aware", action="store_true",
+                   help="act and take the clean pass through the int8 accelerator with "
+                        "straight-through gradients (default: float, post-training "
+                        "quantized, as the paper)")
+    p.add_argument("--perturb-activations", action=argparse.BooleanOptionalAction,
+                   default=defaults.perturb_activations,
+                   help="berry mode: flip activation bits too in the perturbed pass "
+                        "(default: on, as the paper)")
+    p.add_argument("--per-sample-activation-errors", action="store_true",
+                   help="berry mode: fresh activation flips for every sample of the batch "
+                        "(default: one mask per layer and update, shared by the batch, as "
+                        "a persistent activation buffer faults)")
+    p.add_argument("--selection", choices=("auto", "error_free", "robust"),
+                   default=defaults.selection,
+                   help="how best.npz is picked: error-free success on the selection maps, "
+                        "or its mean with the success under random bit-error maps at --ber "
+                        "(default auto: robust in berry mode, error-free in classical)")
     add_unsigned_argument(p)
     p.add_argument("--warmup-updates", type=int, default=defaults.berry_warmup_updates,
                    metavar="N", help="berry mode: N classical updates before BERRY starts, "
-                                     "in the same run (default 0)")
+                                     "in the same run (default 0: Algorithm 1 as written)")
     p.add_argument("--policy", default=defaults.policy, help="c3f2 or c5f4 (fresh network)")
     p.add_argument("--from", dest="init_from", metavar="NAME|FILE.npz",
                    help="warm start from a policy (e.g. fine-tune the classical policy)")
@@ -85,7 +103,10 @@ def _train(args: argparse.Namespace) -> int:
         clip = args.clip_std if args.clip_std is not None else (
             3.0 if args.mode == "berry" else 0)
         cfg = TrainConfig(mode=args.mode, ber=args.ber,
+                          quantization_aware=args.quantization_aware,
                           perturb_activations=args.perturb_activations,
+                          shared_activation_errors=not args.per_sample_activation_errors,
+                          selection=args.selection,
                           unsigned_activations=args.unsigned_activations,
                           berry_warmup_updates=args.warmup_updates, policy=args.policy,
                           init_from=args.init_from, world=args.world, uav=args.uav,
@@ -108,7 +129,8 @@ def summary_line(cfg: TrainConfig, summary: dict[str, Any]) -> str:
     """What a finished `train` prints: what it trained, how far, and where it is."""
     best = summary["best_selection_success"]
     chosen = ("no selection evaluation, best.npz is the final weights" if best is None
-              else f"best selection success {100 * best:.1f} %")
+              else f"best selection {'score' if cfg.robust_selection else 'success'} "
+                   f"{100 * best:.1f} %")
     start = f"from {cfg.init_from}" if cfg.init_from else f"a fresh {cfg.policy}"
     return (f"trained {cfg.mode}, {start}, in world {cfg.world} with {cfg.uav}: "
             f"{summary['env_steps']} steps, {summary['updates']} updates, "

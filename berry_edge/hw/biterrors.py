@@ -239,26 +239,43 @@ class FreshBitErrors:
     the same `pass_key` sees the same perturbed weights (the online network's passes on s'
     and on s share them, as in the paper's Algorithm 1), and a new `pass_key` (e.g. the
     update number) draws a fresh pattern. Weights get one pattern per network and layer;
-    the activation buffers one per layer, the same for the Q and the target network.
+    the activation buffers one per layer, the same for the Q and the target network. With
+    `shared_activations` (the default) that pattern is one mask the size of one sample,
+    applied to every sample of the batch, as a persistent activation buffer's faults are
+    (`PersistentBitErrors`, what a policy is judged on); without, every sample of the batch
+    gets its own flips (the variant BERRY was first trained with here).
     """
 
     def __init__(self, p: float, seed: int, pass_key: int = 0, *, weights: bool = True,
-                 activations: bool = False):
+                 activations: bool = False, shared_activations: bool = True):
         _check_rate(p)
         self.p, self.seed, self.pass_key = float(p), int(seed), int(pass_key)
         self.weights, self.activations = weights, activations
+        self.shared_activations = shared_activations
         self._kept = KeptFlips()
+        self._masks: dict[tuple[int, int], np.ndarray] = {}
 
     def stream(self, site: Site) -> int:
         kind = (_ACTIVATION_STREAM if site.buffer == ACTIVATIONS
                 else _NETWORK_STREAM[site.network])
         return derive_key(derive_key(self.pass_key, kind), site.gemm)
 
+    def activation_mask(self, site: Site, size: int) -> np.ndarray:
+        """The uint8 XOR mask of one sample's `size` activation bytes at `site`'s layer."""
+        key = (site.gemm, size)
+        if key not in self._masks:
+            self._masks[key] = flip_random_bits(np.zeros(size, np.uint8), self.p, self.seed,
+                                                self.stream(site))
+        return self._masks[key]
+
     def __call__(self, codes: np.ndarray, site: Site) -> np.ndarray:
         if not (self.weights if site.buffer == WEIGHTS else self.activations):
             return codes
         if site.buffer != WEIGHTS:
-            return flip_random_bits(codes, self.p, self.seed, self.stream(site))
+            if not self.shared_activations:
+                return flip_random_bits(codes, self.p, self.seed, self.stream(site))
+            mask = self.activation_mask(site, math.prod(codes.shape[1:]))
+            return (codes.view(np.uint8) ^ mask.reshape(codes.shape[1:])).view(np.int8)
         kept = self._kept.get(codes, site)
         if kept is not None:
             return kept
@@ -293,6 +310,12 @@ class PersistentBitErrors:
             self._masks[key] = flip_random_bits(zeros, self.p, self.seed, stream)
         return self._masks[key]
 
+    def _corrupt(self, codes: np.ndarray, buffer: str, gemm: int, shape: tuple[int, ...]
+                 ) -> np.ndarray:
+        """`codes` as the map returns them; `shape` is that of one mask's bytes."""
+        mask = self.mask(buffer, gemm, math.prod(shape)).reshape(shape)
+        return (codes.view(np.uint8) ^ mask).view(np.int8)
+
     def __call__(self, codes: np.ndarray, site: Site) -> np.ndarray:
         if site.buffer == WEIGHTS:
             if not self.weights:
@@ -300,11 +323,33 @@ class PersistentBitErrors:
             kept = self._kept.get(codes, site)
             if kept is not None:
                 return kept
-            shape = codes.shape
-        else:
-            if not self.activations:
-                return codes
-            shape = codes.shape[1:]
-        mask = self.mask(site.buffer, site.gemm, math.prod(shape)).reshape(shape)
-        flipped = (codes.view(np.uint8) ^ mask).view(np.int8)
-        return self._kept.keep(codes, site, flipped) if site.buffer == WEIGHTS else flipped
+            return self._kept.keep(codes, site,
+                                   self._corrupt(codes, WEIGHTS, site.gemm, codes.shape))
+        if not self.activations:
+            return codes
+        return self._corrupt(codes, site.buffer, site.gemm, codes.shape[1:])
+
+
+class StuckAtBitErrors(PersistentBitErrors):
+    """Random stuck-at map `map_index`: each cell is faulty with probability p (the nested
+    cells of `PersistentBitErrors` at p) and stuck at 0 or 1 with equal odds, so a bit reads
+    wrong only where its stuck value differs from the value written (about p / 2 on random
+    data). This is p read as a faulty-cell fraction, as a chip profile's curve was read
+    before it became the bit error rate (`berry_edge.hw.curve`); kept for the ablation that
+    measures what that reading changes."""
+
+    def stuck(self, buffer: str, gemm: int, size: int) -> np.ndarray:
+        """The uint8 stuck values of `size` bytes of one buffer (meaningful where faulty)."""
+        key = ("stuck/" + buffer, gemm, size)
+        if key not in self._masks:
+            stream = derive_key(self.map_index, gemm, 3 if buffer == WEIGHTS else 4)
+            self._masks[key] = flip_random_bits(np.zeros(size, np.uint8), 0.5, self.seed,
+                                                stream)
+        return self._masks[key]
+
+    def _corrupt(self, codes: np.ndarray, buffer: str, gemm: int, shape: tuple[int, ...]
+                 ) -> np.ndarray:
+        size = math.prod(shape)
+        faulty = self.mask(buffer, gemm, size).reshape(shape)
+        stuck = self.stuck(buffer, gemm, size).reshape(shape)
+        return ((codes.view(np.uint8) & ~faulty) | (stuck & faulty)).view(np.int8)

@@ -17,9 +17,10 @@ from berry_edge.accelerator import Accelerator
 from berry_edge.blas import one_blas_thread
 from berry_edge.nn.optim import Adam
 from berry_edge.rl.config import DQNConfig
+from berry_edge.rl.float_pass import FloatPasses
 from berry_edge.rl.replay import NStep, ReplayBuffer
 from berry_edge.rl.rollout import Obs, stack
-from berry_edge.rl.update import UpdateStats, dqn_update
+from berry_edge.rl.update import BerryPass, Passes, UpdateStats, dqn_update
 from berry_edge.runio import arrays_under
 
 
@@ -27,13 +28,16 @@ class DQNAgent:
     """DQN on an `Accelerator` whose networks are already loaded."""
 
     def __init__(self, acc: Accelerator, cfg: DQNConfig, seed: int, num_envs: int = 1,
-                 berry_p: float | None = None, perturb_activations: bool = False,
-                 berry_from_update: int = 0):
-        """`berry_p`: BERRY's perturbed pass at that rate from update `berry_from_update` on
-        (earlier updates are classical and unclipped); None: classical throughout."""
+                 berry: BerryPass | None = None, berry_from_update: int = 0,
+                 float_clean_pass: bool = False):
+        """`berry`: BERRY's perturbed pass from update `berry_from_update` on (earlier
+        updates are classical and unclipped); None: classical throughout.
+        `float_clean_pass`: act and take the clean pass with the float networks (the
+        paper's DQN, `rl.float_pass`); else on the accelerator (quantization-aware, and
+        on-device learning)."""
         self.acc, self.cfg, self.seed = acc, cfg, seed
-        self.berry_p, self.perturb_activations = berry_p, perturb_activations
-        self.berry_from_update = berry_from_update
+        self.berry, self.berry_from_update = berry, berry_from_update
+        self.clean: Passes = FloatPasses(acc) if float_clean_pass else acc
         self.rng = np.random.default_rng([seed, 0xD0])  # exploration and replay sampling
         self.opt = Adam(lr=cfg.lr, eps=cfg.adam_eps)
         q = acc.nets["q"]
@@ -44,7 +48,7 @@ class DQNAgent:
 
     def act(self, observations: list[Obs], epsilon: float) -> np.ndarray:
         """Epsilon-greedy actions for a batch of observations (one inference on the device)."""
-        greedy = np.argmax(self.acc.q_values(stack(observations)), axis=1)
+        greedy = np.argmax(self.clean.q_values(stack(observations)), axis=1)
         explore = self.rng.random(len(observations)) < epsilon
         random = self.rng.integers(0, self.acc.nets["q"].n_outputs, len(observations))
         return np.where(explore, random, greedy)
@@ -66,13 +70,13 @@ class DQNAgent:
     def update(self) -> UpdateStats:
         """One update, then the hard target copy when it is due."""
         c = self.cfg
-        warm = self.berry_p is not None and self.updates < self.berry_from_update
+        warm = self.berry is not None and self.updates < self.berry_from_update
         stats = dqn_update(self.acc, self.opt, self.replay.sample(c.batch_size, self.rng),
                            update=self.updates, delta=c.huber_delta,
                            max_grad_norm=c.max_grad_norm,
                            weight_clip_std=None if warm else c.weight_clip_std,
-                           berry_p=None if warm else self.berry_p,
-                           perturb_activations=self.perturb_activations, seed=self.seed)
+                           berry=None if warm else self.berry, seed=self.seed,
+                           clean=self.clean)
         self.updates += 1
         if self.updates % c.target_update == 0:
             self.acc.sync_target()

@@ -93,18 +93,37 @@ class TrainConfig(DQNConfig):
 
     mode: str = "classical"
     """'classical' (plain DQN) or 'berry' (Algorithm 1: clean + perturbed pass, averaged)."""
+    quantization_aware: bool = False
+    """Act and take the clean pass through the int8 accelerator, with straight-through
+    gradients (the classical policy shipped before 2026-12-22). False: the paper's way, a
+    float DQN (`rl.float_pass`) deployed by post-training per-layer 8-bit quantization with
+    rounding; in berry mode only the perturbed pass is quantized (Algorithm 1, line 15)."""
     ber: float = 0.005
     """BErr_p of the perturbed pass in berry mode: each weight bit flips w.p. `ber`."""
-    perturb_activations: bool = False
-    """Berry mode: also flip activation bits at rate `ber` in the perturbed pass."""
+    perturb_activations: bool = True
+    """Berry mode: also flip activation bits at rate `ber` in the perturbed pass (the paper
+    injects errors into "both weights and activations")."""
+    shared_activation_errors: bool = True
+    """Berry mode: the perturbed pass's activation flips are one mask per layer shared by
+    the batch, drawn afresh per update, as the persistent activation buffer a policy is
+    deployed on faults every sample alike; False: fresh flips per sample (the variant the
+    policies shipped before 2026-12-22 were trained with)."""
+    selection: str = "auto"
+    """How the held-out evaluations pick best.npz: 'error_free' (success on the selection
+    maps), 'robust' (the mean of that and of the success on the same maps with persistent
+    random bit-error maps at `ber`), or 'auto': robust in berry mode, error-free in
+    classical mode. The paper states no rule; robust selection is this project's, so that a
+    BERRY policy is picked for what BERRY trains for. A berry run also keeps the
+    error-free pick as best-error-free.npz."""
     unsigned_activations: bool = False
     """Train with the unsigned decoding of activations that are >= 0 by design (bit 7
     ignored; a no-op without activation errors)."""
     berry_warmup_updates: int = 0
     """Berry mode: classical updates (no perturbed pass, no weight clipping) before BERRY
-    starts, in the same run, keeping the replay buffer and Adam's state. From scratch BERRY
-    learned worse (feasibility study), and fine-tuning a saved policy in a fresh run lost
-    10-15 points of clean success here (a classical fine-tune alike: 92 -> 78-81 %)."""
+    starts, in the same run, keeping the replay buffer and Adam's state. 0 (the default) is
+    Algorithm 1 as written: errors from the first update. The policies shipped before
+    2026-12-22 used 7,500 (the feasibility study had found BERRY from scratch learned
+    worse)."""
     policy: str = "c3f2"
     """Architecture name (c3f2, c5f4) of a fresh network, ignored with `init_from`."""
     init_from: str | None = None
@@ -129,6 +148,21 @@ class TrainConfig(DQNConfig):
     _positive = (*DQNConfig._positive, "steps", "num_envs", "eval_every", "eval_episodes",
                  "checkpoint_every")
 
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Self:
+        """A recorded config (config.json, a policy's metadata). One recorded before
+        2026-12-22 lacks the fields added then, and ran as their `LEGACY_TRAIN_FIELDS`
+        values (not today's defaults), which it gets."""
+        if data and "quantization_aware" not in data:
+            data = {**LEGACY_TRAIN_FIELDS, **data}
+        return super().from_dict(data)
+
+    @property
+    def robust_selection(self) -> bool:
+        """Whether best.npz is picked by the robust score (see `selection`)."""
+        return self.selection == "robust" or (self.selection == "auto"
+                                              and self.mode == "berry" and self.ber > 0)
+
     def validate(self) -> Self:
         if self.mode not in ("classical", "berry"):
             raise BerryError(f"mode must be classical or berry, got '{self.mode}'")
@@ -138,10 +172,21 @@ class TrainConfig(DQNConfig):
             raise BerryError(f"--seed must be >= 0, got {self.seed}")
         if self.berry_warmup_updates < 0:
             raise BerryError(f"berry_warmup_updates must be >= 0, got {self.berry_warmup_updates}")
+        if self.selection not in ("auto", "error_free", "robust"):
+            raise BerryError(f"selection must be auto, error_free or robust, got "
+                             f"'{self.selection}'")
+        if self.selection == "robust" and (self.mode != "berry" or not self.ber):
+            raise BerryError("selection 'robust' needs --mode berry and a --ber > 0 (the "
+                             "rate of the selection's bit-error maps)")
         if self.unsigned_activations and not (self.mode == "berry" and self.perturb_activations):
             raise BerryError("--unsigned-activations changes training only with --mode berry "
                              "--perturb-activations (no activation bit is wrong otherwise)")
         return super().validate()
+
+
+LEGACY_TRAIN_FIELDS = {"quantization_aware": True, "shared_activation_errors": False,
+                       "selection": "error_free"}
+"""How a training recorded before 2026-12-22 ran, in the fields added then."""
 
 
 @dataclass

@@ -29,6 +29,7 @@ from tqdm import tqdm
 from berry_edge import runio
 from berry_edge.accelerator import Accelerator, QuantConfig
 from berry_edge.errors import BerryError
+from berry_edge.hw.biterrors import PersistentBitErrors
 from berry_edge.interrupts import handle_signals, requested
 from berry_edge.nav.env import UavNavEnv, nonnegative_observations
 from berry_edge.nn.checkpoint import save_checkpoint
@@ -40,6 +41,7 @@ from berry_edge.rl.config import TrainConfig, command_of
 from berry_edge.rl.loop import Lockstep
 from berry_edge.rl.plots import plot_learning_curve
 from berry_edge.rl.rollout import SELECTION_SEED_BASE, fly_missions
+from berry_edge.rl.update import BerryPass
 from berry_edge.runio import (
     keep_first_rows,
     load_arrays,
@@ -51,7 +53,13 @@ from berry_edge.runio import (
 
 EPISODE_FIELDS = ["episode", "env_step", "update", "return", "success", "collided", "length",
                   "epsilon", "loss", "update_ms"]
-EVAL_FIELDS = ["update", "env_step", "success_rate", "mean_return", "best"]
+EVAL_FIELDS = ["update", "env_step", "success_rate", "mean_return", "faulty_success_rate",
+               "score", "best", "best_error_free"]
+SELECTION_FAULT_MAPS = 10
+"""Robust selection: the selection missions are split over this many random bit-error maps
+(seeded apart from the report maps' maps)."""
+SELECTION_MAP_SEED = 0x5E1EC7
+ERROR_FREE_BEST = "best-error-free.npz"
 CONFIG_FILE = "config.json"
 STATE_FILE = "state.npz"
 
@@ -78,11 +86,50 @@ def initial_network(cfg: TrainConfig) -> Network:
 
 
 def selection_success(acc: Accelerator, cfg: TrainConfig) -> tuple[float, float]:
-    """Greedy success rate and mean return on the held-out selection maps."""
+    """Greedy success rate and mean return on the held-out selection maps, the policy
+    deployed on the error-free int8 accelerator (post-training quantized)."""
     seeds = [SELECTION_SEED_BASE + i for i in range(cfg.eval_episodes)]
     infos = fly_missions(acc.q_values, lambda: UavNavEnv(cfg.world, cfg.uav), seeds)
     return (float(np.mean([i["success"] for i in infos])),
             float(np.mean([i["return"] for i in infos])))
+
+
+def faulty_selection_success(acc: Accelerator, cfg: TrainConfig) -> float:
+    """Greedy success rate on the same selection maps with the deployed policy's weights
+    and activations under persistent random bit errors at `cfg.ber`, the missions split
+    over `SELECTION_FAULT_MAPS` error maps (as the report's robustness table flies them)."""
+    seeds = [SELECTION_SEED_BASE + i for i in range(cfg.eval_episodes)]
+    successes = []
+    for k, chunk in enumerate(np.array_split(seeds, SELECTION_FAULT_MAPS)):
+        if not chunk.size:
+            continue
+        errors = PersistentBitErrors(cfg.ber, SELECTION_MAP_SEED, k)
+        infos = fly_missions(lambda obs, e=errors: acc.forward(obs, "q", e)[0],
+                             lambda: UavNavEnv(cfg.world, cfg.uav), chunk.tolist())
+        successes += [i["success"] for i in infos]
+    return float(np.mean(successes))
+
+
+def evaluate_checkpoint(acc: Accelerator, cfg: TrainConfig, updates: int, run: dict[str, Any],
+                        out_dir: Path, net: Network, meta: dict[str, Any]) -> dict[str, Any]:
+    """One held-out evaluation: its eval.csv row (but env_step). Saves best.npz when the
+    selection score (`TrainConfig.selection`) beats every earlier selectable one, and in a
+    berry run best-error-free.npz by the error-free success alone (updating `run`)."""
+    rate, mean_return = selection_success(acc, cfg)
+    faulty = faulty_selection_success(acc, cfg) if cfg.robust_selection else None
+    score = rate if faulty is None else 0.5 * (rate + faulty)
+    ok = selectable(cfg, updates)
+    is_best = score > run["best"] and ok
+    if is_best:
+        run["best"] = score
+        save_checkpoint(out_dir / "best.npz", net, **meta)
+    best_error_free = cfg.mode == "berry" and rate > run.get("best_error_free", -1.0) and ok
+    if best_error_free:
+        run["best_error_free"] = rate
+        save_checkpoint(out_dir / ERROR_FREE_BEST, net, **meta)
+    return {"update": updates, "success_rate": rate, "mean_return": mean_return,
+            "faulty_success_rate": "" if faulty is None else faulty, "score": score,
+            "best": int(is_best), "best_error_free": int(best_error_free)}
 
 
 def policy_metadata(cfg: TrainConfig, acc: Accelerator) -> dict[str, Any]:
@@ -104,7 +151,7 @@ def check_resumable(cfg: TrainConfig, out_dir: Path) -> None:
 def train(cfg: TrainConfig, out_dir: Path, progress: bool = True,
           resume: bool = False) -> dict[str, Any]:
     """Runs one training (or continues an interrupted one in `out_dir` with `resume`);
-    returns a summary (best selection success, paths, timings)."""
+    returns a summary (best selection score, paths, timings)."""
     cfg.validate()
     if resume:
         check_resumable(cfg, out_dir)
@@ -115,16 +162,17 @@ def train(cfg: TrainConfig, out_dir: Path, progress: bool = True,
                       unsigned_activations=cfg.unsigned_activations,
                       nonnegative_inputs=nonnegative_observations())
     acc.load(net)
-    agent = DQNAgent(acc, cfg, cfg.seed, cfg.num_envs,
-                     berry_p=cfg.ber if cfg.mode == "berry" else None,
-                     perturb_activations=cfg.perturb_activations,
-                     berry_from_update=cfg.berry_warmup_updates)
+    berry = (BerryPass(cfg.ber, cfg.perturb_activations, cfg.shared_activation_errors)
+             if cfg.mode == "berry" else None)
+    agent = DQNAgent(acc, cfg, cfg.seed, cfg.num_envs, berry=berry,
+                     berry_from_update=cfg.berry_warmup_updates,
+                     float_clean_pass=not cfg.quantization_aware)
     meta = policy_metadata(cfg, acc)
 
     loop = Lockstep(agent, [UavNavEnv(cfg.world, cfg.uav) for _ in range(cfg.num_envs)],
                     cfg.seed)
-    run = {"best": -1.0, "loss": float("nan"), "ms": float("nan"), "wall_time_s": 0.0,
-           "eval_rows": 0}
+    run = {"best": -1.0, "best_error_free": -1.0, "loss": float("nan"), "ms": float("nan"),
+           "wall_time_s": 0.0, "eval_rows": 0}
     if resume:
         state = load_arrays(out_dir / STATE_FILE, "training checkpoint")
         try:
@@ -178,17 +226,13 @@ def train(cfg: TrainConfig, out_dir: Path, progress: bool = True,
                     run["loss"], run["ms"] = round(update.stats.loss, 5), round(update.ms, 2)
                     checkpoint |= agent.updates % cfg.checkpoint_every == 0
                     if agent.updates % cfg.eval_every == 0:
-                        rate, mean_return = selection_success(acc, cfg)
-                        is_best = rate > run["best"] and selectable(cfg, agent.updates)
-                        if is_best:
-                            run["best"] = rate
-                            save_checkpoint(out_dir / "best.npz", net, **meta)
-                        ev_writer.writerow({"update": agent.updates, "env_step": loop.env_step,
-                                            "success_rate": rate, "mean_return": mean_return,
-                                            "best": int(is_best)})
+                        row = evaluate_checkpoint(acc, cfg, agent.updates, run, out_dir, net,
+                                                  meta)
+                        ev_writer.writerow({"env_step": loop.env_step, **row})
                         run["eval_rows"] += 1
                         eval_csv.flush()
-                        bar.set_postfix(success=f"{rate:.0%}", best=f"{run['best']:.0%}")
+                        bar.set_postfix(success=f"{row['success_rate']:.0%}",
+                                        best=f"{run['best']:.0%}")
                 episodes_csv.flush()
                 if checkpoint or requested():
                     save_state()
@@ -203,6 +247,8 @@ def train(cfg: TrainConfig, out_dir: Path, progress: bool = True,
     best = run["best"]
     if best < 0:  # no selectable evaluation in the run: the final weights are the best
         save_checkpoint(out_dir / "best.npz", net, **meta)
+        if cfg.mode == "berry":
+            save_checkpoint(out_dir / ERROR_FREE_BEST, net, **meta)
     plot_learning_curve(out_dir)
     return {"out_dir": str(out_dir), "env_steps": loop.env_step, "updates": agent.updates,
             "episodes": loop.episodes, "best_selection_success": best if best >= 0 else None,

@@ -1,15 +1,17 @@
-"""One DQN update on the accelerator, classical or BERRY (the paper's Algorithm 1).
+"""One DQN update, classical or BERRY (the paper's Algorithm 1).
 
 A TD pass: Double-DQN targets y = R + discount * Q_target(s', argmax_a Q(s', a)), the Huber
-loss on Q(s, a), and gradients of the float master weights through the weights and
-activations the device actually used (`Accelerator.backward`).
+loss on Q(s, a), and gradients of the float master weights. The clean pass runs where the
+caller says: on the float networks (`rl.float_pass.FloatPasses`, the paper's way) or on the
+accelerator (quantization-aware, and always on a faulty chip), whose gradients flow through
+the weights and activations the device actually used (`Accelerator.backward`).
 
-BERRY adds a perturbed pass: the quantized weights of both the Q network and the target
-network carry fresh random bit errors at rate p (`FreshBitErrors` keyed by the update: one
-pattern per network and layer per update, the same for the online passes on s' and on s, the
-O(p n) injector), the loss and the gradient are computed again, and the step uses
-the average of the clean and perturbed gradients. The master weights stay clean: the errors
-live only in the codes read for that pass.
+BERRY adds a perturbed pass, always on the accelerator: the quantized weights of both the Q
+network and the target network carry fresh random bit errors at rate p (`FreshBitErrors`
+keyed by the update: one pattern per network and layer per update, the same for the online
+passes on s' and on s, the O(p n) injector), the loss and the gradient are computed again,
+and the step uses the average of the clean and perturbed gradients. The master weights stay
+clean: the errors live only in the codes read for that pass.
 """
 
 from __future__ import annotations
@@ -25,6 +27,10 @@ from berry_edge.blas import available_cores
 from berry_edge.hw.biterrors import WEIGHTS, Corruptor, FreshBitErrors, Site
 from berry_edge.nn.losses import huber_loss
 from berry_edge.nn.optim import Adam, clip_grad_norm, std
+from berry_edge.rl.float_pass import FloatPasses
+
+Passes = Accelerator | FloatPasses
+"""Where a TD pass runs: both have forward(obs, which, errors), backward(cache, dq)."""
 
 
 @dataclass
@@ -34,10 +40,11 @@ class UpdateStats:
     grad_norm: float
 
 
-def td_pass(acc: Accelerator, batch: dict, delta: float, errors: Corruptor | None = None
+def td_pass(acc: Passes, batch: dict, delta: float, errors: Corruptor | None = None
             ) -> tuple[float, float, dict[str, np.ndarray]]:
-    """Loss, mean Q(s, a) and master-weight gradients of one TD pass; `errors` (None:
-    clean) corrupts every buffer read of its three forward passes."""
+    """Loss, mean Q(s, a) and master-weight gradients of one TD pass on `acc`; `errors`
+    (None: clean) corrupts every buffer read of its three forward passes. The pass on s,
+    which the gradients differentiate, is the last forward of the Q network."""
     obs, next_obs = batch["obs"], batch["next_obs"]
     rows, action = np.arange(batch["action"].size), batch["action"]
 
@@ -63,14 +70,26 @@ def clip_weights(acc: Accelerator, k_std: float | None) -> None:
             np.clip(w, -bound, bound, out=w)
 
 
+@dataclass(frozen=True)
+class BerryPass:
+    """BERRY's perturbed pass: bit errors at rate `p` (BErr_p) in the weights, and with
+    `activations` in the activation buffer, one mask per layer shared by the batch
+    (`shared_activations`, a persistent buffer's kind of fault) or fresh per sample."""
+
+    p: float
+    activations: bool = True
+    shared_activations: bool = True
+
+
 def dqn_update(acc: Accelerator, opt: Adam, batch: dict, *, update: int, delta: float,
-               max_grad_norm: float, weight_clip_std: float | None, berry_p: float | None,
-               perturb_activations: bool, seed: int) -> UpdateStats:
-    """One optimizer step: clean pass (+ BERRY's perturbed pass), average, clip, step,
-    clip the weights, write the new codes back to the weight SRAM."""
+               max_grad_norm: float, weight_clip_std: float | None, berry: BerryPass | None,
+               seed: int, clean: Passes | None = None) -> UpdateStats:
+    """One optimizer step: clean pass on `clean` (default: the accelerator), plus BERRY's
+    perturbed pass on the accelerator; average, clip, step, clip the weights, write the new
+    codes back to the weight SRAM."""
     with np.errstate(over="ignore", invalid="ignore"):  # non-finite results are checked below
-        return _step(acc, opt, batch, update, delta, max_grad_norm, weight_clip_std, berry_p,
-                     perturb_activations, seed)
+        return _step(acc, clean if clean is not None else acc, opt, batch, update, delta,
+                     max_grad_norm, weight_clip_std, berry, seed)
 
 
 def _perturbed_pass(acc: Accelerator, batch: dict, delta: float, errors: Corruptor
@@ -97,19 +116,19 @@ def _draw_target_errors(acc: Accelerator, errors: FreshBitErrors) -> None:
         errors(acc.read_weights("target", i), Site("target", WEIGHTS, k, i))
 
 
-def _step(acc, opt, batch, update, delta, max_grad_norm, weight_clip_std, berry_p,
-          perturb_activations, seed) -> UpdateStats:
+def _step(acc, clean, opt, batch, update, delta, max_grad_norm, weight_clip_std, berry,
+          seed) -> UpdateStats:
     perturbed = None
-    if berry_p is not None:
-        errors = FreshBitErrors(berry_p, seed, pass_key=update,
-                                activations=perturb_activations)
+    if berry is not None:
+        errors = FreshBitErrors(berry.p, seed, pass_key=update, activations=berry.activations,
+                                shared_activations=berry.shared_activations)
         thread = _pass_thread() if acc.chip is None else None
         perturbed = (thread.submit(_perturbed_pass, acc, batch, delta, errors) if thread
                      else None)
         if perturbed is not None:
             _draw_target_errors(acc, errors)
-    loss, q_mean, grads = td_pass(acc, batch, delta)
-    if berry_p is not None:
+    loss, q_mean, grads = td_pass(clean, batch, delta)
+    if berry is not None:
         p_loss, p_q, p_grads = (perturbed.result() if perturbed is not None
                                 else td_pass(acc, batch, delta, errors))
         for k, g in grads.items():  # g <- 0.5 * (g + g_perturbed), in place
