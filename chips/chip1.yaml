@@ -24,7 +24,7 @@ geometry:
   bit_order: msb_first
 ber_curve:
   model: probit_quadratic
-  p_means: faulty_cell_fraction
+  p_means: bit_error_rate   # the p the paper prints for a voltage; faulty cells: 2p
   m: 0.35179      # calibrated: paper voltage sweep, 13 points
   s: 0.06979      # calibrated: paper voltage sweep, 13 points
   calibration: "p(v) = Phi((m - v^2)/s), v = V/Vmin; fitted to the paper's 13-point sweep"

@@ -27,8 +27,8 @@ def test_chip_show_json(capsys):
                 "stuck_at_1_fraction", "energy_savings_vs_nominal", "cells", "faulty_cells"):
         assert key in out
     assert out["name"] == "chip2" and out["vdd_volts"] == pytest.approx(0.49)
-    assert out["faulty_cells"] / out["cells"] == pytest.approx(out["ber"], rel=0.1)
-    assert out["observed_flip_rate"] == pytest.approx(out["ber"] / 2, rel=0.15)
+    assert out["faulty_cells"] / out["cells"] == pytest.approx(2 * out["ber"], rel=0.1)
+    assert out["observed_flip_rate"] == pytest.approx(out["ber"], rel=0.1)
     assert out["stuck_at_1_fraction"] > 0.85
 
 

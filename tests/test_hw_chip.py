@@ -158,16 +158,38 @@ def test_malformed_yaml_and_unknown_chip(tmp_path):
 
 def test_table_curve_interpolates_in_probit_space(tmp_path):
     def edit(d):
-        d["ber_curve"] = {"model": "table", "table": {"vdd_rel": [0.6, 0.7, 0.8],
-                                                      "ber": [0.2, 0.02, 0.0002]}}
+        d["ber_curve"] = {"model": "table", "p_means": "bit_error_rate",
+                          "table": {"vdd_rel": [0.6, 0.7, 0.8], "ber": [0.2, 0.02, 0.0002]}}
         del d["vdd_range_rel"]
     chip = Chip.load(_profile(tmp_path, edit))
     assert chip.ber(0.7) == pytest.approx(0.02)
+    assert chip.faulty_fraction(0.7) == pytest.approx(0.04)
     midpoint = norm_cdf((probit(0.02) + probit(0.0002)) / 2)  # linear in probit space
     assert chip.ber(0.75) == pytest.approx(midpoint, rel=1e-9)
     assert chip.vdd_range_rel == (0.6, 0.8)
     with pytest.raises(BerryError):
         chip.ber(0.85)
+
+
+def test_p_means_says_whether_the_curve_is_the_bit_error_rate_or_the_faulty_cells(tmp_path):
+    """A bundled chip's p(v) is the bit error rate (faulty cells 2p); a profile that does not
+    say reads p as the faulty-cell fraction (bit error rate p / 2), as before the field had a
+    choice; `with_p_means` switches a loaded chip's reading and nothing else."""
+    chip = Chip.load("chip1")
+    assert chip.curve.p_means == "bit_error_rate"
+    p = float(chip.curve.p(0.7))
+    assert chip.ber(0.7) == p and chip.faulty_fraction(0.7) == pytest.approx(2 * p)
+    old = chip.with_p_means("faulty_cell_fraction")
+    assert old.ber(0.7) == pytest.approx(p / 2) and old.faulty_fraction(0.7) == p
+    assert old.curve.fault_z(0.7) == chip.curve.z(0.7)
+    assert chip.curve.fault_z(0.7) == pytest.approx(probit(2 * p), rel=1e-9)
+    assert old.curve.vdd_at(p / 2) == pytest.approx(chip.curve.vdd_at(p), abs=1e-6)
+
+    def unsaid(d):
+        del d["ber_curve"]["p_means"]
+    assert Chip.load(_profile(tmp_path, unsaid)).curve.p_means == "faulty_cell_fraction"
+    with pytest.raises(BerryError, match="p_means"):
+        chip.with_p_means("flips")
 
 
 def test_a_copied_profile_is_the_same_chip(tmp_path):

@@ -41,7 +41,7 @@ def test_weight_ecc_and_write_verify_cut_the_weight_errors(chip):
     found = {}
     for name, prot in {"none": NO_PROTECTION, "ecc": Protection(weight_ecc=True),
                        "verify": Protection(write_verify=True)}.items():
-        acc = Accelerator(chip, 0.72, die=1, protection=prot)  # about 0.8 % faulty cells
+        acc = Accelerator(chip, 0.7327, die=1, protection=prot)  # BER 0.4 %: 0.8 % faulty
         acc.load(net)
         found[name] = _weight_errors(acc, net)
         if name == "verify":

@@ -131,7 +131,7 @@ def test_fault_free_sram_and_negligible_ber_change_nothing():
 def test_empirical_ber_within_binomial_interval(chip, vdd):
     size = 2**21  # 16.8 Mbit: the chip's whole geometry
     sram = SRAM(size, chip=chip, vdd=vdd, die=11)
-    n, p = 8 * size, chip.ber(vdd)
+    n, p = 8 * size, chip.faulty_fraction(vdd)
     # column-aligned faults are correlated within a column: widen by the design effect
     # 1 + (m - 1) * rho_cells, with m = rows per column in one bank and rho_cells measured below
     sigma = math.sqrt(n * p * (1 - p))
@@ -202,13 +202,13 @@ def faulty_count_sd(chip: Chip, vdd: float, cells: int) -> float:
     of independent columns of `rows` cells, column j Binomial(rows, p_j) with
     p_j = Phi((Phi^-1(p) - sqrt(rho) z_j) / sqrt(1 - rho)), z_j ~ N(0, 1), so
     Var = columns x (rows E[p_j (1 - p_j)] + rows^2 Var[p_j]) (Gauss-Hermite over z_j)."""
-    p = chip.ber(vdd)
+    p = chip.faulty_fraction(vdd)
     if chip.pattern == "random":
         return math.sqrt(cells * p * (1 - p))
     rows, rho = chip.geometry.rows, chip.column_correlation
     z, w = np.polynomial.hermite_e.hermegauss(200)
     w = w / w.sum()
-    p_j = _phi((chip.curve.z(vdd) - math.sqrt(rho) * z) / math.sqrt(1 - rho))
+    p_j = _phi((chip.curve.fault_z(vdd) - math.sqrt(rho) * z) / math.sqrt(1 - rho))
     assert float(w @ p_j) == pytest.approx(p, rel=1e-9)  # the marginal is the chip's curve
     var_column = rows * float(w @ (p_j * (1 - p_j))) + rows**2 * float(w @ p_j**2 - p**2)
     return math.sqrt(cells // rows * var_column)
@@ -220,7 +220,7 @@ def test_large_sram_is_cheap(chip):
     0.45 % for chip 1 (binomial), 8.8 % for chip 2, whose column clustering makes the count
     14x more spread than a binomial one (1.8 % against 0.13 %)."""
     sram = SRAM(6 * 2**20, chip=chip, vdd=0.70, die=7)  # 50 Mbit
-    cells, mean = 8 * sram.size, 8 * sram.size * chip.ber(0.70)
+    cells, mean = 8 * sram.size, 8 * sram.size * chip.faulty_fraction(0.70)
     sd = faulty_count_sd(chip, 0.70, cells)
     assert 5 * sd < 0.2 * mean
     assert abs(sram.faulty_cells - mean) < 5 * sd, (sram.faulty_cells, mean, sd)
@@ -264,7 +264,7 @@ def test_chip_show_reports_a_measured_die_s_own_ber(tmp_path):
     chip = Chip.load(tmp_path / "measured.yaml")
     measured = chip_report(chip, 0.70, die=2, nbytes=64)
     assert measured["ber_source"] == "measured map"
-    assert measured["ber"] == 2 / chip.geometry.cells
+    assert measured["ber"] == 1 / chip.geometry.cells  # half its 2 faulty cells
     assert measured["model_ber"] == chip.ber(0.70) != measured["ber"]
     assert chip_report(chip, 0.70, die=1, nbytes=64)["ber_source"] == "model"
 

@@ -275,7 +275,8 @@ def test_a_steered_policy_deploys_the_codes_the_learner_held(rate, tmp_path):
     cells that cannot hold its code +127: steering moves it down, and the layer's scale
     (max |w| / 127) with it."""
     chip = Chip.load("chip2")
-    acc = Accelerator(chip, 0.64, die=1, steer_masters=rate,
+    vdd = 0.6611  # 13.7 % faulty cells (BER 6.9 %): the die's map this test was built on
+    acc = Accelerator(chip, vdd, die=1, steer_masters=rate,
                       protection=Protection(write_verify=True))
     acc.load(Network(TINY_ARCH, seed=4).astype(np.float32))
     layer = max(acc.layout["q"], key=lambda i: acc.layout["q"][i][1])
@@ -291,7 +292,7 @@ def test_a_steered_policy_deploys_the_codes_the_learner_held(rate, tmp_path):
                            weight_scales=acc.scales["q"])
 
     def deployed(net: Network) -> dict[int, np.ndarray]:
-        device = Accelerator(chip, 0.64, die=1, protection=Protection(write_verify=True))
+        device = Accelerator(chip, vdd, die=1, protection=Protection(write_verify=True))
         device.load(net, inference=True)
         return {i: device.read_weights("q", i) for i in device.layout["q"]}
 

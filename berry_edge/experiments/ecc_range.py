@@ -1,9 +1,9 @@
 """Where SECDED ECC holds and where it breaks on a chip, measured against the binomial model.
 
 On random data a faulty cell shows an error half the time (when its stuck value differs from
-the bit written), so with a faulty-cell fraction p each stored bit is wrong with probability
-q = p / 2. If the 72 bits of a word failed independently, a word would be uncorrectable
-(two or more wrong bits) with probability
+the bit written), so each stored bit is wrong with probability q, the chip's bit error rate
+(half its faulty-cell fraction). If the 72 bits of a word failed independently, a word
+would be uncorrectable (two or more wrong bits) with probability
 
     P(>= 2 of 72) = 1 - (1 - q)^72 - 72 q (1 - q)^71.
 
@@ -39,7 +39,7 @@ def ecc_range(chip: Chip, vdds: Sequence[float], dies: int = 10, words: int = 20
     data = rng.integers(0, 256, (dies, words * ecc.WORD_BYTES), dtype=np.uint8)
     rows = []
     for vdd in vdds:
-        p = chip.ber(vdd)
+        p = chip.faulty_fraction(vdd)
         counts = {"corrected": 0, "detected": 0, "wrong_unflagged": 0, "plain_bytes": 0,
                   "ecc_bytes": 0}
         for die in range(dies):
@@ -58,7 +58,7 @@ def ecc_range(chip: Chip, vdds: Sequence[float], dies: int = 10, words: int = 20
         total_words, total_bytes = dies * words, dies * words * 8
         rows.append({
             "vdd_rel": vdd, "faulty_cells": p,
-            "predicted_uncorrectable": binomial_uncorrectable(p / 2),
+            "predicted_uncorrectable": binomial_uncorrectable(chip.ber(vdd)),
             "measured_uncorrectable": (counts["detected"] + counts["wrong_unflagged"])
             / total_words,
             "corrected_words": counts["corrected"] / total_words,

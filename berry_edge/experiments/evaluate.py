@@ -10,7 +10,9 @@ subset of tasks re-runs bit-identically on any number of processes.
 
 Random-error maps are persistent like a chip's (`PersistentBitErrors`): the flipped weight
 bits are fixed for the map, and each activation buffer has fixed flipped positions, the same
-for every sample.
+for every sample. With `ber_means="faulty_cell_fraction"` the map's p is read as a fraction
+of stuck cells instead (`StuckAtBitErrors`, bits wrong at about p / 2): the ablation's
+variant.
 
 A worker keeps what does not depend on the map from one task to the next (the parsed policy,
 its environments, the error-free device of the random-error maps): the rows are those of
@@ -33,7 +35,7 @@ from berry_edge.blas import one_blas_thread
 from berry_edge.errors import BerryError
 from berry_edge.experiments.backends import run_tasks
 from berry_edge.filecache import settled_version
-from berry_edge.hw.biterrors import PersistentBitErrors
+from berry_edge.hw.biterrors import PersistentBitErrors, StuckAtBitErrors
 from berry_edge.hw.chip import REFERENCE_CHIP, Chip
 from berry_edge.hw.protection import NO_PROTECTION, Protection, protection_label
 from berry_edge.hw.systolic import network_cost
@@ -69,16 +71,21 @@ class Case:
     protection: Protection = NO_PROTECTION
     """ECC, write-verify and the activation remap of the chip's SRAM
     (`berry_edge.hw.protection`); chip cases only."""
+    ber_means: str = "bit_error_rate"
+    """What a random case's `ber` is: the bit error rate (bits flipped at p, the paper's
+    BErr_p) or 'faulty_cell_fraction' (cells stuck at random values w.p. p)."""
 
 
 def case_vdd(case: Case) -> float:
-    """The supply of a case in multiples of V_min (for --ber: where chip 1 reaches p)."""
+    """The supply of a case in multiples of V_min (for --ber: where chip 1's bit error rate
+    reaches the case's)."""
     if case.chip is not None:
         return float(case.vdd_rel)
     ref = Chip.load(REFERENCE_CHIP)
     if not case.ber:
         return ref.nominal_rel
-    return min(ref.nominal_rel, ref.curve.vdd_at(case.ber))
+    rate = case.ber if case.ber_means == "bit_error_rate" else 0.5 * case.ber
+    return min(ref.nominal_rel, ref.curve.vdd_at(rate))
 
 
 def mission_seeds(case: Case, map_index: int) -> list[int]:
@@ -151,8 +158,9 @@ def run_task(case: Case, map_index: int) -> list[dict[str, Any]]:
     else:
         acc = warm_error_free_accelerator(net, case.unsigned_activations)
         ber = float(case.ber or 0.0)
-        flips = PersistentBitErrors(ber, RANDOM_MAP_SEED, map_index,
-                                    activations=case.activation_faults)
+        kind = (StuckAtBitErrors if case.ber_means == "faulty_cell_fraction"
+                else PersistentBitErrors)
+        flips = kind(ber, RANDOM_MAP_SEED, map_index, activations=case.activation_faults)
 
         def q_function(obs):
             if not ber:
@@ -195,6 +203,9 @@ def validate_case(case: Case) -> Case:
         raise BerryError("give either --chip with --vdd, or --ber")
     if case.ber is not None and not 0.0 <= case.ber <= 1.0:
         raise BerryError(f"--ber must be in [0, 1], got {case.ber}")
+    if case.ber_means not in ("bit_error_rate", "faulty_cell_fraction"):
+        raise BerryError(f"ber_means must be bit_error_rate or faulty_cell_fraction, got "
+                         f"{case.ber_means!r}")
     if case.chip is not None:
         chip = Chip.load(case.chip)
         chip.check_vdd(case.vdd_rel)

@@ -58,6 +58,8 @@ def task_id(case: Case, map_index: int) -> str:
     # fields added later are left out at their defaults: sweeps made before keep their ids
     if not case.unsigned_activations:
         del fields["unsigned_activations"]
+    if case.ber_means == "bit_error_rate":
+        del fields["ber_means"]
     if not case.protection.any:
         del fields["protection"]
     else:  # likewise protection options added later

@@ -4,7 +4,7 @@ The public API users write their own tests against::
 
     from berry_edge.hw import Chip, SRAM
     chip = Chip.load("chip2")                      # bundled name or path to a profile
-    chip.ber(0.70)                                 # faulty-cell fraction at 0.70 Vmin
+    chip.ber(0.70)                                 # bit error rate at 0.70 Vmin
     sram = SRAM(4096, chip=chip, vdd=0.70, die=0)  # chip=None: fault-free
     sram.write(0, data); sram.read(0, 4096); sram.faulty_mask(0, 4096)
     sram.vdd = 0.65                                # lowering adds faults; raising restores nothing

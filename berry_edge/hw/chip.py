@@ -7,6 +7,7 @@ generated (`berry_edge.hw.faultmap`). See chips/README.md for every field.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from dataclasses import dataclass
@@ -25,6 +26,9 @@ SCHEMA_VERSION = 1
 REFERENCE_CHIP = "chip1"
 """The chip whose profile stands for "the chip" where none is given: random BER p maps to a
 voltage through its V-BER curve, and commands without --chip hold --vdd to its range."""
+P_MEANINGS = ("bit_error_rate", "faulty_cell_fraction")
+"""What a profile's p(v) is (`berry_edge.hw.curve`); a profile that does not say gives the
+faulty-cell fraction, as every profile did before the choice existed."""
 CURVE_MODELS = {"probit_quadratic": ("m", "s"), "gaussian_volts": ("mu_volts", "sigma_volts"),
                 "table": ()}
 PATTERNS = ("random", "column_aligned")
@@ -65,7 +69,7 @@ class FrozenMap:
         return frozenset(int(d) for d in np.unique(self.die))
 
     def faulty_fraction(self, die: int, vdd_rel: float, cells: int) -> float:
-        """The measured map's own BER of `die` at `vdd_rel`: its faulty cells over `cells`."""
+        """The measured map's faulty cells of `die` at `vdd_rel` over `cells`."""
         return int(np.count_nonzero((self.die == die) & (vdd_rel <= self.critical_vdd_rel))) / cells
 
 
@@ -121,8 +125,19 @@ class Chip:
 
     # -- the curve and the energy -----------------------------------------------------------
     def ber(self, vdd_rel: float) -> float:
-        """Fraction of faulty cells at `vdd_rel` (multiples of V_min)."""
+        """The model's bit error rate at `vdd_rel` (multiples of V_min): the rate at which
+        random data reads wrong (`berry_edge.hw.curve`)."""
         return float(self.curve.ber(self.check_vdd(vdd_rel)))
+
+    def faulty_fraction(self, vdd_rel: float) -> float:
+        """The model's fraction of faulty (stuck) cells at `vdd_rel`."""
+        return float(self.curve.faulty_fraction(self.check_vdd(vdd_rel)))
+
+    def with_p_means(self, p_means: str) -> Chip:
+        """This chip with its curve read in the other meaning (the ablation's variant)."""
+        if p_means not in P_MEANINGS:
+            raise BerryError(f"p_means must be one of {', '.join(P_MEANINGS)}, got {p_means!r}")
+        return dataclasses.replace(self, curve=dataclasses.replace(self.curve, p_means=p_means))
 
     def energy_savings(self, vdd_rel: float) -> float:
         """Processing energy savings versus the nominal supply: (V_nom / V)^2."""
@@ -156,7 +171,7 @@ def parse_vdd(text: str | float, vmin_volts: float = energy.VMIN_VOLTS,
 
 def _parse_curve(c: Section, vmin: float, shift: float) -> BerCurve:
     model = c.choice("model", tuple(CURVE_MODELS))
-    c.choice("p_means", ("faulty_cell_fraction",), default="faulty_cell_fraction")
+    p_means = c.choice("p_means", P_MEANINGS, default="faulty_cell_fraction")
     c.optional_text("calibration")
     params = {key: c.number(key, lo=0.0, positive=key in ("s", "sigma_volts"))
               for key in CURVE_MODELS[model]}
@@ -177,7 +192,7 @@ def _parse_curve(c: Section, vmin: float, shift: float) -> BerCurve:
         if np.any(np.diff(sx) <= 0) or np.any(np.diff(sp) >= 0):
             t.fail("ber_curve.table.ber", "the curve must be strictly decreasing in voltage "
                    "(not monotone, or a voltage repeats)")
-    return BerCurve(model, params, shift, vmin, xs, ps)
+    return BerCurve(model, params, shift, vmin, xs, ps, p_means)
 
 
 def _parse_frozen_map(path: Path, top: Section) -> FrozenMap | None:

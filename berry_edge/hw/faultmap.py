@@ -5,11 +5,13 @@ latent and a fixed stuck value, both counter-based hashes of (chip seed, k, c)
 (`berry_edge.hw.hashing`), so nothing is stored and any region of a die can be generated on
 its own, identically on every machine:
 
-- random pattern: the latent is a uniform u_c; c is faulty at v iff u_c < p(v);
+- random pattern: the latent is a uniform u_c; c is faulty at v iff u_c < f(v), the
+  faulty-cell fraction of the chip's curve (`BerCurve.faulty_fraction`: twice the bit
+  error rate, since a stuck cell reads wrong half the time on random data);
 - column_aligned pattern: a Gaussian copula with correlation rho inside a column. Each column j
   has a latent z_j ~ N(0, 1) and cell c in it is faulty iff
-  sqrt(rho) z_j + sqrt(1 - rho) Phi^-1(u_c) < Phi^-1(p(v)), i.e. iff u_c < p_j(v) with
-  p_j(v) = Phi((Phi^-1(p(v)) - sqrt(rho) z_j) / sqrt(1 - rho)). Faults cluster in weak columns
+  sqrt(rho) z_j + sqrt(1 - rho) Phi^-1(u_c) < Phi^-1(f(v)), i.e. iff u_c < p_j(v) with
+  p_j(v) = Phi((Phi^-1(f(v)) - sqrt(rho) z_j) / sqrt(1 - rho)). Faults cluster in weak columns
   while the marginal faulty-cell fraction still follows the chip's curve.
 
 Both thresholds grow monotonically as v falls, so lowering the voltage only adds faulty cells
@@ -52,7 +54,7 @@ def _column_ids(chip: Chip, cells: np.ndarray) -> np.ndarray:
 def _thresholds(chip: Chip, die: int, vdd_rel: float, first_byte: int,
                 nbytes: int) -> tuple[np.ndarray, int]:
     """uint64 faulty-cell thresholds, one per column id from `col_base` on (or just one)."""
-    z = chip.curve.z(vdd_rel)
+    z = chip.curve.fault_z(vdd_rel)
     if chip.pattern == "random" or nbytes == 0:
         return probability_threshold(np.array([norm_cdf(z)])), 0
     rho = chip.column_correlation

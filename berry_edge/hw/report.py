@@ -52,12 +52,13 @@ def chip_report(chip: Chip, vdd_rel: float, die: int = 0,
 
 
 def _ber(chip: Chip, vdd_rel: float, die: int) -> dict[str, Any]:
-    """The BER of the die: its measured map's own where the profile has one for it, else
-    the model's curve (always given as model_ber)."""
+    """The BER of the die: its measured map's own where the profile has one for it (half
+    its faulty-cell fraction, the rate at which random data reads wrong from stuck cells),
+    else the model's curve (always given as model_ber)."""
     frozen = chip.frozen_map
     model = chip.ber(vdd_rel)
     if frozen is not None and die in frozen.dies:
-        measured = frozen.faulty_fraction(die, vdd_rel, chip.geometry.cells)
+        measured = 0.5 * frozen.faulty_fraction(die, vdd_rel, chip.geometry.cells)
         return {"ber": measured, "ber_source": "measured map", "model_ber": model}
     return {"ber": model, "ber_source": "model", "model_ber": model}
 
@@ -79,7 +80,7 @@ def plot_chip(chip: Chip, vdd_rel: float, path: Path, die: int = 0,
         ax1.semilogy(rv, rp, "o", label="paper sweep (chip 1)")
     ax1.axvline(vdd_rel, color="gray", ls="--", lw=1)
     ax1.set_xlabel("supply (x Vmin)")
-    ax1.set_ylabel("faulty-cell fraction")
+    ax1.set_ylabel("bit error rate")
     ax1.set_ylim(1e-9, 1)
     ax1.legend()
     ax1.set_title("BER curve")

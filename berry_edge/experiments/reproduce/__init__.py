@@ -19,6 +19,7 @@ from typing import Any
 from berry_edge.errors import BerryError
 from berry_edge.experiments.backends import connect_dask
 from berry_edge.experiments.evaluate import validate_case
+from berry_edge.experiments.reproduce import ablation
 from berry_edge.experiments.reproduce.budget import Budget
 from berry_edge.experiments.reproduce.policies import Policies
 from berry_edge.experiments.reproduce.report import REPORT, Outcome, write_index, write_table
@@ -45,6 +46,10 @@ from berry_edge.rl.ondevice import Interrupted as LearningInterrupted
 from berry_edge.runio import check_output_location, claim_dir, guess_maker
 
 __all__ = ["TABLES", "Budget", "Interrupted", "Policies", "reproduce"]
+
+# The ablation goes beyond the paper and builds on the tables' machinery (it imports
+# `tables`), so it joins the registry here, where every use of the package finds it.
+TABLES[ablation.TABLE.name] = ablation.TABLE
 
 
 def _tasks(plan: Plan, budget: Budget, out: Path) -> list[Task]:

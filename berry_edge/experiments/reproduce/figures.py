@@ -208,7 +208,9 @@ def on_device(res: Results, rows: list[Comparison], out: Path) -> list[Path]:
             grid = np.linspace(1, max(c[-1, 0] for c in curves), 100)
             mean = np.mean([_running_success(c, grid) for c in curves], axis=0)
             ran = "/".join(str(n) for n in sorted(steps[paper]))
-            label = f"{ran} steps" + ("" if f"{ran} steps" == paper else f" (paper: {paper})")
+            paper, guarded = paper.removeprefix("guarded "), paper.startswith("guarded ")
+            label = (f"{ran} steps" + ("" if f"{ran} steps" == paper else f" (paper: {paper})")
+                     + (", guarded learner" if guarded else ""))
             dies = f"{len(curves)} die" + ("s" if len(curves) > 1 else "")
             ax.plot(grid, 100 * mean, label=f"{label}, {dies}")
         ax.set_title(f"{vdd} Vmin", fontsize=9)
@@ -238,6 +240,24 @@ def flight_chain(res: Results, rows: list[Comparison], out: Path) -> list[Path]:
     return [_save(fig, out / "flight_chain.png")]
 
 
+def ablation(res: Results, rows: list[Comparison], out: Path) -> list[Path]:
+    """The robust-BER ratio per configuration with its interval; the paper's as a line."""
+    measured = [r for r in rows if r.ours is not None]
+    if not measured:
+        return []
+    fig, (ax,) = _figure(res, "Robust BER ratio BERRY / classical per configuration", 1)
+    ys = np.arange(len(measured))[::-1]
+    ax.errorbar([r.ours for r in measured], ys, fmt="o", capsize=4,
+                xerr=[[r.ours - r.low for r in measured], [r.high - r.ours for r in measured]])
+    ax.axvline(float(measured[0].paper), color="k", ls="--", lw=0.8, label="paper")
+    ax.axvline(1.0, color="gray", lw=0.8)
+    ax.set_xscale("log")
+    ax.set_yticks(ys, [r.section for r in measured], fontsize=7)
+    ax.set_xlabel("robust BER ratio (95 % interval, paired bootstrap over maps)")
+    ax.legend(fontsize=7)
+    return [_save(fig, out / "ratio.png")]
+
+
 FIGURES = {"robustness": robustness, "chips": chips, "voltage": voltage,
            "environments": environments, "uavs-models": uavs_models, "on-device": on_device,
-           "flight-chain": flight_chain}
+           "flight-chain": flight_chain, "ablation": ablation}

@@ -9,14 +9,15 @@ from pathlib import Path
 from berry_edge.errors import BerryError
 from berry_edge.resources import resolve
 
-_CLASSICAL = "--mode classical --steps 60000 --seed 1"
-_BERRY = ("--mode berry --ber 0.005 --perturb-activations --warmup-updates 7500 --steps 70000 "
-          "--seed 1 --set eval_every=1250")
+_CLASSICAL = "--mode classical --steps 60000 --seed 1 --set eval_every=1250"
+_BERRY = "--mode berry --ber 0.005 --steps 60000 --seed 1 --set eval_every=1250"
 
 
-def _train(name: str, recipe: str, extra: str) -> str:
-    return (f"berry-edge train {recipe}{extra} --out runs/{name} && "
-            f"cp runs/{name}/best.npz policies/{name}.npz")
+def _train(name: str, recipe: str, extra: str, run: str | None = None,
+           file: str = "best.npz") -> str:
+    run = run or name
+    return (f"berry-edge train {recipe}{extra} --out runs/{run} && "
+            f"cp runs/{run}/{file} policies/{name}.npz")
 
 
 TRAIN_COMMANDS: dict[str, str] = {
@@ -27,10 +28,20 @@ TRAIN_COMMANDS: dict[str, str] = {
        for mode, recipe in (("classical", _CLASSICAL), ("berry", _BERRY))},
     "c5f4-classical": _train("c5f4-classical", _CLASSICAL, " --policy c5f4"),
     "c5f4-berry": _train("c5f4-berry", _BERRY, " --policy c5f4"),
+    # the ablation's variants: one choice of the recipe switched back each
+    "c3f2-classical-qat": _train("c3f2-classical-qat", "--mode classical --quantization-aware "
+                                 "--steps 60000 --seed 1", ""),
+    "c3f2-berry-per-sample": _train("c3f2-berry-per-sample", _BERRY,
+                                    " --per-sample-activation-errors"),
+    "c3f2-berry-warmup": _train("c3f2-berry-warmup", "--mode berry --ber 0.005 "
+                                "--warmup-updates 7500 --steps 70000 --seed 1 "
+                                "--set eval_every=1250", ""),
+    "c3f2-berry-error-free-selection": _train("c3f2-berry-error-free-selection", _BERRY, "",
+                                              run="c3f2-berry", file="best-error-free.npz"),
 }
 """Every policy a table uses, by the name it is looked up under in policies/, and how it is
 (or would be) trained: the shipped recipe of policies/README.md, on the table's world or
-architecture."""
+architecture, and the ablation's variants of it."""
 
 
 class Policies:

@@ -437,20 +437,39 @@ def learn_key(paper_steps: int, vdd: str, die: int) -> str:
     return f"{paper_steps} steps @{vdd} die {die}"
 
 
+GUARDED = "guarded"
+"""The on-device table's extra rows: this project's guarded learner (`rl.guard`, the main
+job's default) at the longest run and 0.70 Vmin, beside the paper's learner."""
+
+
+def guarded_key(die: int) -> str:
+    return f"{GUARDED} {learn_key(PAPER_LEARN_STEPS[-1], '0.70', die)}"
+
+
 def plan_on_device(budget: Budget, policies: Policies) -> Plan:
+    """The paper's on-device learner (no guard: it learns and deploys its last weights) at
+    both step counts and voltages, on every die; and the guarded learner as extra rows."""
     _, plan = _planner(["c3f2-classical", "c3f2-berry"], budget, policies)
     if plan.missing:
         return plan
+
+    def config(vdd: float, die: int, steps: int, guard_window: int) -> LearnConfig:
+        return LearnConfig(chip="chip2", vdd_rel=vdd, die=die, steps=steps, uav="tello",
+                           world="medium", eval_episodes=budget.learn_episodes,
+                           learning_starts=budget.learning_starts,
+                           init_from=policies.find("c3f2-berry"),
+                           baseline=policies.find("c3f2-classical"),
+                           unsigned_activations=budget.unsigned_activations,
+                           guard_window=guard_window)
+
     for paper_steps, steps in zip(PAPER_LEARN_STEPS, budget.learn_steps, strict=True):
         for label, vdd in ON_DEVICE_VDD.items():
             for die in range(budget.dies):
-                plan.learns[learn_key(paper_steps, label, die)] = LearnConfig(
-                    chip="chip2", vdd_rel=vdd, die=die, steps=steps, uav="tello",
-                    world="medium", eval_episodes=budget.learn_episodes,
-                    learning_starts=budget.learning_starts,
-                    init_from=policies.find("c3f2-berry"),
-                    baseline=policies.find("c3f2-classical"),
-                    unsigned_activations=budget.unsigned_activations)
+                plan.learns[learn_key(paper_steps, label, die)] = config(vdd, die, steps, 0)
+    for die in range(budget.dies):
+        plan.learns[guarded_key(die)] = config(ON_DEVICE_VDD["0.70"], die,
+                                               budget.learn_steps[-1],
+                                               LearnConfig.guard_window)
     return plan
 
 
@@ -525,11 +544,43 @@ def compare_on_device(res: Results) -> list[Comparison]:
     return rows
 
 
+def notes_guarded(res: Results) -> list[str]:
+    """The guarded learner beside the paper's, on the same dies at 0.70 Vmin (paired)."""
+    keys = [(learn_key(PAPER_LEARN_STEPS[-1], "0.70", d), guarded_key(d))
+            for d in range(res.budget.dies)]
+    if not all(k in res.learned for pair in keys for k in pair):
+        return []
+    resampler = Resampler(res.budget.dies)
+    lines = ["## The guarded learner (beyond the paper)", "",
+             "This project's self-judging learner (`berry-edge learn`'s default: weights "
+             "frozen per window of 25 missions, the best kept by a one-sided test, rollback "
+             f"when worse), {PAPER_LEARN_STEPS[-1]:,} paper steps at 0.70 Vmin on the same "
+             "dies and missions as the paper's learner above; mean over dies, 95 % bootstrap "
+             "interval over dies, paired.", "",
+             "| quantity | paper's learner | guarded | guarded - paper's |", "|---|---|---|---|"]
+    for quantity, column in (("success rate %", "success_rate_percent"),
+                             ("missions per battery", "missions")):
+        per = {}
+        for name, pick in (("paper", 0), ("guarded", 1)):
+            values = []
+            for pair in keys:
+                row = next(r for r in res.learned[pair[pick]]["report"]["rows"]
+                           if r["mode"] == "on_device_berry")
+                values.append(np.nan if row[column] is None else float(row[column]))
+            per[name] = np.array(values)
+        cells = [resampler.estimate(lambda idx, v=v: v[idx].mean(axis=1))
+                 for v in (per["paper"], per["guarded"], per["guarded"] - per["paper"])]
+        lines.append(f"| {quantity} | " + " | ".join(
+            f"{p:.4g} ({lo:.4g} to {hi:.4g})" for p, lo, hi in cells) + " |")
+    return [*lines, ""]
+
+
 def notes_on_device(res: Results) -> str:
-    """Die 0 on its own: the same cells, no interval (one die, one set of missions)."""
+    """The guarded learner's extra rows, and die 0 on its own: the same cells, no interval
+    (one die, one set of missions)."""
     if not res.learned:
         return ""
-    lines = ["## Die 0 on its own", "",
+    lines = [*notes_guarded(res), "## Die 0 on its own", "",
              "The main job's die (`berry-edge learn` defaults to die 0): one die, "
              f"{res.budget.learn_episodes} missions per row, no interval over dies.", "",
              "| row | quantity | paper | die 0 | difference |", "|---|---|---|---|---|"]
