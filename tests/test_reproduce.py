@@ -19,8 +19,14 @@ from berry_edge.experiments.reproduce import TABLES, Budget, Policies, reproduce
 from berry_edge.experiments.reproduce.policies import TRAIN_COMMANDS
 from berry_edge.experiments.reproduce.stats import (
     AGREES,
+    CLASSES,
     DIFFERS,
+    FITTED,
+    MODEL,
     NOT_RUN,
+    PREDICTED,
+    VERDICTS,
+    Cause,
     Missions,
     Resampler,
     half_unit,
@@ -70,7 +76,12 @@ def test_every_paper_number_has_a_row(every_table):
                        if k not in LABELS and v != "")
         rows = _read(out / table / "comparison.csv")
         assert sorted(r["paper"] for r in rows) == sorted(str(float(c)) for c in cells), table
-        assert {r["verdict"] for r in rows} <= {AGREES, DIFFERS, NOT_RUN}
+        assert {r["verdict"] for r in rows} <= set(VERDICTS)
+        assert {r["label"] for r in rows} <= {FITTED, PREDICTED}
+        assert all(r["fixes"] for r in rows if r["label"] == FITTED)
+        assert all(r["class"] in CLASSES and r["cause"] for r in rows
+                   if r["verdict"] == DIFFERS), table
+        assert _read(out / table / "shapes.csv"), table  # at least one shape check a table
         report = (out / table / "report.md").read_text()
         assert f"{len(rows)} paper numbers" in report
     index = (out / "report.md").read_text()
@@ -130,22 +141,27 @@ def test_missions_metrics_match_the_library_summary(tiny_policy):
 def test_verdicts_allow_the_papers_rounding_and_name_the_gap():
     assert half_unit("88.4") == pytest.approx(0.05)
     assert half_unit("1.96e-6") == pytest.approx(5e-9)
-    assert sampled("s", "q", "80.0", (75.0, 70.0, 79.96)).verdict == AGREES  # 80.0 - 0.05
-    far = sampled("s", "q", "80.0", (75.0, 70.0, 79.0))
-    assert far.verdict == DIFFERS and "1 above" in far.reason
-    assert modelled("s", "q", "2.67", 2.678, 0.01).verdict == AGREES
-    assert modelled("s", "q", "1.98", 2.03, 0.0).verdict == DIFFERS
+    cause = Cause(MODEL, "why")
+    assert sampled("s", "q", "80.0", (75.0, 70.0, 79.96), cause=cause, paper_error=0.0,
+                   ).verdict == AGREES  # 80.0 - 0.05
+    far = sampled("s", "q", "80.0", (75.0, 70.0, 79.0), cause=cause, paper_error=0.0)
+    assert far.verdict == DIFFERS and "-0.95" in far.reason  # 79 - 80 + 0.05
+    assert (far.kind, far.cause) == (MODEL, "why")
+    assert modelled("s", "q", "2.67", 2.678, 0.01, cause=cause).verdict == AGREES
+    assert modelled("s", "q", "1.98", 2.03, 0.0, cause=cause).verdict == DIFFERS
 
 
-def _synthetic(rates_by_key, maps=40, episodes=10):
-    """Missions whose per-map successes hit each rate exactly (deterministic)."""
+def _synthetic(rates_by_key, maps=40, episodes=10, energies=None):
+    """Missions whose per-map successes hit each rate exactly (deterministic), each flown at
+    its energy in `energies` (40 J by default)."""
     out = {}
     for key, rate in rates_by_key.items():
         success = np.zeros((maps, episodes))
         success.flat[: round(rate * maps * episodes)] = 1
         success = success.T.reshape(maps, episodes)  # spread the successes over the maps
         ones = np.ones_like(success)
-        out[key] = Missions(success, 40 * ones, 6 * ones, 15 * ones, 3330.0)
+        energy = (energies or {}).get(key, 40.0)
+        out[key] = Missions(success, energy * ones, 6 * ones, 15 * ones, 3330.0)
     return out
 
 

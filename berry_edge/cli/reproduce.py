@@ -91,8 +91,10 @@ def _reproduce(args: argparse.Namespace) -> int:
               f"{command_line(args.argv)}", file=sys.stderr)
         return exc.exit_code
     for o in outcomes:
-        print(f"{o.table}: {o.counts['agrees']} of {o.numbers} paper numbers agree, "
-              f"{o.counts['differs']} differ, {o.counts['not run']} not run ({o.report})")
+        pred = o.predicted
+        print(f"{o.table}: {o.numbers} paper numbers, {sum(o.fitted.values())} fitted; of "
+              f"{sum(pred.values())} predicted {pred['agrees']} agree, {pred['unresolved']} "
+              f"unresolved, {pred['differs']} differ, {pred['not run']} not run ({o.report})")
     if len(outcomes) > 1:
         print(f"index: {args.out / 'report.md'}")
     return 0

@@ -13,22 +13,32 @@ from __future__ import annotations
 import re
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from functools import partial
 from typing import Any
 
 import numpy as np
 
 from berry_edge.experiments.evaluate import Case
-from berry_edge.experiments.reproduce.budget import PAPER_LEARN_STEPS, PAPER_MAPS, Budget
+from berry_edge.experiments.reproduce.budget import PAPER_LEARN_STEPS, Budget
 from berry_edge.experiments.reproduce.policies import TRAIN_COMMANDS, Policies
 from berry_edge.experiments.reproduce.stats import (
+    DIFFERS,
+    LEARNING,
+    MODEL,
+    SIMULATOR,
+    STATISTICS,
     Z95,
+    Cause,
     Comparison,
     Missions,
     Resampler,
     at_least_wilson,
+    binomial_error,
     modelled,
     not_run,
+    on_grid,
     sampled,
+    scaled_error,
 )
 from berry_edge.experiments.sweep import PROFILED_BERS, chip_cases
 from berry_edge.hw.chip import Chip
@@ -85,6 +95,47 @@ class Results:
         return at_least_wilson(self.estimate(lambda idx: 100 * m.success_rate(idx)),
                                int(m.success.sum()), m.success.size)
 
+    @property
+    def missions_per_case(self) -> int:
+        return self.budget.maps * self.budget.episodes
+
+    def success_row(self, section: str, quantity: str, paper: str, key: str, cause: Cause,
+                    **kw: Any) -> Comparison:
+        """A case's success rate against the paper's, whose error is a binomial over its
+        `PAPER_MISSIONS` missions."""
+        return sampled(section, quantity, paper, self.success_estimate(key), cause=cause,
+                       paper_error=binomial_error(float(paper)), method=SUCCESS_METHOD, **kw)
+
+    def sampled_row(self, section: str, quantity: str, paper: str,
+                    estimate: tuple[float, float, float], cause: Cause, **kw: Any
+                    ) -> Comparison:
+        """Any other sampled number against the paper's, whose error is ours scaled to its
+        missions (`stats.scaled_error`)."""
+        return sampled(section, quantity, paper, estimate, cause=cause,
+                       paper_error=scaled_error(estimate, self.missions_per_case), **kw)
+
+    def change_row(self, section: str, quantity: str, paper: str, form: str,
+                   ours: Callable[[np.ndarray], np.ndarray],
+                   classical: Callable[[np.ndarray], np.ndarray],
+                   same: Callable[[np.ndarray], np.ndarray], otherwise: Cause,
+                   fixes: str = "") -> Comparison:
+        """A change (`form`: change, reduction or increase, in %) of `ours` against the
+        paper's reference, `classical` (the classical policy at 1 V: the verdict's), with the
+        same change against `same` (the same policy at 1 V: the voltage alone) as the row's
+        second value; all paired. Class rule: `simulator` when the change against the same
+        policy does not differ from the paper's (the reference policy's own 1 V missions,
+        another path shape, make the difference), else `otherwise`."""
+        f = CHANGES[form]
+        against_same = self.estimate(lambda idx: f(ours(idx), same(idx)))
+        alone = self.sampled_row(section, quantity, paper, against_same, cause=otherwise)
+        cause = otherwise if alone.verdict == DIFFERS else Cause(
+            SIMULATOR, f"against the same policy at 1 V it is {against_same[0]:.3g} % "
+                       f"({alone.verdict}): the reference policy flies other paths at 1 V")
+        return self.sampled_row(section, quantity, paper, self.estimate(
+            lambda idx: f(ours(idx), classical(idx))), cause=cause, fixes=fixes,
+            same_policy=against_same, note="against the classical policy at 1 V, paired "
+                                            "maps")
+
     def missing_note(self, *names: str) -> str:
         """Which of `names` a `not run` row waits for (the report lists their commands)."""
         gone = [f"`{n}`" for n in names if n in self.plan.missing]
@@ -110,6 +161,33 @@ def _planner(needed: list[str], budget: Budget, policies: Policies) -> tuple[Cas
 
 
 SUCCESS_METHOD = "bootstrap over maps (at least Wilson over missions)"
+CHANGES: dict[str, Callable[[np.ndarray, np.ndarray], np.ndarray]] = {
+    "change": lambda ours, ref: 100 * (ours / ref - 1),
+    "increase": lambda ours, ref: 100 * (ours / ref - 1),
+    "reduction": lambda ours, ref: 100 * (1 - ours / ref)}
+"""A change in % of our value against a reference value, as the paper words it."""
+
+WORLD = Cause(SIMULATOR, "our world, policy and flight chain fly other missions than the "
+                         "paper's: the path shape sets distance, time and energy")
+CV2 = "the processing-energy model's form: pure CV^2, no leakage, as this column implies"
+CV2_CAUSE = Cause(MODEL, "pure CV^2; the paper truncates to two decimals")
+BY_DEFINITION = "by definition: the reference row"
+
+
+def fault_free_in_effect(paper_rate: float, paper_error_free: float) -> bool:
+    """Whether the paper's success rate is within its own sampling error (`binomial_error`
+    of both) of its error-free rate: there the faults do not show in the paper's numbers."""
+    return abs(paper_rate - paper_error_free) <= binomial_error(paper_rate, paper_error_free)
+
+
+def success_cause(paper_rate: str, paper_error_free: str) -> Cause:
+    """A success number's class rule: `simulator` where the faults do not show in the
+    paper's numbers (`fault_free_in_effect`: a difference is the world's and the policy's),
+    `learning` where they do (the learned robustness differs)."""
+    if fault_free_in_effect(float(paper_rate), float(paper_error_free)):
+        return Cause(SIMULATOR, "the faults do not show in the paper's rate here: another "
+                                "world and policy set the success rate")
+    return Cause(LEARNING, "the learned policy's robustness to the faults differs")
 
 
 # -- robustness ---------------------------------------------------------------------------
@@ -153,8 +231,8 @@ def compare_robustness(res: Results) -> list[Comparison]:
                 rows.append(not_run(scheme, quantity, paper,
                                     res.missing_note(SCHEMES[scheme])))
                 continue
-            rows.append(sampled(scheme, quantity, paper, res.success_estimate(key),
-                                method=SUCCESS_METHOD))
+            rows.append(res.success_row(scheme, quantity, paper, key,
+                                        success_cause(paper, ref["error_free"])))
     return rows
 
 
@@ -168,31 +246,47 @@ def plan_chips(budget: Budget, policies: Policies) -> Plan:
     return plan
 
 
-def compare_chips(res: Results) -> list[Comparison]:
+CHIPS_ERROR_FREE = "88.4"
+"""The profiled-chip table's baseline: p = 0 at 1 V, SR 88.4 % (its caption)."""
+
+
+def chip_rows() -> list[tuple[dict[str, str], float, str]]:
+    """(paper row, vdd, case key) of each row of the profiled-chip table: each chip's rows
+    are at the two voltages where chip 1 shows the paper's BERs, in order."""
     ref_chip = Chip.load(REFERENCE_CHIP)
     volts = [round(ref_chip.curve.vdd_at(p), 4) for p in PROFILED_BERS[REFERENCE_CHIP]]
-    rows = []
-    seen: dict[str, int] = {}
-    for ref in paper_table("profiled_chips"):  # each chip's rows: the two voltages in order
-        chip = Chip.load(ref["chip"])
+    rows, seen = [], {}
+    for ref in paper_table("profiled_chips"):
         vdd = volts[seen.setdefault(ref["chip"], 0)]
         seen[ref["chip"]] += 1
+        rows.append((ref, vdd, f"{ref['chip']}@{vdd:g}"))
+    return rows
+
+
+def compare_chips(res: Results) -> list[Comparison]:
+    rows = []
+    for ref, vdd, key in chip_rows():
+        chip = Chip.load(ref["chip"])
         section = f"{ref['chip']} at {vdd:g} Vmin"
-        ber_note = ("by construction: the voltage where chip 1's curve gives this BER"
-                    if ref["chip"] == REFERENCE_CHIP else
-                    "the chip's curve at the voltage where chip 1 shows the paper's BER")
+        fixes = ("by construction: the voltage is where chip 1's curve gives this BER"
+                 if ref["chip"] == REFERENCE_CHIP else
+                 "chip 2's shift_sigma (0.264: the mean of the shifts this table's two chip 2 "
+                 "BERs imply)")
         rows.append(modelled(section, "BER %", ref["ber_percent"], 100 * chip.ber(vdd), 0.10,
-                             relative=True, note=ber_note))
-        key = f"{ref['chip']}@{vdd:g}"
+                             relative=True, fixes=fixes,
+                             cause=Cause(MODEL, "one shift of chip 1's curve for both "
+                                               "voltages")))
         if key not in res.missions:
             note = res.missing_note("c3f2-berry")
             rows += [not_run(section, "BERRY success rate %", ref["success_rate_percent"], note),
                      not_run(section, "BERRY flight energy J", ref["flight_energy_J"], note)]
             continue
-        rows.append(sampled(section, "BERRY success rate %", ref["success_rate_percent"],
-                            res.success_estimate(key), method=SUCCESS_METHOD))
-        rows.append(sampled(section, "BERRY flight energy J", ref["flight_energy_J"],
-                            res.estimate(res.missions[key].flight_energy)))
+        rows.append(res.success_row(section, "BERRY success rate %",
+                                    ref["success_rate_percent"], key,
+                                    success_cause(ref["success_rate_percent"],
+                                                  CHIPS_ERROR_FREE)))
+        rows.append(res.sampled_row(section, "BERRY flight energy J", ref["flight_energy_J"],
+                                    res.estimate(res.missions[key].flight_energy), WORLD))
     return rows
 
 
@@ -227,9 +321,28 @@ VOLTAGE_COLUMNS = (("flight distance m", "flight_distance_m", "flight_distance")
                    ("missions per battery", "missions", "missions"))
 
 
+MISSION_FITS = {
+    (None, "flight_time_s"): "the turn acceleration and clock, fitted to it on the scripted "
+                             "planner's missions (nav/calibrate.py), not on a policy's",
+    (None, "flight_energy_J"): "the compute and rotor power at 1 V, fitted to it on the "
+                               "scripted planner's missions, not on a policy's",
+    (OPERATING_VDD, "flight_time_s"): "the turn acceleration and clock, fitted to it on the "
+                                      "planner's missions at 0.77 Vmin",
+    (OPERATING_VDD, "flight_energy_J"): "the rotor exponent k, fitted to it on the planner's "
+                                        "missions at 0.77 Vmin",
+    (OPERATING_VDD, "flight_energy_change_percent"): "the rotor exponent k, fitted to the "
+                                                     "planner's 44.88 J against 53.19 J"}
+"""The voltage sweep's numbers a flight-chain constant was fitted to: (vdd, column) ->
+which (None: the 1 V row; sim/uavs/crazyflie.yaml)."""
+VOLTAGE_RESPONSE = Cause(MODEL, "the flight chain's voltage response: the frequency law's "
+                                "textbook V_th and alpha, the rotor exponent fitted at "
+                                "0.77 Vmin only")
+
+
 def compare_voltage(res: Results) -> list[Comparison]:
     chip = Chip.load(REFERENCE_CHIP)
     refs = paper_table("voltage_sweep")
+    error_free = refs[0]["success_rate_percent"]
     rows = []
     base_key = "classical@nominal"
     for ref, vdd in zip(refs, (None, *SWEEP_VDD), strict=True):
@@ -237,35 +350,42 @@ def compare_voltage(res: Results) -> list[Comparison]:
         v = chip.nominal_rel if vdd is None else vdd
         section = ("1 V (classical DQN)" if vdd is None else f"{v:.4g} Vmin (BERRY)")
         rows.append(modelled(section, "BER %", ref["ber_percent"], 100 * chip.ber(v), 0.10,
-                             relative=True, note="chip 1's fitted V-BER curve"))
+                             relative=True, note="chip 1's fitted V-BER curve",
+                             fixes="" if vdd is None else "chip 1's BER curve (m, s), "
+                                                          "fitted to these 13 points",
+                             cause=Cause(MODEL, "the two-parameter probit curve's residual")))
         rows.append(modelled(section, "processing energy savings x",
                              ref["processing_energy_savings_x"], chip.energy_savings(v), 0.01,
-                             note="CV^2; the paper truncates to two decimals"))
+                             fixes=BY_DEFINITION if vdd is None else CV2, cause=CV2_CAUSE))
+        changes = (("flight energy change %", "flight_energy_change_percent", "flight_energy"),
+                   ("missions change %", "missions_change_percent", "missions"))
         if key not in res.missions:
             note = res.missing_note("c3f2-classical", "c3f2-berry")
-            rows += [not_run(section, q, ref[c], note) for q, c, _ in (
-                ("success rate %", "success_rate_percent", None), *VOLTAGE_COLUMNS)]
-            rows += [not_run(section, q, ref[c], note) for q, c in (
-                ("flight energy change %", "flight_energy_change_percent"),
-                ("missions change %", "missions_change_percent"))]
+            rows.append(not_run(section, "success rate %", ref["success_rate_percent"], note))
+            rows += [not_run(section, q, ref[c], note, fixes=MISSION_FITS.get((vdd, c), ""))
+                     for q, c, _ in (*VOLTAGE_COLUMNS, *changes)]
             continue
         m, b = res.missions[key], res.missions[base_key]
-        rows.append(sampled(section, "success rate %", ref["success_rate_percent"],
-                            res.success_estimate(key), method=SUCCESS_METHOD))
+        same = res.missions["berry@nominal"]
+        success = success_cause(ref["success_rate_percent"], error_free)
+        rows.append(res.success_row(section, "success rate %", ref["success_rate_percent"],
+                                    key, success))
         for quantity, column, metric in VOLTAGE_COLUMNS:
-            rows.append(sampled(section, quantity, ref[column],
-                                res.estimate(getattr(m, metric))))
-        for quantity, column, metric in (
-                ("flight energy change %", "flight_energy_change_percent", "flight_energy"),
-                ("missions change %", "missions_change_percent", "missions")):
+            rows.append(res.sampled_row(section, quantity, ref[column],
+                                        res.estimate(getattr(m, metric)), WORLD,
+                                        fixes=MISSION_FITS.get((vdd, column), "")))
+        for quantity, column, metric in changes:
             if vdd is None:
                 rows.append(modelled(section, quantity, ref[column], 0.0, 0.0,
-                                     method="by definition", note="the reference row"))
+                                     method="by definition", fixes=BY_DEFINITION,
+                                     cause=Cause(MODEL, "0 by definition")))
                 continue
-            ours, theirs = getattr(m, metric), getattr(b, metric)
-            rows.append(sampled(section, quantity, ref[column], res.estimate(
-                lambda idx, o=ours, t=theirs: 100 * (o(idx) / t(idx) - 1)),
-                note="against the classical policy at 1 V, paired maps"))
+            otherwise = (VOLTAGE_RESPONSE if metric == "flight_energy"
+                         or success.kind == SIMULATOR else success)
+            rows.append(res.change_row(section, quantity, ref[column], "change",
+                                       getattr(m, metric), getattr(b, metric),
+                                       getattr(same, metric), otherwise,
+                                       fixes=MISSION_FITS.get((vdd, column), "")))
     return rows
 
 
@@ -323,19 +443,38 @@ class RobustVoltage:
         pick = self.pick(idx)
         return np.where(pick >= 0, self.grid[np.maximum(pick, 0)], np.nan)
 
-    def resolution_note(self) -> str:
-        """Whether the missions resolve 1 point: the half-width of the 95 % interval of
-        BERRY's success difference between the chosen voltage and 1 V (the bootstrap's, or
-        the binomial one of two independent rates where that is wider)."""
+    def half_width(self) -> float:
+        """The half-width, in points, of the 95 % interval of BERRY's success difference
+        between the chosen voltage and 1 V (the bootstrap's, or the binomial one of two
+        independent rates where that is wider)."""
         _, low, high = self.res.estimate(lambda idx: 100 * (
             self.at_pick(lambda m, i: m.success_rate(i), idx) - self.top.success_rate(idx)))
         rate, n = float(self.top.success.mean()), self.top.success.size
         binomial = 100 * Z95 * np.sqrt(2 * max(rate * (1 - rate), 1 / n) / n)
-        half = max((high - low) / 2 if np.isfinite(low) else np.inf, binomial)
-        if half <= WITHIN_POINTS:
+        return max((high - low) / 2 if np.isfinite(low) else np.inf, binomial)
+
+    def resolved(self) -> bool:
+        """Whether the missions resolve the 1-point criterion."""
+        return self.half_width() <= WITHIN_POINTS
+
+    def resolution_note(self) -> str:
+        half = self.half_width()
+        if self.resolved():
             return f"the success difference is resolved to +-{half:.2g} points"
         return (f"the missions cannot resolve the 1-point criterion: the 95 % interval of a "
-                f"success difference to 1 V is +-{half:.2g} points with {n} missions per case")
+                f"success difference to 1 V is +-{half:.2g} points with "
+                f"{self.top.success.size} missions per case")
+
+
+def robust_voltage_cause(crit: RobustVoltage) -> Cause:
+    """The class rule of a number read at the lowest robust voltage: `statistics` where the
+    missions cannot resolve the paper's 1-point criterion (the voltage it picks is noise),
+    `learning` where they can (BERRY's success falls at another voltage than the paper's)."""
+    if crit.resolved():
+        return Cause(LEARNING, "BERRY's success falls more than 1 point below its 1 V rate "
+                               "at another voltage than the paper's")
+    return Cause(STATISTICS, f"the missions cannot resolve the 1-point criterion "
+                             f"(+-{crit.half_width():.2g} points)")
 
 
 def compare_environments(res: Results) -> list[Comparison]:
@@ -354,18 +493,23 @@ def compare_environments(res: Results) -> list[Comparison]:
             rows += [not_run(section, q, ref[c], note) for q, c in quantities]
             continue
         crit = RobustVoltage(res, f"{world} ")
-        fns = (crit.vdd,
-               lambda idx, c=crit: np.where(c.pick(idx) >= 0,
-                                            savings[np.maximum(c.pick(idx), 0)], np.nan),
-               lambda idx, c=crit: 100 * (1 - c.at_pick(Missions.flight_energy, idx)
-                                          / c.classical.flight_energy(idx)),
-               lambda idx, c=crit: 100 * (c.at_pick(Missions.missions, idx)
-                                          / c.classical.missions(idx) - 1))
-        notes = (crit.resolution_note(), "at our lowest robust voltage",
-                 "BERRY at our lowest robust voltage against classical at 1 V, paired maps",
-                 "BERRY at our lowest robust voltage against classical at 1 V, paired maps")
-        for (quantity, column), fn, note in zip(quantities, fns, notes, strict=True):
-            rows.append(sampled(section, quantity, ref[column], res.estimate(fn), note=note))
+        cause = robust_voltage_cause(crit)
+        vdd = res.estimate(crit.vdd)
+        rows.append(res.sampled_row(section, quantities[0][0], ref[quantities[0][1]], vdd,
+                                    cause, note=crit.resolution_note(),
+                                    resolution=on_grid(SWEEP_VDD)))
+        rows.append(res.sampled_row(section, quantities[1][0], ref[quantities[1][1]],
+                                    res.estimate(lambda idx, c=crit: np.where(
+                                        c.pick(idx) >= 0, savings[np.maximum(c.pick(idx), 0)],
+                                        np.nan)), cause, note="at our lowest robust voltage"))
+        for (quantity, column), form, metric in zip(quantities[2:], ("reduction", "increase"),
+                                                    (Missions.flight_energy, Missions.missions),
+                                                    strict=True):
+            rows.append(res.change_row(
+                section, quantity, ref[column], form,
+                lambda idx, c=crit, f=metric: c.at_pick(f, idx),
+                lambda idx, c=crit, f=metric: f(c.classical, idx),
+                lambda idx, c=crit, f=metric: f(c.top, idx), cause))
     return rows
 
 
@@ -388,7 +532,23 @@ def plan_uavs_models(budget: Budget, policies: Policies) -> Plan:
             case, policy=policies.find(classical), vdd_rel=nominal())
         plan.cases[f"{uav} {model} berry@{OPERATING_VDD:g}"] = replace(
             case, policy=policies.find(berry), vdd_rel=OPERATING_VDD)
+        plan.cases[f"{uav} {model} berry@nominal"] = replace(  # the voltage alone
+            case, policy=policies.find(berry), vdd_rel=nominal())
     return plan
+
+
+UAV_FITS = {("crazyflie", "C3F2"): "the Crazyflie's compute (0.508 W) and rotor (7.30 W) "
+                                  "power at 1 V (sim/uavs/crazyflie.yaml)",
+            ("dji_tello", "C3F2"): "the Tello's rotor power at 1 V, 17.6 W (sim/uavs/tello.yaml)"}
+"""The power shares a flight-chain constant was fitted to."""
+UAV_CAUSES = {
+    ("crazyflie", "C3F2"): VOLTAGE_RESPONSE,
+    ("dji_tello", "C3F2"): Cause(MODEL, "the Tello's chain: thrust-to-weight 1.10 at 1 V, so "
+                                        "the lighter heatsink speeds it up (16.4 % on the "
+                                        "planner against 9.91 %, held out)"),
+    ("dji_tello", "C5F4"): Cause(MODEL, "compute power and latency are per airframe, not per "
+                                        "network: the C5F4 gets the C3F2's")}
+"""Why a row's numbers would differ once the reference policy is ruled out."""
 
 
 def compare_uavs_models(res: Results) -> list[Comparison]:
@@ -397,28 +557,31 @@ def compare_uavs_models(res: Results) -> list[Comparison]:
         uav, model = ref["uav"], ref["policy"]
         section = f"{uav} {model}"
         share = Airframe.load(UAV_FILES[uav]).chain(nominal()).compute_share
-        note = "the flight chain at 1 V" + (
-            "; its compute power is the C3F2 accelerator's: the chain does not depend on the "
-            "network" if model != "C3F2" else "")
+        fixes = UAV_FITS.get((uav, model), "")
+        cause = UAV_CAUSES[(uav, model)]
         rows.append(modelled(section, "rotor power %", ref["rotor_power_percent"],
-                             100 * (1 - share), 0.0, note=note))
+                             100 * (1 - share), 0.0, note="the flight chain at 1 V",
+                             fixes=fixes, cause=cause))
         rows.append(modelled(section, "compute power %", ref["compute_power_percent"],
-                             100 * share, 0.0, note=note))
+                             100 * share, 0.0, note="the flight chain at 1 V", fixes=fixes,
+                             cause=cause))
         key = f"{uav} {model} berry@{OPERATING_VDD:g}"
-        quantities = (("BERRY flight energy reduction %", "flight_energy_reduction_percent"),
-                      ("BERRY missions increase %", "missions_increase_percent"))
+        quantities = (("BERRY flight energy reduction %", "flight_energy_reduction_percent",
+                       "reduction", Missions.flight_energy),
+                      ("BERRY missions increase %", "missions_increase_percent", "increase",
+                       Missions.missions))
         if key not in res.missions:
             note = res.missing_note(*UAV_MODELS[(uav, model)])
-            rows += [not_run(section, q, ref[c], note) for q, c in quantities]
+            rows += [not_run(section, q, ref[c], note) for q, c, _, _ in quantities]
             continue
-        b, c = res.missions[key], res.missions[f"{uav} {model} classical@nominal"]
-        paired = f"BERRY at {OPERATING_VDD:g} Vmin against classical at 1 V, paired maps"
-        rows.append(sampled(section, quantities[0][0], ref[quantities[0][1]], res.estimate(
-            lambda idx, b=b, c=c: 100 * (1 - b.flight_energy(idx) / c.flight_energy(idx))),
-            note=paired))
-        rows.append(sampled(section, quantities[1][0], ref[quantities[1][1]], res.estimate(
-            lambda idx, b=b, c=c: 100 * (b.missions(idx) / c.missions(idx) - 1)),
-            note=paired))
+        b, c, same = (res.missions[f"{uav} {model} {k}"] for k in (
+            f"berry@{OPERATING_VDD:g}", "classical@nominal", "berry@nominal"))
+        for quantity, column, form, metric in quantities:
+            rows.append(res.change_row(
+                section, quantity, ref[column], form, partial(metric, b), partial(metric, c),
+                partial(metric, same), cause,
+                fixes=MISSION_FITS[(OPERATING_VDD, "flight_energy_change_percent")]
+                if (uav, model, form) == ("crazyflie", "C3F2", "reduction") else ""))
     return rows
 
 
@@ -477,9 +640,22 @@ def _on_device_cells(res: Results):
                 yield ref, section, quantity, column, ours
 
 
+def dies_resampler(res: Results) -> Resampler:
+    """The on-device table's resampler: its unit is the die."""
+    return Resampler(res.budget.dies)
+
+
+LEARNING_ENERGY_FIT = ("e1, the learning energy per step at 1 V, fitted in log to the four "
+                       "learning energies (hw/energy.learning_compute_energy_J)")
+BASELINE_ENERGY_FIT = ("the Tello's thrust (0.908 N), fitted to it on the scripted planner's "
+                       "missions, not on a policy's")
+
+
 def compare_on_device(res: Results) -> list[Comparison]:
     rows = []
-    resampler = Resampler(res.budget.dies)
+    resampler = dies_resampler(res)
+    error_free = next(r for r in paper_table("on_device") if r["mode"] == "baseline")[
+        "success_rate_percent"]
     for ref, section, quantity, column, ours in _on_device_cells(res):
         if not res.learned:
             rows.append(not_run(section, quantity, ref[column],
@@ -493,14 +669,19 @@ def compare_on_device(res: Results) -> list[Comparison]:
         note = spread
         if column == "processing_energy_savings_x":
             rows.append(modelled(section, quantity, ref[column], float(values.mean()), 0.01,
-                                 note="CV^2; the paper truncates to two decimals"))
+                                 note="CV^2; the paper truncates to two decimals",
+                                 fixes=BY_DEFINITION if ref["mode"] == "baseline" else CV2,
+                                 cause=CV2_CAUSE))
             continue
         if column == "learning_energy_J":  # steps x energy per step at vdd: no sampling
             steps = res.learned[learn_key(int(ref["learning_steps"]), ref["vdd_rel"], 0)][
                 "report"]["rows"][0]["learning_steps"]
             rows.append(modelled(section, quantity, ref[column], float(values.mean()), 0.02,
                                  relative=True, note=f"{steps} steps learned; the processor's "
-                                 "energy for the learning steps at vdd (not the flight)"))
+                                 "energy for the learning steps at vdd (not the flight)",
+                                 fixes=LEARNING_ENERGY_FIT,
+                                 cause=Cause(MODEL, "the frequency law's textbook V_th and "
+                                                    "alpha set the step time at vdd")))
             continue
         method = "bootstrap over dies"
         if column != "flight_energy_J":
@@ -515,13 +696,19 @@ def compare_on_device(res: Results) -> list[Comparison]:
             note += "; the mean over the successful missions of all dies"
             if len(defined) < len(values):
                 note += f" ({len(values) - len(defined)} without one)"
-        if column == "success_rate_percent":
-            missions = res.budget.learn_episodes  # per die: pooled for the Wilson floor
+        missions = res.budget.learn_episodes  # per die
+        paper_error = scaled_error(estimate, missions * len(values))
+        if column == "success_rate_percent":  # pooled for the Wilson floor
             estimate = at_least_wilson(estimate, round(float(values.sum()) * missions / 100),
                                        missions * len(values))
             method += " (at least Wilson over missions)"
+            paper_error = binomial_error(float(ref[column]))
+        cause = (WORLD if column == "flight_energy_J"
+                 else success_cause(ref["success_rate_percent"], error_free))
         rows.append(sampled(section, quantity, ref[column], estimate, method=method,
-                            note=note))
+                            note=note, cause=cause, paper_error=paper_error,
+                            fixes=BASELINE_ENERGY_FIT if (ref["mode"], column) == (
+                                "baseline", "flight_energy_J") else ""))
     return rows
 
 
@@ -542,6 +729,14 @@ def notes_on_device(res: Results) -> str:
 
 # -- the flight chain ---------------------------------------------------------------------
 
+CHAIN_FIT = Cause(MODEL, "the flight chain's fit (sim/uavs/crazyflie.yaml)")
+STATED_FITS = {"heatsink_g": "the heatsink law (grams_per_W, offset_g)",
+               "acceleration_mps2": "the frame mass and thrust (max_thrust_N, frame_g)",
+               "safe_velocity_mps": "the safe-velocity law's exponent (v_ref is the paper's "
+                                    "number at 1.28 Vmin)"}
+"""The Crazyflie's stated pairs at 1.28 and 0.79 Vmin: which constants they fixed."""
+
+
 def compare_flight_chain(res: Results) -> list[Comparison]:
     chips = Chip.load(REFERENCE_CHIP)
     frames = {uav: Airframe.load(uav) for uav in ("crazyflie", "tello")}
@@ -554,22 +749,28 @@ def compare_flight_chain(res: Results) -> list[Comparison]:
         if uav in frames:
             rows.append(_platform_row(key, paper, ref["source"], frames[uav], top[uav]))
         elif key == "action_space_size":
-            rows.append(modelled("policy", key, paper, N_ACTIONS, 0.0))
+            rows.append(modelled("policy", key, paper, N_ACTIONS, 0.0,
+                                 fixes="by construction: PEDRA's 5 x 5 action grid",
+                                 cause=Cause(MODEL, "the action grid")))
         elif key == "c3f2_params_MB":
             rows.append(modelled("policy", key, paper, c3f2 / 1e6, 0.0,
-                                 note="int8 bytes of the C3F2 network"))
+                                 note="int8 bytes of the C3F2 network",
+                                 fixes="the C3F2's layer sizes, chosen to give it",
+                                 cause=Cause(MODEL, "the C3F2's layer sizes")))
         elif key == "c5f4_params_ratio_vs_c3f2":
             rows.append(modelled("policy", key, paper, c5f4 / c3f2, 0.0,
-                                 note="the paper's C5F4 layer sizes are not given in full"))
+                                 cause=Cause(MODEL, "the paper's C5F4 layer sizes are not "
+                                                    "given in full: ours are a guess")))
         elif key == "fault_maps_per_case":
             rows.append(modelled("budget", key, paper, res.budget.maps, 0.0,
-                                 method="this run's budget",
-                                 note="" if res.budget.maps == PAPER_MAPS else
-                                 "a smaller budget than the paper's"))
+                                 method="this run's budget", fixes="this run's budget",
+                                 cause=Cause(STATISTICS, "a smaller budget than the "
+                                                         "paper's")))
         elif key == "operating_energy_reduction_1.28_to_0.79vmin_x":
             ratio = chips.energy_savings(0.55 / 0.70) / chips.energy_savings(0.90 / 0.70)
             rows.append(modelled("processor", key, paper, ratio, 0.01,
-                                 note="CV^2 between 0.9 V and 0.55 V; the paper truncates"))
+                                 note="CV^2 between 0.9 V and 0.55 V; the paper truncates",
+                                 fixes=CV2, cause=CV2_CAUSE))
         else:
             match = re.fullmatch(r"(\w+?)_at_([\d.]+)vmin", key)
             quantity, vdd = match.group(1), float(match.group(2))
@@ -577,25 +778,35 @@ def compare_flight_chain(res: Results) -> list[Comparison]:
             ours = {"heatsink_g": chain.heatsink_g, "acceleration_mps2": chain.a_max_mps2,
                     "safe_velocity_mps": chain.v_safe_mps}[quantity]
             rows.append(modelled("crazyflie", key, paper, ours, 0.0,
-                                 note="calibrated to this number (sim/uavs/crazyflie.yaml)"))
+                                 note="calibrated to this number (sim/uavs/crazyflie.yaml)",
+                                 fixes=STATED_FITS[quantity], cause=CHAIN_FIT))
     return rows
+
+
+HEATSINK_ON_TOP = ("the heatsink sits on top of the stated take-off mass (frame + heatsink "
+                   "at 1 V)")
 
 
 def _platform_row(key: str, paper: str, source: str, frame: Airframe, top) -> Comparison:
     uav = key.split("_")[0]
     if key.endswith("takeoff_mass_g"):
-        return modelled(uav, key, paper, top.mass_g, 0.0,
-                        note="frame + heatsink at 1 V (the heatsink law puts it on top)")
+        return modelled(uav, key, paper, top.mass_g, 0.0, note="frame + heatsink at 1 V",
+                        cause=Cause(MODEL, HEATSINK_ON_TOP))
     if key.endswith("max_payload_g"):
         return modelled(uav, key, paper, frame.max_thrust_N / GRAVITY * 1e3 - top.mass_g, 0.0,
                         note="thrust / g minus the 1 V mass; the thrust is fitted to the "
-                             "acceleration pair, not to the payload")
+                             "acceleration pair, not to the payload",
+                        cause=Cause(MODEL, HEATSINK_ON_TOP))
     if key.endswith("battery_mAh"):
         volts = float(re.search(r"([\d.]+) V", source).group(1))
         return modelled(uav, key, paper, frame.battery_J / (3.6 * volts), 0.0,
-                        method="by construction", note=f"battery J / ({volts} V x 3.6)")
+                        method="by construction", note=f"battery J / ({volts} V x 3.6)",
+                        fixes="by construction: the battery's joules",
+                        cause=Cause(MODEL, "the battery's joules"))
     return modelled(uav, key, paper, frame.battery_J / top.total_power_W / 60, 0.0,
-                    note="battery over the rotor + compute power at 1 V (hover)")
+                    note="battery over the rotor + compute power at 1 V (hover)",
+                    cause=Cause(MODEL, "hover at the 1 V power of a mass with the heatsink "
+                                       "on top of the stated take-off mass"))
 
 
 TABLES: dict[str, Table] = {t.name: t for t in (
