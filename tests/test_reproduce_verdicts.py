@@ -117,6 +117,28 @@ def test_success_is_simulator_where_the_papers_faults_do_not_show_else_learning(
     assert fault_free_in_effect(88.0, 88.4) and not fault_free_in_effect(74.8, 88.8)
     assert success_cause("88.0", "88.4").kind == SIMULATOR
     assert success_cause("74.8", "88.8").kind == LEARNING
+    # the paper's rate is flat here but ours falls below our own error-free rate: learning
+    assert success_cause("88.0", "88.4", (-10.0, -15.0, -5.0)).kind == LEARNING
+    assert success_cause("88.0", "88.4", (-1.0, -3.0, 1.0)).kind == SIMULATOR
+
+
+def test_learning_energy_of_a_shorter_budget_is_statistics_not_the_model():
+    from berry_edge.experiments.reproduce.tables import compare_on_device
+
+    def row(mode, steps):
+        return {"mode": mode, "success_rate_percent": 80.0, "learning_steps": steps,
+                "flight_energy_J": 100.0, "missions": 1.0, "learning_compute_J": 1.0,
+                "processing_energy_savings_x": 1.0}
+
+    def learned(steps_of):
+        return {f"{steps} steps @{vdd} die 0": {"report": {"rows": [
+            row(m, steps_of(steps)) for m in ("on_device_berry", "offline_berry", "baseline")]}}
+            for steps in PAPER_LEARN_STEPS for vdd in ("0.77", "0.70")}
+
+    for steps_of, kind in ((lambda s: s // 10, STATISTICS), (lambda s: s, MODEL)):
+        res = SimpleNamespace(budget=replace(TINY_BUDGET, dies=1), learned=learned(steps_of))
+        energy = [r for r in compare_on_device(res) if r.quantity == "learning energy J"]
+        assert {r.verdict for r in energy} == {DIFFERS} and {r.kind for r in energy} == {kind}
 
 
 def _voltage_results(berry_top_J, berry_J, classical_J=50.0, maps=40):

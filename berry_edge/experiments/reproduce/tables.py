@@ -136,6 +136,12 @@ class Results:
             same_policy=against_same, note="against the classical policy at 1 V, paired "
                                             "maps")
 
+    def drop(self, key: str, error_free: str) -> tuple[float, float, float]:
+        """A case's success rate minus that of the same policy without faults, in points,
+        paired (for `success_cause`)."""
+        m, top = self.missions[key], self.missions[error_free]
+        return self.estimate(lambda idx: 100 * (m.success_rate(idx) - top.success_rate(idx)))
+
     def missing_note(self, *names: str) -> str:
         """Which of `names` a `not run` row waits for (the report lists their commands)."""
         gone = [f"`{n}`" for n in names if n in self.plan.missing]
@@ -180,14 +186,19 @@ def fault_free_in_effect(paper_rate: float, paper_error_free: float) -> bool:
     return abs(paper_rate - paper_error_free) <= binomial_error(paper_rate, paper_error_free)
 
 
-def success_cause(paper_rate: str, paper_error_free: str) -> Cause:
-    """A success number's class rule: `simulator` where the faults do not show in the
-    paper's numbers (`fault_free_in_effect`: a difference is the world's and the policy's),
-    `learning` where they do (the learned robustness differs)."""
-    if fault_free_in_effect(float(paper_rate), float(paper_error_free)):
-        return Cause(SIMULATOR, "the faults do not show in the paper's rate here: another "
-                                "world and policy set the success rate")
-    return Cause(LEARNING, "the learned policy's robustness to the faults differs")
+def success_cause(paper_rate: str, paper_error_free: str,
+                  our_drop: tuple[float, float, float] | None = None) -> Cause:
+    """A success number's class rule: `simulator` where the faults show neither in the
+    paper's numbers (`fault_free_in_effect`) nor in ours (`our_drop`, our rate minus our
+    error-free rate with its paired interval, is not below 0; None: not measured), so a
+    difference is the world's and the policy's; `learning` where they show (the learned
+    robustness differs)."""
+    ours_fall = our_drop is not None and np.isfinite(our_drop[2]) and our_drop[2] < 0
+    if fault_free_in_effect(float(paper_rate), float(paper_error_free)) and not ours_fall:
+        return Cause(SIMULATOR, "the faults show neither in the paper's rate nor in ours: "
+                                "another world and policy set the success rate")
+    return Cause(LEARNING, "the faults show here, and the learned policy's robustness to "
+                           "them differs")
 
 
 # -- robustness ---------------------------------------------------------------------------
@@ -232,7 +243,8 @@ def compare_robustness(res: Results) -> list[Comparison]:
                                     res.missing_note(SCHEMES[scheme])))
                 continue
             rows.append(res.success_row(scheme, quantity, paper, key,
-                                        success_cause(paper, ref["error_free"])))
+                                        success_cause(paper, ref["error_free"],
+                                                      res.drop(key, f"{scheme} p=0"))))
     return rows
 
 
@@ -367,7 +379,8 @@ def compare_voltage(res: Results) -> list[Comparison]:
             continue
         m, b = res.missions[key], res.missions[base_key]
         same = res.missions["berry@nominal"]
-        success = success_cause(ref["success_rate_percent"], error_free)
+        success = success_cause(ref["success_rate_percent"], error_free,
+                                None if vdd is None else res.drop(key, "berry@nominal"))
         rows.append(res.success_row(section, "success rate %", ref["success_rate_percent"],
                                     key, success))
         for quantity, column, metric in VOLTAGE_COLUMNS:
@@ -654,8 +667,10 @@ BASELINE_ENERGY_FIT = ("the Tello's thrust (0.908 N), fitted to it on the script
 def compare_on_device(res: Results) -> list[Comparison]:
     rows = []
     resampler = dies_resampler(res)
-    error_free = next(r for r in paper_table("on_device") if r["mode"] == "baseline")[
-        "success_rate_percent"]
+    baseline_ref = next(r for r in paper_table("on_device") if r["mode"] == "baseline")
+    error_free = baseline_ref["success_rate_percent"]
+    baseline = (on_device_values(res, baseline_ref, "success_rate_percent") if res.learned
+                else None)
     for ref, section, quantity, column, ours in _on_device_cells(res):
         if not res.learned:
             rows.append(not_run(section, quantity, ref[column],
@@ -676,12 +691,14 @@ def compare_on_device(res: Results) -> list[Comparison]:
         if column == "learning_energy_J":  # steps x energy per step at vdd: no sampling
             steps = res.learned[learn_key(int(ref["learning_steps"]), ref["vdd_rel"], 0)][
                 "report"]["rows"][0]["learning_steps"]
+            cause = (Cause(MODEL, "the frequency law's textbook V_th and alpha set the step "
+                                  "time at vdd") if steps == int(ref["learning_steps"]) else
+                     Cause(STATISTICS, f"this budget learns {steps} steps, not the paper's "
+                                       f"{ref['learning_steps']}"))
             rows.append(modelled(section, quantity, ref[column], float(values.mean()), 0.02,
                                  relative=True, note=f"{steps} steps learned; the processor's "
                                  "energy for the learning steps at vdd (not the flight)",
-                                 fixes=LEARNING_ENERGY_FIT,
-                                 cause=Cause(MODEL, "the frequency law's textbook V_th and "
-                                                    "alpha set the step time at vdd")))
+                                 fixes=LEARNING_ENERGY_FIT, cause=cause))
             continue
         method = "bootstrap over dies"
         if column != "flight_energy_J":
@@ -703,8 +720,13 @@ def compare_on_device(res: Results) -> list[Comparison]:
                                        missions * len(values))
             method += " (at least Wilson over missions)"
             paper_error = binomial_error(float(ref[column]))
-        cause = (WORLD if column == "flight_energy_J"
-                 else success_cause(ref["success_rate_percent"], error_free))
+        if column == "flight_energy_J":
+            cause = WORLD
+        else:
+            drop = resampler.estimate(lambda idx, r=ref, b=baseline: (
+                on_device_values(res, r, "success_rate_percent") - b)[idx].mean(axis=1))
+            cause = success_cause(ref["success_rate_percent"], error_free,
+                                  None if ref["mode"] == "baseline" else drop)
         rows.append(sampled(section, quantity, ref[column], estimate, method=method,
                             note=note, cause=cause, paper_error=paper_error,
                             fixes=BASELINE_ENERGY_FIT if (ref["mode"], column) == (
