@@ -30,11 +30,18 @@ import numpy as np
 from berry_edge.experiments.reproduce.budget import Budget
 from berry_edge.experiments.reproduce.policies import Policies
 from berry_edge.experiments.reproduce.shapes import (
+    LEARNED,
     ROBUST_FRACTION,
     robust_ber,
     robust_ber_estimate,
 )
-from berry_edge.experiments.reproduce.stats import Comparison, not_run, sampled
+from berry_edge.experiments.reproduce.stats import (
+    Comparison,
+    by_factor,
+    not_run,
+    sampled,
+    scaled_error,
+)
 from berry_edge.experiments.reproduce.tables import (
     SUCCESS_METHOD,
     Plan,
@@ -116,6 +123,13 @@ class Row:
     success: dict[str, tuple[float, float, float]]
 
 
+def _ratio(res: Results, config: Configuration, idx: np.ndarray) -> np.ndarray:
+    """(B,) robust-BER ratios BERRY / classical for index sets `idx`."""
+    grid = np.array(robustness_bers())
+    return (robust_ber(grid, _curve(res, config.berry, config.ber_means, idx))
+            / robust_ber(grid, _curve(res, config.classical, config.ber_means, idx)))
+
+
 def measure(res: Results, config: Configuration) -> Row:
     grid = np.array(robustness_bers())
     point, boot = res.resampler.point, res.resampler.boot
@@ -125,10 +139,7 @@ def measure(res: Results, config: Configuration) -> Row:
                                   _curve(res, policy, config.ber_means, boot))
         return tuple(100 * v for v in est)
 
-    ratio = res.estimate(lambda idx: robust_ber(grid, _curve(res, config.berry,
-                                                             config.ber_means, idx))
-                         / robust_ber(grid, _curve(res, config.classical,
-                                                   config.ber_means, idx)))
+    ratio = res.estimate(lambda idx: _ratio(res, config, idx))
     success = {f"{role} at p = {100 * p:g} %": res.success_estimate(
         case_key(policy, config.ber_means, p))
         for p in REPORTED_BERS for role, policy in (("classical", config.classical),
@@ -155,7 +166,10 @@ def compare_ablation(res: Results) -> list[Comparison]:
             rows.append(not_run(config.label, quantity, paper,
                                 res.missing_note(config.classical, config.berry)))
             continue
-        rows.append(sampled(config.label, quantity, paper, measure(res, config).ratio,
+        ratio = measure(res, config).ratio
+        rows.append(sampled(config.label, quantity, paper, ratio, cause=LEARNED,
+                            paper_error=scaled_error(ratio, res.missions_per_case),
+                            resolution=by_factor(),
                             method="log-interpolated robust BERs, paired bootstrap over maps"))
     return rows
 
@@ -184,6 +198,15 @@ def notes_ablation(res: Results) -> str:
         lines.append(f"| {r.config.label} | {_cell(r.classical)} | {_cell(r.berry)} | "
                      f"{_cell(r.ratio)} | "
                      + " | ".join(_cell(r.success[h], ".1f") for h in heads) + " |")
+    lines += ["", "## What each choice moves", "",
+              "Each variant's ratio over the paper-faithful one, paired (the same maps and "
+              "missions in both, one bootstrap): an interval that excludes 1 says the choice "
+              "moves the claim.", "", "| switched back | ratio / faithful ratio |", "|---|---|"]
+    faithful = CONFIGURATIONS[0]
+    for config in ready[1:] if ready and ready[0] is faithful else []:
+        moved = res.estimate(lambda idx, c=config: _ratio(res, c, idx)
+                             / _ratio(res, faithful, idx))
+        lines.append(f"| {config.label} | {_cell(moved)} |")
     return "\n".join(lines) + "\n"
 
 

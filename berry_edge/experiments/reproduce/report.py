@@ -169,7 +169,7 @@ def write_table(table: Table, res: Results, per_map: dict[str, list[list[dict[st
     out.mkdir(parents=True, exist_ok=True)
     label = res.budget.label
     rows = table.compare(res)
-    checks = SHAPES[table.name](res)
+    checks = SHAPES[table.name](res) if table.name in SHAPES else []  # ablation: in its notes
     files = []
     missions, summaries = _tidy(res, per_map, label)
     if missions:
@@ -181,8 +181,10 @@ def write_table(table: Table, res: Results, per_map: dict[str, list[list[dict[st
         files.append("`dies.csv` (one row per die, run and mode: `learn` evaluates each die "
                      "itself, so the on-device unit is the die)")
     write_csv(out / "comparison.csv", [{**r.as_row(), "budget": label} for r in rows])
-    write_csv(out / "shapes.csv", [{**r.as_row(), "budget": label} for r in checks])
-    files += ["`comparison.csv` (the paper numbers below)", "`shapes.csv` (the shape checks)"]
+    files.append("`comparison.csv` (the paper numbers below)")
+    if checks:
+        write_csv(out / "shapes.csv", [{**r.as_row(), "budget": label} for r in checks])
+        files.append("`shapes.csv` (the shape checks)")
     figures = FIGURES[table.name](res, rows, out)
     outcome = Outcome.of(table.name, rows, checks, out / REPORT)
     lines = [f"# `{table.name}`: {table.reproduces}", ""]
