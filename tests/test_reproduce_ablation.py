@@ -83,6 +83,7 @@ def test_the_ratio_of_known_curves():
     assert faithful.ours == pytest.approx(10) and faithful.paper == f"{paper_ratio():.3g}"
     assert {r.verdict for r in others} == {"not run"}  # their policies were not flown
     assert "| paper-faithful | 0.0" in notes_ablation(res)
+    assert "equal p" not in notes_ablation(res)  # no chip cases flown here
 
 
 def test_paper_ratio_from_its_own_table():

@@ -19,6 +19,11 @@ what this project did before (each a named variant):
 
 Every configuration flies the same maps and missions (paired): cases that two configurations
 share (e.g. the classical policy under flips) are flown once.
+
+The table also checks the reading of p the paper's tables rest on: BERRY under random flips
+at p against BERRY on chip 1's persistent stuck-at fault maps at the voltage where its curve
+gives p (`voltage_of`): the paper's robustness and voltage tables agree at equal p, and so
+must ours.
 """
 
 from __future__ import annotations
@@ -50,6 +55,7 @@ from berry_edge.experiments.reproduce.tables import (
     _planner,
     robustness_bers,
 )
+from berry_edge.hw.chip import REFERENCE_CHIP, Chip
 from berry_edge.reference import paper_table
 
 REPORTED_BERS = (0.001, 0.005, 0.01)
@@ -87,6 +93,15 @@ def case_key(policy: str, ber_means: str, p: float) -> str:
     return f"{policy}{means} p={p:g}"
 
 
+def voltage_of(p: float) -> float:
+    """The sweep-style voltage (4 decimals, multiples of V_min) where chip 1's BER is p."""
+    return round(Chip.load(REFERENCE_CHIP).curve.vdd_at(p), 4)
+
+
+def chip_key(p: float) -> str:
+    return f"c3f2-berry {REFERENCE_CHIP}@{voltage_of(p):g}"
+
+
 def plan_ablation(budget: Budget, policies: Policies) -> Plan:
     names = sorted({n for c in CONFIGURATIONS for n in (c.classical, c.berry)})
     base, plan = _planner(names, budget, policies)
@@ -97,6 +112,10 @@ def plan_ablation(budget: Budget, policies: Policies) -> Plan:
             for p in robustness_bers():
                 plan.cases[case_key(name, config.ber_means, p)] = replace(
                     base, policy=policies.find(name), ber=p, ber_means=config.ber_means)
+    if "c3f2-berry" not in plan.missing:
+        for p in robustness_bers()[1:]:
+            plan.cases[chip_key(p)] = replace(base, policy=policies.find("c3f2-berry"),
+                                              chip=REFERENCE_CHIP, vdd_rel=voltage_of(p))
     return plan
 
 
@@ -176,14 +195,42 @@ def compare_ablation(res: Results) -> list[Comparison]:
 
 def _cell(est: tuple[float, float, float], digits: str = ".3g") -> str:
     point, low, high = est
-    return f"{point:{digits}} ({low:{digits}}-{high:{digits}})"
+    return f"{point:{digits}} ({low:{digits}} to {high:{digits}})"
+
+
+def notes_equal_p(res: Results) -> list[str]:
+    """BERRY under random flips at p against BERRY on chip 1 where p(V) = p."""
+    grid = robustness_bers()[1:]
+    keys = [(case_key("c3f2-berry", "bit_error_rate", p), chip_key(p)) for p in grid]
+    if not all(k in res.missions for pair in keys for k in pair):
+        return []
+    chip = Chip.load(REFERENCE_CHIP)
+    lines = ["## Random p and the chip's p(V) agree at equal p", "",
+             "BERRY's success % under random bit flips at p (the robustness table's maps) and "
+             f"on {REFERENCE_CHIP}'s persistent stuck-at fault maps (dies) at the voltage "
+             "where its curve gives p (the voltage table's kind of case): the paper's two "
+             "tables agree at equal p, which is what reading p(V) as the bit error rate "
+             "gives. The difference's interval is a bootstrap over map indices.", "",
+             "| p | vdd (x Vmin), its p(V) | random flips | chip 1 | chip - random |",
+             "|---|---|---|---|---|"]
+    for p, (random_key, chip_case) in zip(grid, keys, strict=True):
+        v = voltage_of(p)
+        a, b = res.missions[random_key], res.missions[chip_case]
+        diff = res.estimate(lambda idx, a=a, b=b: 100 * (b.success_rate(idx)
+                                                         - a.success_rate(idx)))
+        lines.append(f"| {100 * p:g} % | {v:g}, {100 * chip.ber(v):.3g} % | "
+                     f"{_cell(res.success_estimate(random_key), '.1f')} | "
+                     f"{_cell(res.success_estimate(chip_case), '.1f')} | "
+                     f"{_cell(diff, '+.1f')} |")
+    return [*lines, ""]
 
 
 def notes_ablation(res: Results) -> str:
-    """The configurations side by side: robust BERs, ratio, success at 0.1 / 0.5 / 1 %."""
+    """The configurations side by side: robust BERs, ratio, success at 0.1 / 0.5 / 1 %; what
+    each choice moves; random p against the chip's p(V)."""
     ready = [c for c in CONFIGURATIONS if _ready(res, c)]
     if not ready:
-        return ""
+        return "\n".join(notes_equal_p(res))
     rows = [measure(res, c) for c in ready]
     heads = list(rows[0].success)
     lines = ["## The configurations side by side", "",
@@ -207,7 +254,7 @@ def notes_ablation(res: Results) -> str:
         moved = res.estimate(lambda idx, c=config: _ratio(res, c, idx)
                              / _ratio(res, faithful, idx))
         lines.append(f"| {config.label} | {_cell(moved)} |")
-    return "\n".join(lines) + "\n"
+    return "\n".join([*lines, "", *notes_equal_p(res)]) + "\n"
 
 
 TABLE = Table("ablation", "beyond the paper: the robust-BER ratio BERRY / classical for the "
