@@ -29,6 +29,7 @@ from berry_edge.experiments.reproduce.tables import (
 )
 from berry_edge.experiments.sweep import task_id
 from berry_edge.hw.biterrors import StuckAtBitErrors
+from berry_edge.hw.chip import Chip
 
 ABLATION_POLICIES = sorted({n for c in CONFIGURATIONS for n in (c.classical, c.berry)})
 
@@ -44,8 +45,14 @@ def test_every_ablation_policy_has_a_training_command():
 def test_the_plan_flies_each_policy_and_reading_of_p_once(tiny_policy):
     plan = plan_ablation(Budget(maps=3), Policies({n: tiny_policy for n in ABLATION_POLICIES},
                                                   bundled=False))
-    # classical and BERRY under both readings of p, four variants under flips
-    assert len(plan.cases) == 8 * len(robustness_bers()) and not plan.missing
+    # classical and BERRY under both readings of p, four variants under flips; and BERRY on
+    # chip 1 at the voltage of each p > 0
+    grid = robustness_bers()
+    assert len(plan.cases) == 8 * len(grid) + len(grid) - 1 and not plan.missing
+    on_chip = [c for c in plan.cases.values() if c.chip is not None]
+    assert [c.chip for c in on_chip] == ["chip1"] * (len(grid) - 1)
+    assert [Chip.load("chip1").ber(c.vdd_rel) for c in on_chip] == pytest.approx(grid[1:],
+                                                                                rel=0.01)
     stuck = [c for k, c in plan.cases.items() if " stuck " in k]
     assert len(stuck) == 2 * len(robustness_bers())
     assert {c.ber_means for c in stuck} == {"faulty_cell_fraction"}
