@@ -77,10 +77,10 @@ def robust_ber(p_grid: np.ndarray, success: np.ndarray, fraction: float = ROBUST
     first = np.argmax(falls, axis=-1) + 1  # grid index of the first point below
     above = np.take_along_axis(s, first[..., None] - 1, axis=-1)[..., 0]
     below = np.take_along_axis(s, first[..., None], axis=-1)[..., 0]
+    last_kept = p[np.maximum(first - 1, 1)]  # p = 0 has no log: first == 1 is censored
     with np.errstate(divide="ignore", invalid="ignore"):
         t = (above - threshold[..., 0]) / (above - below)
-        log_p = np.log(p[np.maximum(first - 1, 1)]) + t * (
-            np.log(p[first]) - np.log(p[np.maximum(first - 1, 1)]))
+        log_p = np.log(last_kept) + t * (np.log(p[first]) - np.log(last_kept))
     value = np.where(first == 1, p[1], np.exp(log_p))
     value = np.where(falls.any(axis=-1), value, p[-1])
     return np.where(np.isnan(s[..., 0]), np.nan, value)
