@@ -45,10 +45,10 @@ def test_every_ablation_policy_has_a_training_command():
 def test_the_plan_flies_each_policy_and_reading_of_p_once(tiny_policy):
     plan = plan_ablation(Budget(maps=3), Policies({n: tiny_policy for n in ABLATION_POLICIES},
                                                   bundled=False))
-    # classical and BERRY under both readings of p, four variants under flips; and BERRY on
+    # classical and BERRY under both readings of p, five variants under flips; and BERRY on
     # chip 1 at the voltage of each p > 0
     grid = robustness_bers()
-    assert len(plan.cases) == 8 * len(grid) + len(grid) - 1 and not plan.missing
+    assert len(plan.cases) == 9 * len(grid) + len(grid) - 1 and not plan.missing
     on_chip = [c for c in plan.cases.values() if c.chip is not None]
     assert [c.chip for c in on_chip] == ["chip1"] * (len(grid) - 1)
     assert [Chip.load("chip1").ber(c.vdd_rel) for c in on_chip] == pytest.approx(grid[1:],
@@ -131,3 +131,12 @@ def test_on_device_plan_is_the_papers_learner_with_the_guarded_one_beside(tiny_p
     assert all(c.steps == 60 and c.vdd_rel == 0.70 for c in guarded)
     unguarded = plan.learns[learn_key(6000, "0.70", 1)]
     assert guarded[1].die == unguarded.die == 1
+
+
+def test_a_table_may_cap_its_maps_below_the_budget():
+    from berry_edge.experiments.reproduce.ablation import MAPS, TABLE
+
+    assert MAPS >= 300
+    assert TABLE.budget(Budget(maps=500)).maps == MAPS
+    assert TABLE.budget(Budget.smoke()).maps == Budget.smoke().maps
+    assert f"{MAPS} maps" in TABLE.budget(Budget()).label

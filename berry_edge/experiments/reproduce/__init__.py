@@ -93,9 +93,11 @@ def reproduce(tables: Sequence[str], budget: Budget, out: Path, workers: int = 1
         raise BerryError(f"--workers must be >= 1, got {workers}")
     policies = policies or Policies()
     out = check_output_location(out)
-    plans = {name: TABLES[name].plan(budget, policies) for name in tables}
+    budgets = {name: TABLES[name].budget(budget) for name in tables}
+    plans = {name: TABLES[name].plan(budgets[name], policies) for name in tables}
     _validate(plans)
-    tasks = {key_of(t): t for name in tables for t in _tasks(plans[name], budget, out)}
+    tasks = {key_of(t): t for name in tables
+             for t in _tasks(plans[name], budgets[name], out)}
     client = connect_dask(scheduler) if scheduler is not None else None
     try:
         claim_reproduce_dir(out, budget, force)
@@ -117,7 +119,7 @@ def reproduce(tables: Sequence[str], budget: Budget, out: Path, workers: int = 1
     outcomes = []
     try:
         for name in tables:
-            res, per_map = _results(plans[name], budget, out)
+            res, per_map = _results(plans[name], budgets[name], out)
             outcomes.append(write_table(TABLES[name], res, per_map, out / name, command))
         if len(tables) > 1:
             write_index(outcomes, out, budget.label, command, invocations)

@@ -15,7 +15,9 @@ what this project did before (each a named variant):
   persistent activation buffer alike, and BERRY now trains with one mask per update);
 - BERRY after 7,500 classical warm-up updates (Algorithm 1 injects from the first update);
 - BERRY's checkpoint picked on error-free selection maps alone (the project's rule is the
-  mean of error-free and faulty selection success).
+  mean of error-free and faulty selection success);
+- and, all of BERRY's at once, the BERRY policy shipped before 2026-12-22 (warm-up,
+  per-sample flips, the int8 clean pass, error-free selection, 70,000 steps).
 
 Every configuration flies the same maps and missions (paired): cases that two configurations
 share (e.g. the classical policy under flips) are flown once.
@@ -85,6 +87,9 @@ CONFIGURATIONS = (
                   "c3f2-classical", "c3f2-berry-warmup"),
     Configuration("error-free-selection", "BERRY's checkpoint picked error-free",
                   "c3f2-classical", "c3f2-berry-error-free-selection"),
+    Configuration("previous-recipe", "BERRY of the previous recipe (warm-up, per-sample "
+                  "flips, int8 clean pass, error-free selection at once)",
+                  "c3f2-classical", "c3f2-berry-previous"),
 )
 
 
@@ -257,6 +262,10 @@ def notes_ablation(res: Results) -> str:
     return "\n".join([*lines, "", *notes_equal_p(res)]) + "\n"
 
 
+MAPS = 300
+"""Fault maps per case (x the budget's missions): the ablation's own size, enough for the
+ratio's interval (the paper's tables fly 500)."""
+
 TABLE = Table("ablation", "beyond the paper: the robust-BER ratio BERRY / classical for the "
               "paper-faithful configuration and each choice switched back",
-              plan_ablation, compare_ablation, notes_ablation)
+              plan_ablation, compare_ablation, notes_ablation, max_maps=MAPS)

@@ -11,9 +11,15 @@ from berry_edge.resources import resolve
 
 _CLASSICAL = "--mode classical --steps 60000 --seed 1 --set eval_every=1250"
 _BERRY = "--mode berry --ber 0.005 --steps 60000 --seed 1 --set eval_every=1250"
+_PREVIOUS_CLASSICAL = "--mode classical --quantization-aware --steps 60000 --seed 1"
+_PREVIOUS_BERRY = ("--mode berry --ber 0.005 --quantization-aware --per-sample-activation-errors "
+                   "--selection error_free --warmup-updates 7500 --steps 70000 --seed 1 "
+                   "--set eval_every=1250")
+"""The recipe of the policies shipped before 2026-12-22 (in today's options; its rounding
+has changed since, so the command trains other weights than the files)."""
 
 
-def _train(name: str, recipe: str, extra: str, run: str | None = None,
+def _train(name: str, recipe: str, extra: str = "", run: str | None = None,
            file: str = "best.npz") -> str:
     run = run or name
     return (f"berry-edge train {recipe}{extra} --out runs/{run} && "
@@ -21,27 +27,29 @@ def _train(name: str, recipe: str, extra: str, run: str | None = None,
 
 
 TRAIN_COMMANDS: dict[str, str] = {
-    "c3f2-classical": _train("c3f2-classical", _CLASSICAL, ""),
-    "c3f2-berry": _train("c3f2-berry", _BERRY, ""),
+    "c3f2-classical": _train("c3f2-classical", _CLASSICAL),
+    "c3f2-berry": _train("c3f2-berry", _BERRY),
+    # the environments and uavs-models tables' policies are still the previous recipe's
     **{f"c3f2-{mode}-{world}": _train(f"c3f2-{mode}-{world}", recipe, f" --world {world}")
        for world in ("sparse", "dense")
-       for mode, recipe in (("classical", _CLASSICAL), ("berry", _BERRY))},
-    "c5f4-classical": _train("c5f4-classical", _CLASSICAL, " --policy c5f4"),
-    "c5f4-berry": _train("c5f4-berry", _BERRY, " --policy c5f4"),
-    # the ablation's variants: one choice of the recipe switched back each
-    "c3f2-classical-qat": _train("c3f2-classical-qat", "--mode classical --quantization-aware "
-                                 "--steps 60000 --seed 1", ""),
+       for mode, recipe in (("classical", _PREVIOUS_CLASSICAL), ("berry", _PREVIOUS_BERRY))},
+    "c5f4-classical": _train("c5f4-classical", _PREVIOUS_CLASSICAL, " --policy c5f4"),
+    "c5f4-berry": _train("c5f4-berry", _PREVIOUS_BERRY, " --policy c5f4"),
+    # the ablation's variants: one choice of the recipe switched back each, and all at once
+    "c3f2-classical-qat": _train("c3f2-classical-qat", _PREVIOUS_CLASSICAL),
     "c3f2-berry-per-sample": _train("c3f2-berry-per-sample", _BERRY,
                                     " --per-sample-activation-errors"),
     "c3f2-berry-warmup": _train("c3f2-berry-warmup", "--mode berry --ber 0.005 "
                                 "--warmup-updates 7500 --steps 70000 --seed 1 "
-                                "--set eval_every=1250", ""),
-    "c3f2-berry-error-free-selection": _train("c3f2-berry-error-free-selection", _BERRY, "",
+                                "--set eval_every=1250"),
+    "c3f2-berry-error-free-selection": _train("c3f2-berry-error-free-selection", _BERRY,
                                               run="c3f2-berry", file="best-error-free.npz"),
+    "c3f2-berry-previous": _train("c3f2-berry-previous", _PREVIOUS_BERRY),
 }
 """Every policy a table uses, by the name it is looked up under in policies/, and how it is
-(or would be) trained: the shipped recipe of policies/README.md, on the table's world or
-architecture, and the ablation's variants of it."""
+(or would be) trained (policies/README.md): the paper-faithful recipe for the C3F2 pair on
+the medium world, the previous one for the other worlds and the C5F4, and the ablation's
+variants."""
 
 
 class Policies:

@@ -158,6 +158,15 @@ class Table:
     compare: Callable[[Results], list[Comparison]]
     notes: Callable[[Results], str] = lambda res: ""
     """Markdown after the comparison (e.g. the on-device table's die 0)."""
+    max_maps: int | None = None
+    """Fault maps per case at most (None: the budget's), for a table beyond the paper whose
+    size is its own choice."""
+
+    def budget(self, budget: Budget) -> Budget:
+        """The budget this table flies: `budget` with its maps capped at `max_maps`."""
+        if self.max_maps is None or budget.maps <= self.max_maps:
+            return budget
+        return replace(budget, maps=self.max_maps)
 
 
 def _planner(needed: list[str], budget: Budget, policies: Policies) -> tuple[Case, Plan]:
