@@ -300,3 +300,29 @@ def test_a_steered_policy_deploys_the_codes_the_learner_held(rate, tmp_path):
     assert all(np.array_equal(c, held[i]) for i, c in deployed(net).items())
     net.weight_scales = None
     assert not np.array_equal(deployed(net)[layer], held[layer])
+
+
+def test_the_guard_adopts_on_the_one_sided_quantile():
+    """At confidence 0.9 the guard adopts a window whose z over the incumbent is 1.43
+    (17/25 against 12/25): above the one-sided quantile 1.28, below the two-sided 1.64, so
+    a guard that tested two-sided would keep the incumbent."""
+    from berry_edge.rl.guard import PolicyGuard, Window, z_score
+
+    class Device:
+        def __init__(self):
+            self.saved = 0
+
+        def weights_state(self):
+            self.saved += 1
+            return {"q/0.W": np.zeros(1)}
+
+        def restore_weights(self, state):
+            raise AssertionError("no rollback expected")
+
+    incumbent, candidate = Window(0, 0, 12, 25), Window(100, 10, 17, 25)
+    assert 1.2816 < z_score(candidate, incumbent) < 1.6449
+    for confidence, adopts in ((0.9, True), (0.95, False)):
+        guard, device = PolicyGuard(25, confidence, 0.99, incumbent=incumbent), Device()
+        guard.current = candidate
+        guard.close(device)
+        assert (guard.incumbent is candidate) == adopts and device.saved == int(adopts)

@@ -373,3 +373,29 @@ def test_float_clean_pass_is_the_float_networks_td_gradient():
     assert any(not np.array_equal(after[k], int8[k]) for k in after)
     with pytest.raises(ValueError, match="no SRAM"):
         FloatPasses(steps["float"]).forward(batch["obs"], "q", FreshBitErrors(0.1, 0))
+
+
+def test_td_target_is_double_dqn_not_the_target_networks_max():
+    """y = R + discount x Q_target(s', argmax_a Q(s', a)): the online network picks, the
+    target network values. With Q and target different, the plain-DQN target
+    (max_a Q_target(s', a)) gives another loss, so the test can tell them apart."""
+    from berry_edge.nn.losses import huber_loss
+    from berry_edge.rl.float_pass import FloatPasses
+
+    batch = _batch(np.random.default_rng(11))
+    q, target = (Network(TINY_ARCH, seed=s).astype(np.float32) for s in (5, 6))
+    acc = Accelerator()
+    acc.load(q, target)
+    loss, _, _ = td_pass(FloatPasses(acc), batch, 1.0)
+    rows, action = np.arange(batch["action"].size), batch["action"]
+    q_next, t_next = q.forward(batch["next_obs"]), target.forward(batch["next_obs"])
+    q_sa = q.forward(batch["obs"])[rows, action]
+
+    def loss_with(next_value):
+        y = (batch["ret"] + batch["discount"] * next_value).astype(np.float32)
+        return huber_loss(q_sa, y, 1.0)[0]
+
+    double = loss_with(t_next[rows, np.argmax(q_next, axis=1)])
+    plain = loss_with(t_next.max(axis=1))
+    assert loss == pytest.approx(double, rel=1e-6)
+    assert abs(plain - double) > 1e-3 * abs(double)
