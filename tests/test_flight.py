@@ -20,21 +20,26 @@ from berry_edge.cli import main
 from berry_edge.hw import energy
 from berry_edge.hw.chip import parse_vdd
 from berry_edge.nav import calibrate
+from berry_edge.experiments.evaluate import on_board
 from berry_edge.nav.flight import (
+    C3F2,
     Airframe,
     flight_time,
     flight_times,
     fly_leg,
     missions,
     reference_mission,
+    reference_missions,
+    straight_mission,
 )
-from berry_edge.nn.summary import policy_summary
+from berry_edge.nn.summary import load_policy
 from berry_edge.rl.rollout import REPORT_SEED_BASE
 
 DATA = Path(__file__).parent / "data"
 PAPER_SR = 0.884
 UAV_YAML = (Path(__file__).parents[1] / "sim" / "uavs" / "crazyflie.yaml").read_text()
-MISSIONS = calibrate.Missions.load(DATA / "planner_missions_medium.npz")
+MISSIONS = reference_missions()
+C5F4 = on_board(load_policy("c5f4"))
 
 
 def paper_rows(*roles: str) -> list[dict[str, str]]:
@@ -61,6 +66,7 @@ def model_value(uav: str, vdd_rel: float, quantity: str) -> float:
     return {"mission_time_s": time, "mission_energy_J": energy_J,
             "missions": airframe.missions(PAPER_SR, energy_J),
             "compute_share": chain.compute_share, "heatsink_g": chain.heatsink_g,
+            "mass_g": chain.mass_g,
             "a_max_mps2": chain.a_max_mps2, "v_safe_mps": chain.v_safe_mps}[quantity]
 
 
@@ -76,17 +82,20 @@ def _check_row(row: dict[str, str]) -> None:
 
 @pytest.mark.parametrize("row", paper_rows("exact", "spec", "fitted"), ids=_row_id)
 def test_calibration_regression_chain_reproduces_its_targets(row):
-    """The exact pairs, the batteries and the calibration's targets, each within its stated
-    tolerance (0.1 %): what the constants were fitted to; not a validation."""
+    """The exact pairs, the batteries, the take-off masses and the calibration's targets, each
+    within its stated tolerance (0.1 %; the acceleration pair, one thrust for two numbers,
+    1.5 %: measured -1.16 / +1.27 %): what the constants were fitted to; not a validation."""
     _check_row(row)
 
 
 @pytest.mark.parametrize("row", paper_rows("held_out"), ids=_row_id)
 def test_held_out_paper_numbers_within_stated_tolerance(row):
     """Paper numbers no constant was fitted to: the missions per battery (2 %), the voltage
-    sweep's 0.86-0.79 Vmin rows where success is flat (time 3 %, energy 5 %: the paper's time
-    falls faster from 1 V to 0.86 Vmin than the model's) and the Tello's flight energy
-    reduction at 0.77 Vmin, a known miss (model 16.4 % against 9.91 %; 70 %)."""
+    sweep's 0.86-0.79 Vmin rows where success is flat (time 3 %, 3.5 % at 0.86 Vmin, energy
+    5 %; measured -0.9 to -3.1 % and -1.1 to -4.5 %: the model's kinematics fall 0.76 s from
+    1 V to 0.86 Vmin and 0.08 s from there to 0.77 Vmin, the paper's time 0.30 s and 0.16 s)
+    and the Tello's flight energy reduction at 0.77 Vmin, a known miss (model 16.7 % against
+    9.91 %; 75 %)."""
     _check_row(row)
 
 
@@ -106,20 +115,20 @@ def test_calibration_regression_the_script_reproduces_the_constants():
     of sim/uavs/*.yaml and berry_edge/hw/energy.py (to their printed 5 digits)."""
     cf, tello = Airframe.load("crazyflie"), Airframe.load("tello")
     result = calibrate.fit(MISSIONS, cf, tello)
-    fitted_cf, fitted_tello = result.airframes(cf, tello)
-    for fitted, stored in ((fitted_cf, cf), (fitted_tello, tello)):
+    for fitted, stored in ((result.crazyflie, cf), (result.tello, tello)):
         for field in fields(stored):
             value = getattr(stored, field.name)
             expected = value if isinstance(value, str) else pytest.approx(value, rel=1e-4)
             assert getattr(fitted, field.name) == expected, field.name
     assert result.clock_hz == pytest.approx(energy.NOMINAL_FREQUENCY_HZ, rel=1e-4)
+    assert result.threshold_volts == pytest.approx(energy.ALPHA_POWER_VTH_VOLTS, rel=1e-4)
     assert result.learning_step_energy_J == pytest.approx(
         energy.LEARNING_STEP_ENERGY_NOMINAL_J, rel=1e-4)
 
 
 def test_calibration_prints_every_target_and_its_error():
     cf, tello = Airframe.load("crazyflie"), Airframe.load("tello")
-    out = "\n".join(calibrate.report(calibrate.fit(MISSIONS, cf, tello), MISSIONS, cf, tello))
+    out = "\n".join(calibrate.report(calibrate.fit(MISSIONS, cf, tello), MISSIONS))
     n_targets = len(paper_rows("fitted")) + len(calibrate.paper_learning_energies())
     assert out.count("error") >= n_targets + len(calibrate.HELD_OUT_VDD) * 2 + 1
     assert "held out" in out and "95% CI" in out
@@ -147,14 +156,16 @@ def test_env_times_its_legs_like_the_stored_missions():
     assert info["flight_time_s"] == pytest.approx(stored, rel=1e-12)
 
 
-def test_calibration_regression_learning_energy_one_constant_within_2_percent():
-    """One constant (the processor energy of a learning step at 1 V, fitted in log) against
-    the on-device table's four learning energies: each within 2 % (measured: 1.7-1.8 %). The
-    frequency law's V_th and alpha are textbook values, not fitted to them; the 0.70 / 0.77
-    Vmin step-time ratio they give, 1.225, is the paper's 1.185 + 3.4 %."""
+def test_calibration_regression_learning_energy_two_constants_within_0_1_percent():
+    """Two constants against the on-device table's four learning energies: the processor
+    energy of a learning step at 1 V (their level, fitted in log) and the frequency law's V_th
+    (their ratio between 0.70 and 0.77 Vmin): each within 0.1 % (measured: 0.01-0.03 %; the
+    paper's energies scale with the steps as the model's do). alpha stays textbook."""
     for row in calibrate.paper_learning_energies():
         got = energy.learning_compute_energy_J(row["steps"], energy.rel_to_volts(row["vdd_rel"]))
-        assert got == pytest.approx(row["joules"], rel=0.02)
+        assert got == pytest.approx(row["joules"], rel=0.001)
+    assert calibrate.learning_ratio(energy.ALPHA_POWER_VTH_VOLTS) == pytest.approx(
+        calibrate.learning_ratio_target(), rel=1e-4)
 
 
 def test_learning_compute_energy_scales_with_steps_and_the_clock():
@@ -188,9 +199,53 @@ def test_on_device_table_has_both_learning_energies():
     assert str(learned["learning_compute_J"]) in table and table.endswith(LEARNING_NOTE)
 
 
-def test_decision_cycles_are_the_c3f2_forward_pass():
-    for uav in ("crazyflie", "tello"):
-        assert Airframe.load(uav).decision_cycles == policy_summary("c3f2")["cycles"]
+def test_chain_default_network_is_the_c3f2_systolic_cost():
+    """The chain's default network (flight.C3F2, the unit of compute power) is the C3F2's
+    forward pass as the systolic model counts it."""
+    c3f2 = on_board(load_policy("c3f2"))
+    assert (c3f2.network, c3f2.cycles) == (C3F2.network, C3F2.cycles)
+    assert c3f2.energy_nominal_J == pytest.approx(C3F2.energy_nominal_J, rel=1e-8)
+
+
+def test_c5f4_compute_follows_its_systolic_cost():
+    """On the Tello the C5F4 draws its own compute power (in proportion to its systolic energy
+    per inference, 2.11x the C3F2's) and waits its own command latency (its cycles, 1.99x):
+    its compute share at 1 V is 5.59 %, not the C3F2's 2.80 % (paper: 4.1 % and 2.8 %)."""
+    tello = Airframe.load("tello")
+    nominal = parse_vdd("nominal")
+    c3f2, c5f4 = tello.chain(nominal), tello.chain(nominal, compute=C5F4)
+    assert c5f4.network == "c5f4"
+    assert c5f4.compute_power_W / c3f2.compute_power_W == pytest.approx(
+        C5F4.energy_nominal_J / C3F2.energy_nominal_J)
+    assert c5f4.command_latency_s / c3f2.command_latency_s == pytest.approx(
+        C5F4.cycles / C3F2.cycles)
+    assert c3f2.compute_share == pytest.approx(0.028, rel=1e-3)
+    assert c5f4.compute_share == pytest.approx(0.0559, abs=5e-4)
+    assert c5f4.heatsink_g > c3f2.heatsink_g and c5f4.mass_g > tello.takeoff_mass_g
+
+
+def test_policy_show_with_a_uav_gives_the_networks_own_compute_share(capsys):
+    shares = {}
+    for policy in ("c3f2", "c5f4"):
+        assert main(["policy", "show", policy, "--uav", "tello", "--json"]) == 0
+        out = json.loads(capsys.readouterr().out)
+        assert out["uav"] == "tello"
+        shares[policy] = out["compute_share_nominal"]
+        assert out["compute_share"] < out["compute_share_nominal"]  # at 0.70 Vmin
+    assert shares["c3f2"] == pytest.approx(0.028, rel=1e-3)
+    assert shares["c5f4"] == pytest.approx(
+        Airframe.load("tello").chain(parse_vdd("nominal"), compute=C5F4).compute_share)
+
+
+def test_takeoff_mass_is_the_papers_at_1v():
+    """The paper's take-off mass is the airframe with the C3F2's heatsink at 1 V: the frame
+    is that mass less the heatsink, so the heatsink no longer sits on top."""
+    for uav, stated in (("crazyflie", 27.0), ("tello", 80.0)):
+        airframe = Airframe.load(uav)
+        chain = airframe.chain(parse_vdd("nominal"))
+        assert chain.mass_g == pytest.approx(stated, rel=1e-12)
+        assert airframe.frame_mass_g == pytest.approx(stated - chain.heatsink_g, rel=1e-12)
+        assert airframe.chain(0.77).mass_g < stated
 
 
 def test_calibration_regression_stopping_distance_mode_at_1_28_vmin():
@@ -250,7 +305,7 @@ def test_leg_kinematics():
     assert times[1] == pytest.approx(latency + (v - corner) ** 2 / (2 * a * v)
                                      + (end - corner) / a)
     legs = [(0.4, 0.0)] * 10
-    assert flight_time(chain, legs) == pytest.approx(reference_mission(chain, 4.0).time_s)
+    assert flight_time(chain, legs) == pytest.approx(straight_mission(chain, 4.0).time_s)
     # arrays of legs time like the legs one by one
     speeds, turns = np.array([0.0, v, 2.0]), np.radians([30.0, 5.0, 90.0])
     dts, ends = fly_leg(chain, speeds, turns, np.full(3, 0.4))
@@ -281,9 +336,24 @@ def test_flight_cli_json(capsys):
         assert key in out
     assert out["vdd_rel"] == pytest.approx(0.54 / 0.70)
     chain = Airframe.load("crazyflie").chain(0.54 / 0.70)
-    assert out["mission_energy_J"] == pytest.approx(
-        reference_mission(chain, 14.89).energy_J)
+    assert out["mission_energy_J"] == pytest.approx(reference_mission(chain).energy_J)
     assert out["missions"] == pytest.approx(PAPER_SR * 3330 / out["mission_energy_J"])
+
+
+def test_flight_cli_default_is_the_calibrated_reference_mission(capsys):
+    """`berry-edge flight --uav crazyflie` at 1 V reports the flown reference mission: within
+    2 % of the paper's 6.81 s, 53.19 J and 55.35 missions at its 88.4 % success rate."""
+    assert main(["flight", "--uav", "crazyflie", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["mission"].startswith("reference")
+    assert out["mission_time_s"] == pytest.approx(6.81, rel=0.02)
+    assert out["mission_energy_J"] == pytest.approx(53.19, rel=0.02)
+    assert out["success_rate"] == PAPER_SR
+    assert out["missions"] == pytest.approx(55.35, rel=0.02)
+    assert main(["flight", "--uav", "crazyflie", "--straight", "--json"]) == 0
+    straight = json.loads(capsys.readouterr().out)
+    assert straight["mission"] == "straight" and straight["mission_distance_m"] == 14.89
+    assert straight["mission_time_s"] < 0.7 * out["mission_time_s"]
 
 
 def test_flight_cli_states_which_success_rate_its_missions_use(capsys):
@@ -301,7 +371,7 @@ def test_flight_cli_states_which_success_rate_its_missions_use(capsys):
 
 def test_flight_cli_table_and_options(capsys):
     assert main(["flight", "--uav", "tello", "--vdd", "0.77", "--success-rate", "0.5",
-                 "--distance", "10", "--velocity-mode", "stopping_distance"]) == 0
+                 "--straight", "--distance", "10", "--velocity-mode", "stopping_distance"]) == 0
     out = capsys.readouterr().out
     assert "tello" in out and "stopping_distance" in out
     assert re.search(r"mission_distance_m +10\n", out)
@@ -313,6 +383,8 @@ def test_flight_cli_table_and_options(capsys):
     (["flight", "--vdd", "abc"], "cannot read vdd"),
     (["flight", "--vdd", "0"], "positive"),
     (["flight", "--success-rate", "88.4"], "success rate"),
+    (["flight", "--distance", "10"], "add --straight"),
+    (["flight", "--straight", "--distance", "0"], "--distance must be in"),
 ])
 def test_flight_cli_bad_input(capsys, argv, needle):
     assert main(argv) == 2
@@ -321,11 +393,13 @@ def test_flight_cli_bad_input(capsys, argv, needle):
 
 
 @pytest.mark.parametrize("edit, field", [
-    (lambda t: t.replace("  max_thrust_N: 0.48179", "  max_thrust_N: fast"), "mass.max_thrust_N"),
-    (lambda t: t.replace("  max_thrust_N: 0.48179", "  max_thrust_N: 0.2"), "mass.max_thrust_N"),
+    (lambda t: t.replace("  max_thrust_N: 0.42182", "  max_thrust_N: fast"), "mass.max_thrust_N"),
+    (lambda t: t.replace("  max_thrust_N: 0.42182", "  max_thrust_N: 0.2"), "mass.max_thrust_N"),
+    (lambda t: t.replace("  takeoff_g: 27.0", "  takeoff_g: 3.0"), "mass.takeoff_g"),
+    (lambda t: t.replace("schema: 2", "schema: 1"), "schema"),
     (lambda t: t.replace("mode: paper_fit", "mode: guess"), "safe_velocity.mode"),
     (lambda t: t.replace("compute:", "compute:\n  turbo: 1"), "compute.turbo"),
-    (lambda t: t.replace("  frame_g: 26.517", ""), "mass.frame_g"),
+    (lambda t: t.replace("  takeoff_g: 27.0", ""), "mass.takeoff_g"),
     (lambda t: t.replace("battery:", "battery: [", 1), None),
 ])
 def test_bad_uav_yaml(tmp_path, edit, field):
@@ -337,6 +411,6 @@ def test_bad_uav_yaml(tmp_path, edit, field):
 
 def test_user_airframe_file(tmp_path):
     path = tmp_path / "heavy.yaml"
-    path.write_text(UAV_YAML.replace("frame_g: 26.517", "frame_g: 35.0"))
+    path.write_text(UAV_YAML.replace("takeoff_g: 27.0", "takeoff_g: 35.0"))
     heavy, stock = Airframe.load(path).chain(0.77), Airframe.load("crazyflie").chain(0.77)
     assert heavy.a_max_mps2 < stock.a_max_mps2 and heavy.rotor_power_W > stock.rotor_power_W

@@ -9,7 +9,7 @@ from berry_edge.cli.util import add_group, add_vdd_argument, emit
 from berry_edge.errors import BerryError
 from berry_edge.hw.chip import REFERENCE_CHIP, Chip
 from berry_edge.nav.env import UavNavEnv
-from berry_edge.nav.flight import VELOCITY_MODES, flight_report
+from berry_edge.nav.flight import VELOCITY_MODES, Airframe, flight_report
 from berry_edge.nav.planner import fly
 
 
@@ -17,17 +17,23 @@ def register(sub: argparse._SubParsersAction) -> None:
     flight = sub.add_parser(
         "flight", help="the flight-energy chain of a UAV at a voltage",
         description="Compute power -> TDP -> heatsink -> mass -> a_max -> safe velocity -> "
-                    "reference mission (straight, flown in 0.4 m legs; flown missions turn "
-                    "and take longer) -> energy -> missions per battery, at the paper's "
-                    "88.4 % success rate unless --success-rate gives a measured one.")
+                    "mission time -> energy -> missions per battery, at the paper's 88.4 % "
+                    "success rate unless --success-rate gives a measured one. The mission is "
+                    "the calibrated reference mission (the mean of the scripted planner's "
+                    "flown missions the chain is fitted on); --straight gives a straight "
+                    "mission of --distance instead.")
     flight.add_argument("--uav", default="crazyflie",
                         help="bundled airframe (crazyflie, tello) or path to a UAV YAML")
     add_vdd_argument(flight, default="nominal")
     flight.add_argument("--success-rate", type=float, default=None,
                         help="measured success rate, a fraction, for the missions per battery "
                              "(default: the paper's 1 V baseline, 0.884)")
+    flight.add_argument("--straight", action="store_true",
+                        help="a straight mission flown in 0.4 m legs instead of the reference "
+                             "mission (flown missions turn and take longer)")
     flight.add_argument("--distance", type=float, default=None, metavar="M",
-                        help="reference mission length (default: the airframe's, 14.89 m)")
+                        help="the straight mission's length (with --straight; default: the "
+                             "airframe's, 14.89 m)")
     flight.add_argument("--velocity-mode", choices=VELOCITY_MODES, default=None,
                         help="safe-velocity model (default: the airframe's)")
     flight.add_argument("--json", action="store_true", help="print one JSON object")
@@ -53,8 +59,13 @@ def _reference_vdd(text: str) -> float:
 
 
 def _flight(args: argparse.Namespace) -> int:
-    report = flight_report(args.uav, _reference_vdd(args.vdd), args.success_rate,
-                           args.distance, args.velocity_mode)
+    if args.distance is not None and not args.straight:
+        raise BerryError("--distance is the length of the straight mission: add --straight")
+    distance = args.distance
+    if args.straight and distance is None:
+        distance = Airframe.load(args.uav).straight_distance_m
+    report = flight_report(args.uav, _reference_vdd(args.vdd), args.success_rate, distance,
+                           args.velocity_mode)
     rate = f"{100 * report['success_rate']:.4g} %"
     source = ("the paper's 1 V success rate, " + rate if args.success_rate is None
               else "the given success rate, " + rate)

@@ -36,9 +36,9 @@ from berry_edge.filecache import settled_version
 from berry_edge.hw.biterrors import PersistentBitErrors
 from berry_edge.hw.chip import REFERENCE_CHIP, Chip
 from berry_edge.hw.protection import NO_PROTECTION, Protection, protection_label
-from berry_edge.hw.systolic import network_cost
+from berry_edge.hw.systolic import DEFAULT_ARRAY, ArrayConfig, network_cost
 from berry_edge.nav.env import UavNavEnv, nonnegative_observations
-from berry_edge.nav.flight import Airframe
+from berry_edge.nav.flight import Airframe, Compute
 from berry_edge.nn.network import Network
 from berry_edge.nn.summary import load_policy
 from berry_edge.resources import resolve
@@ -89,20 +89,27 @@ def mission_seeds(case: Case, map_index: int) -> list[int]:
 _kept = threading.local()
 
 
-def warm_envs(case: Case, vdd: float, count: int) -> list[UavNavEnv]:
-    """`count` environments of the case's world and UAV at `vdd`, kept by this thread for
-    its next task of the same versions of the world and UAV files and the same vdd (a
-    worker's tasks mostly are): reset(seed=) makes each episode anew, so a kept environment
-    flies a mission exactly as a new one."""
+def on_board(net: Network, array: ArrayConfig = DEFAULT_ARRAY) -> Compute:
+    """What the flight chain needs of a deployed network: its batch-1 systolic cost on
+    `array`, which sets the accelerator's compute power and command latency."""
+    return Compute.of(net.name, network_cost(net.gemm_shapes(batch=1), array))
+
+
+def warm_envs(case: Case, vdd: float, count: int, compute: Compute) -> list[UavNavEnv]:
+    """`count` environments of the case's world and UAV at `vdd` with `compute` on board,
+    kept by this thread for its next task of the same versions of the world and UAV files,
+    the same vdd and network cost (a worker's tasks mostly are): reset(seed=) makes each
+    episode anew, so a kept environment flies a mission exactly as a new one."""
     files = (resolve("sim/worlds", case.world, ".yaml", "world"),
              resolve("sim/uavs", case.uav, ".yaml", "uav"))
     versions = [settled_version(path) for path in files]
-    key = None if None in versions else (*versions, vdd)  # a file just written: never kept
+    key = None if None in versions else (*versions, vdd, compute)  # just written: never kept
     kept = getattr(_kept, "envs", None)
     if kept is None or key is None or kept[0] != key:
         kept = _kept.envs = (key, [])
     envs = kept[1]
-    envs += [UavNavEnv(case.world, case.uav, vdd=vdd) for _ in range(count - len(envs))]
+    envs += [UavNavEnv(case.world, case.uav, vdd=vdd, compute=compute)
+             for _ in range(count - len(envs))]
     return envs[:count]
 
 
@@ -134,7 +141,7 @@ def run_task(case: Case, map_index: int) -> list[dict[str, Any]]:
     net = deployed_network(case.policy)
     vdd = case_vdd(case)
     seeds = mission_seeds(case, map_index)
-    envs = iter(warm_envs(case, vdd, min(MISSIONS_AT_ONCE, len(seeds))))
+    envs = iter(warm_envs(case, vdd, min(MISSIONS_AT_ONCE, len(seeds)), on_board(net)))
 
     def make_env():
         return next(envs)

@@ -9,11 +9,12 @@ V_nom = 1.00 V and V_min = 0.70 V reproduces its processing-energy-savings colum
 (10 of its 13 rows exactly). A leakage term is available and off by default, because the
 paper's column has none.
 
-Frequency follows the alpha-power law f(V) = K * (V - V_th)^alpha / V. V_th and alpha are
-textbook values, not fitted; K (the clock at 1 V) is fitted by `python -m
-berry_edge.nav.calibrate` so that the command latency of the flown missions (the C3F2 forward
-pass, cycles / f(V)) gives the paper's flight times at 1 V and 0.77 Vmin. The law sets
-latency and step time, not energy per op.
+Frequency follows the alpha-power law f(V) = K * (V - V_th)^alpha / V. alpha is a textbook
+value, not fitted. V_th and K are fitted by `python -m berry_edge.nav.calibrate`: V_th to the
+ratio of the paper's learning energies at 0.70 and 0.77 Vmin (the step time the lower clock
+stretches), and K (the clock at 1 V) so that the command latency of the flown missions (the
+C3F2 forward pass, cycles / f(V)) gives the paper's flight times at 1 V and 0.77 Vmin. The
+law sets latency and step time, not energy per op.
 
 On-device learning's processor energy, the paper's way: the processor draws its power
 P_c(V) = P_c,nom (V / V_nom)^2 for a step time stretched by the lower clock, f(V_nom) / f(V)
@@ -27,18 +28,20 @@ VMIN_VOLTS = 0.70
 NOMINAL_VOLTS = 1.00
 """The paper's nominal supply, the baseline of every energy comparison."""
 
-ALPHA_POWER_VTH_VOLTS = 0.30
-"""Threshold voltage of the alpha-power law, a textbook value (typical of a 28-65 nm process),
-not fitted."""
+ALPHA_POWER_VTH_VOLTS = 0.27126
+"""Threshold voltage of the alpha-power law, calibrated (berry_edge.nav.calibrate): the step
+time it stretches from 0.77 to 0.70 Vmin gives the ratio of the paper's learning energies at
+those voltages (on-device table; docs/calibration.md has the residuals). The textbook value
+it replaces was 0.30 V."""
 ALPHA_POWER_ALPHA = 1.3
 """Velocity-saturation exponent of the alpha-power law (1 < alpha < 2), a textbook value, not
 fitted."""
-NOMINAL_FREQUENCY_HZ = 17.033e6
+NOMINAL_FREQUENCY_HZ = 10.960e6
 """Effective accelerator clock at the nominal supply, calibrated (berry_edge.nav.calibrate):
 with the C3F2 forward pass's systolic cycles it gives the per-leg command latency that, with
 the turns, takes the paper's 6.81 s at 1 V and 6.35 s at 0.77 Vmin. It lumps everything of the
 decision loop that scales with the clock, so it is lower than a bare array's clock."""
-LEARNING_STEP_ENERGY_NOMINAL_J = 0.71748
+LEARNING_STEP_ENERGY_NOMINAL_J = 0.80335
 """Processor energy of one on-device learning step at 1 V, calibrated (berry_edge.nav.calibrate)
 as the one constant, least squares in log, for the paper's four learning energies (on-device
 table; 1,807-2,775 J on the Tello)."""
@@ -88,14 +91,19 @@ def energy_savings(vdd_volts: float, nominal_volts: float = NOMINAL_VOLTS,
     return 1.0 / energy_scale(vdd_volts, nominal_volts, leakage_fraction)
 
 
+def clock_ratio(vdd_volts: float, threshold_volts: float = ALPHA_POWER_VTH_VOLTS,
+                alpha: float = ALPHA_POWER_ALPHA) -> float:
+    """f(V) / f(V_nom) of the alpha-power law with threshold `threshold_volts` (the
+    calibration tries other thresholds through it)."""
+    if vdd_volts <= threshold_volts:
+        raise ValueError(f"supply {vdd_volts} V is at or below the threshold voltage")
+    return ((vdd_volts - threshold_volts) / (NOMINAL_VOLTS - threshold_volts)) ** alpha \
+        * NOMINAL_VOLTS / vdd_volts
+
+
 def frequency_hz(vdd_volts: float) -> float:
     """Clock frequency from the alpha-power law, normalised to NOMINAL_FREQUENCY_HZ at 1 V."""
-    def shape(v: float) -> float:
-        return max(v - ALPHA_POWER_VTH_VOLTS, 0.0) ** ALPHA_POWER_ALPHA / v
-
-    if vdd_volts <= ALPHA_POWER_VTH_VOLTS:
-        raise ValueError(f"supply {vdd_volts} V is at or below the threshold voltage")
-    return NOMINAL_FREQUENCY_HZ * shape(vdd_volts) / shape(NOMINAL_VOLTS)
+    return NOMINAL_FREQUENCY_HZ * clock_ratio(vdd_volts)
 
 
 def rel_to_volts(vdd_rel: float, vmin_volts: float = VMIN_VOLTS) -> float:
@@ -104,15 +112,16 @@ def rel_to_volts(vdd_rel: float, vmin_volts: float = VMIN_VOLTS) -> float:
 
 
 def learning_compute_energy_J(steps: int, vdd_volts: float,
-                              step_energy_nominal_J: float = LEARNING_STEP_ENERGY_NOMINAL_J
-                              ) -> float:
+                              step_energy_nominal_J: float = LEARNING_STEP_ENERGY_NOMINAL_J,
+                              threshold_volts: float = ALPHA_POWER_VTH_VOLTS) -> float:
     """Processor energy of `steps` on-device learning steps at `vdd_volts`.
 
     Each step draws the compute power at V, (V / V_nom)^2 of nominal, for the step time at V,
-    f(V_nom) / f(V) of nominal (the lower clock stretches it), so relative to one step at 1 V
-    it costs energy_scale(V) * f(V_nom) / f(V).
+    f(V_nom) / f(V) of nominal (the lower clock stretches it; `threshold_volts` is the
+    frequency law's V_th), so relative to one step at 1 V it costs
+    energy_scale(V) * f(V_nom) / f(V).
     """
     if steps < 0:
         raise ValueError(f"learning steps must be >= 0, got {steps}")
-    stretch = frequency_hz(NOMINAL_VOLTS) / frequency_hz(vdd_volts)
+    stretch = 1.0 / clock_ratio(vdd_volts, threshold_volts)
     return steps * step_energy_nominal_J * energy_scale(vdd_volts) * stretch

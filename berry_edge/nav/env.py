@@ -16,7 +16,7 @@ from berry_edge.errors import BerryError
 from berry_edge.hw.chip import parse_vdd
 from berry_edge.nav import actions
 from berry_edge.nav.camera import HEIGHT, WIDTH, DepthCamera
-from berry_edge.nav.flight import Airframe, fly_leg, mission_energy
+from berry_edge.nav.flight import C3F2, Airframe, Compute, fly_leg, mission_energy
 from berry_edge.nav.raster import TopDown
 from berry_edge.nav.world import WALL, Layout, LayoutSpace, World
 
@@ -94,8 +94,10 @@ class UavNavEnv(gym.Env):
     `reset(options={"layout": layout})` flies a given `Layout` instead of a generated one.
     Info, every step (cumulative over the episode): success (and is_success, the same, the
       key Stable-Baselines3 reads), collided, flight_distance_m, flight_time_s,
-      flight_energy_J, the time and energy from the airframe's flight chain at `vdd`
-      (berry_edge.nav.flight). All randomness comes from `reset(seed=...)`.
+      flight_energy_J, the time and energy from the airframe's flight chain at `vdd` with the
+      accelerator running `compute`'s network (berry_edge.nav.flight; the C3F2 unless given:
+      its cost sets the compute power and the command latency, not the decisions flown).
+      All randomness comes from `reset(seed=...)`.
     `render_mode="rgb_array"`: render() returns a top-down uint8 frame (H, W, 3) of the layout,
       the path flown, the UAV and its altitude gauge, and the goal (berry_edge.nav.raster),
       drawn with numpy (no matplotlib).
@@ -120,7 +122,8 @@ class UavNavEnv(gym.Env):
     def __init__(self, world: str | Path | World = "medium",
                  uav: str | Path | Airframe = "crazyflie", vdd: float | str = "nominal",
                  velocity_mode: str | None = None, depth_format: str = "float32",
-                 render_mode: str | None = None, world_time_limit: bool = True):
+                 render_mode: str | None = None, world_time_limit: bool = True,
+                 compute: Compute = C3F2):
         modes = self.metadata["render_modes"]
         if not isinstance(world_time_limit, bool):
             raise BerryError(f"world_time_limit must be True or False, got {world_time_limit!r}")
@@ -131,7 +134,7 @@ class UavNavEnv(gym.Env):
         self.world = world if isinstance(world, World) else World.load(world)
         self.airframe = uav if isinstance(uav, Airframe) else Airframe.load(uav)
         self.vdd_rel = parse_vdd(vdd)
-        self.chain = self.airframe.chain(self.vdd_rel, velocity_mode)
+        self.chain = self.airframe.chain(self.vdd_rel, velocity_mode, compute)
         self.camera = DepthCamera()
         self._space = LayoutSpace(self.world)
         self.observation_space = observation_space(self.world, depth_format)

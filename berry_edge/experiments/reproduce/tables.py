@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from berry_edge.experiments.evaluate import Case
+from berry_edge.experiments.evaluate import Case, on_board
 from berry_edge.experiments.reproduce.budget import PAPER_LEARN_STEPS, PAPER_MAPS, Budget
 from berry_edge.experiments.reproduce.policies import TRAIN_COMMANDS, Policies
 from berry_edge.experiments.reproduce.stats import (
@@ -396,10 +396,10 @@ def compare_uavs_models(res: Results) -> list[Comparison]:
     for ref in paper_table("uavs_models"):
         uav, model = ref["uav"], ref["policy"]
         section = f"{uav} {model}"
-        share = Airframe.load(UAV_FILES[uav]).chain(nominal()).compute_share
-        note = "the flight chain at 1 V" + (
-            "; its compute power is the C3F2 accelerator's: the chain does not depend on the "
-            "network" if model != "C3F2" else "")
+        compute = on_board(Network(ARCHITECTURES[model.lower()](), seed=0))
+        share = Airframe.load(UAV_FILES[uav]).chain(nominal(), compute=compute).compute_share
+        note = (f"the flight chain at 1 V with the {model}: compute power from its systolic "
+                "energy per inference")
         rows.append(modelled(section, "rotor power %", ref["rotor_power_percent"],
                              100 * (1 - share), 0.0, note=note))
         rows.append(modelled(section, "compute power %", ref["compute_power_percent"],
@@ -560,7 +560,8 @@ def compare_flight_chain(res: Results) -> list[Comparison]:
                                  note="int8 bytes of the C3F2 network"))
         elif key == "c5f4_params_ratio_vs_c3f2":
             rows.append(modelled("policy", key, paper, c5f4 / c3f2, 0.0,
-                                 note="the paper's C5F4 layer sizes are not given in full"))
+                                 note="the paper gives no C5F4 layer list; the layers are the "
+                                      "project's choice (berry_edge/nn/policies.py)"))
         elif key == "fault_maps_per_case":
             rows.append(modelled("budget", key, paper, res.budget.maps, 0.0,
                                  method="this run's budget",
@@ -584,8 +585,9 @@ def compare_flight_chain(res: Results) -> list[Comparison]:
 def _platform_row(key: str, paper: str, source: str, frame: Airframe, top) -> Comparison:
     uav = key.split("_")[0]
     if key.endswith("takeoff_mass_g"):
-        return modelled(uav, key, paper, top.mass_g, 0.0,
-                        note="frame + heatsink at 1 V (the heatsink law puts it on top)")
+        return modelled(uav, key, paper, top.mass_g, 0.0, method="by construction",
+                        note="frame + the C3F2's heatsink at 1 V; the frame is the stated "
+                             "take-off mass less that heatsink")
     if key.endswith("max_payload_g"):
         return modelled(uav, key, paper, frame.max_thrust_N / GRAVITY * 1e3 - top.mass_g, 0.0,
                         note="thrust / g minus the 1 V mass; the thrust is fitted to the "
