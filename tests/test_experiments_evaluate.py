@@ -14,8 +14,10 @@ from berry_edge.errors import BerryError
 from berry_edge.experiments.evaluate import RANDOM_MAP_SEED, Case, evaluate, mission_seeds
 from berry_edge.hw.biterrors import PersistentBitErrors, Site
 from berry_edge.hw.chip import Chip
+from berry_edge.nav.flight import C3F2
 from berry_edge.nn.checkpoint import save_checkpoint
 from berry_edge.nn.network import Network
+from berry_edge.nn.summary import load_policy
 
 
 @pytest.fixture(scope="module")
@@ -165,11 +167,14 @@ def test_kept_environments_follow_the_world_file(tmp_path):
     old = time.time_ns() - 10**10
     os.utime(world, ns=(old, old))
     case = Case(policy="c3f2", world=str(world), episodes=2)
-    first = ev.warm_envs(case, 1.0, 2)
-    assert all(a is b for a, b in zip(ev.warm_envs(case, 1.0, 2), first, strict=True))
+    first = ev.warm_envs(case, 1.0, 2, C3F2)
+    assert all(a is b for a, b in zip(ev.warm_envs(case, 1.0, 2, C3F2), first, strict=True))
     world.write_text(world.read_text() + "\n# edited\n")
     os.utime(world, ns=(old + 1, old + 1))
-    edited = ev.warm_envs(case, 1.0, 2)
+    edited = ev.warm_envs(case, 1.0, 2, C3F2)
     assert not any(a is b for a, b in zip(edited, first, strict=True))
+    c5f4 = ev.warm_envs(case, 1.0, 2, ev.on_board(load_policy("c5f4")))  # another network
+    assert not any(a is b for a, b in zip(c5f4, edited, strict=True))
+    assert c5f4[0].chain.network == "c5f4"
     world.touch()  # just written
-    assert not any(a is b for a, b in zip(ev.warm_envs(case, 1.0, 2), edited, strict=True))
+    assert not any(a is b for a, b in zip(ev.warm_envs(case, 1.0, 2, C3F2), c5f4, strict=True))

@@ -17,10 +17,10 @@ import pytest
 from conftest import assert_names_the_field
 
 from berry_edge.cli import main
+from berry_edge.experiments.evaluate import on_board
 from berry_edge.hw import energy
 from berry_edge.hw.chip import parse_vdd
 from berry_edge.nav import calibrate
-from berry_edge.experiments.evaluate import on_board
 from berry_edge.nav.flight import (
     C3F2,
     Airframe,

@@ -335,3 +335,20 @@ def test_on_device_flight_energy_is_the_mean_over_successful_missions_of_all_die
     # on-device: die 0 (100 J) succeeds half as often as die 1 (200 J)
     assert flight["on_device_berry 6000 steps @0.70"].ours == pytest.approx(
         (50 * 100 + 100 * 200) / 150)
+
+
+def test_uavs_models_and_flight_chain_rows_follow_the_deployed_network_and_takeoff_mass():
+    """The uavs-models table's power shares come from each row's own network (the C5F4's
+    systolic cost on the Tello, not the C3F2's), and the flight-chain table's take-off masses
+    are the paper's by construction."""
+    from berry_edge.experiments.reproduce.tables import compare_flight_chain, compare_uavs_models
+
+    res = Results(TINY_BUDGET, Plan(), {}, {}, Resampler(40))
+    share = {(r.section, r.quantity): r.ours for r in compare_uavs_models(res)}
+    c3f2, c5f4 = share[("dji_tello C3F2", "compute power %")], share[("dji_tello C5F4",
+                                                                       "compute power %")]
+    assert c3f2 == pytest.approx(2.8, rel=1e-3) and c5f4 == pytest.approx(5.59, abs=0.01)
+    assert share[("dji_tello C5F4", "rotor power %")] == pytest.approx(100 - c5f4)
+    mass = {r.quantity: r.ours for r in compare_flight_chain(res)}
+    assert mass["crazyflie_takeoff_mass_g"] == pytest.approx(27.0)
+    assert mass["tello_takeoff_mass_g"] == pytest.approx(80.0)

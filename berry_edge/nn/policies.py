@@ -8,7 +8,11 @@ Observation (shared with the navigation world): a 1 x 48 x 48 depth image in [0,
   FC 1024 -> FC 25. About 95% of the parameters are in the first FC layer, as in PEDRA's network.
 - C5F4: the same stem with two more 3x3 convolutions (one before the second pool, one after
   the 64-channel conv) and two more FC layers (1024 -> 1024 -> 64), 2.24 M parameters:
-  2.03x the C3F2 (the paper: about 1.98x).
+  2.03x the C3F2 (the paper: about 1.98x). The paper gives no layer list, only "5 Conv and 4
+  FC layers" and the ratio, so these layers are the project's choice; they are kept (not
+  resized to 1.98x) because the shipped and training C5F4 policies use them. Its systolic
+  cost, not its parameter count, sets its compute power and latency in the flight chain
+  (berry_edge.nav.flight.Compute): 2.11x the C3F2's energy per inference, 1.99x its cycles.
 """
 
 from __future__ import annotations
