@@ -43,8 +43,8 @@ the turns, takes the paper's 6.81 s at 1 V and 6.35 s at 0.77 Vmin. It lumps eve
 decision loop that scales with the clock, so it is lower than a bare array's clock."""
 LEARNING_STEP_ENERGY_NOMINAL_J = 0.80335
 """Processor energy of one on-device learning step at 1 V, calibrated (berry_edge.nav.calibrate)
-as the one constant, least squares in log, for the paper's four learning energies (on-device
-table; 1,807-2,775 J on the Tello)."""
+as the level, least squares in log, of the paper's four learning energies (on-device table;
+1,807-2,775 J on the Tello); ALPHA_POWER_VTH_VOLTS sets their ratio between voltages."""
 
 OP_ENERGY_PJ = {
     "mac_int8": 0.23,

@@ -6,8 +6,8 @@ the flight-energy chain.
     env = gym.make("berry_edge/UavNav-v0", world="medium", uav="crazyflie", vdd=0.77)
 
     from berry_edge.nav import Airframe, reference_mission
-    chain = Airframe.load("crazyflie").chain(0.77)    # vdd in multiples of Vmin
-    reference_mission(chain, 14.89).energy_J
+    chain = Airframe.load("crazyflie").chain(0.77)    # vdd in multiples of Vmin; the C3F2
+    reference_mission(chain).energy_J                 # the flown reference mission
 """
 
 from berry_edge import ENV_ID
@@ -15,11 +15,13 @@ from berry_edge.nav.env import UavNavEnv
 from berry_edge.nav.flight import (
     Airframe,
     Chain,
+    Compute,
     flight_time,
     fly_leg,
     mission_energy,
     missions,
     reference_mission,
+    straight_mission,
 )
 from berry_edge.nav.world import Layout, World
 
@@ -27,6 +29,7 @@ __all__ = [
     "ENV_ID",
     "Airframe",
     "Chain",
+    "Compute",
     "Layout",
     "UavNavEnv",
     "World",
@@ -35,4 +38,5 @@ __all__ = [
     "mission_energy",
     "missions",
     "reference_mission",
+    "straight_mission",
 ]

@@ -36,7 +36,7 @@ It prints every target with the model's value and error, then the held-out numbe
 0.77 Vmin with the thrust that would meet it, the airframe facts),
 then the constants to write into `sim/uavs/*.yaml` and `berry_edge/hw/energy.py`. The tests
 time the stored missions; after a change to the planner or the world, rewrite them with
-`fly_planner(MAPS).save(path)`.
+`fly_planner(MAPS).save(Path("sim/missions/planner_medium.npz"))`.
 """
 
 from __future__ import annotations

@@ -330,8 +330,8 @@ def flight_report(uav: str | Path, vdd: str | float, success_rate: float | None 
     chain = airframe.chain(parse_vdd(vdd), velocity_mode, compute)
     if distance_m is None:
         mission, kind = reference_mission(chain), (
-            f"reference: the mean of the {len(reference_missions().seeds)} flown "
-            f"{REFERENCE_MISSIONS} missions")
+            f"reference: mean of the {len(reference_missions().seeds)} calibration missions "
+            f"flown (sim/missions/{REFERENCE_MISSIONS}.npz)")
     else:
         mission, kind = straight_mission(chain, distance_m), "straight"
     return {**chain.as_dict(), "battery_J": airframe.battery_J, "mission": kind,
