@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from berry_edge.experiments.evaluate import Case
+from berry_edge.experiments.evaluate import Case, on_board
 from berry_edge.experiments.reproduce.budget import PAPER_LEARN_STEPS, Budget
 from berry_edge.experiments.reproduce.policies import TRAIN_COMMANDS, Policies
 from berry_edge.experiments.reproduce.stats import (
@@ -566,10 +566,11 @@ UAV_FITS = {("crazyflie", "C3F2"): "the Crazyflie's compute (0.508 W) and rotor 
 UAV_CAUSES = {
     ("crazyflie", "C3F2"): VOLTAGE_RESPONSE,
     ("dji_tello", "C3F2"): Cause(MODEL, "the Tello's chain: thrust-to-weight 1.10 at 1 V, so "
-                                        "the lighter heatsink speeds it up (16.4 % on the "
+                                        "the lighter heatsink speeds it up (16.7 % on the "
                                         "planner against 9.91 %, held out)"),
-    ("dji_tello", "C5F4"): Cause(MODEL, "compute power and latency are per airframe, not per "
-                                        "network: the C5F4 gets the C3F2's")}
+    ("dji_tello", "C5F4"): Cause(MODEL, "the C5F4's compute power scaled from the C3F2's by "
+                                        "systolic energy per inference (2.11x): its heatsink "
+                                        "weighs on the Tello's thin thrust margin")}
 """Why a row's numbers would differ once the reference policy is ruled out."""
 
 
@@ -578,14 +579,16 @@ def compare_uavs_models(res: Results) -> list[Comparison]:
     for ref in paper_table("uavs_models"):
         uav, model = ref["uav"], ref["policy"]
         section = f"{uav} {model}"
-        share = Airframe.load(UAV_FILES[uav]).chain(nominal()).compute_share
+        compute = on_board(Network(ARCHITECTURES[model.lower()](), seed=0))
+        share = Airframe.load(UAV_FILES[uav]).chain(nominal(), compute=compute).compute_share
+        note = (f"the flight chain at 1 V with the {model}: compute power from its systolic "
+                "energy per inference")
         fixes = UAV_FITS.get((uav, model), "")
         cause = UAV_CAUSES[(uav, model)]
         rows.append(modelled(section, "rotor power %", ref["rotor_power_percent"],
-                             100 * (1 - share), 0.0, note="the flight chain at 1 V",
-                             fixes=fixes, cause=cause))
+                             100 * (1 - share), 0.0, note=note, fixes=fixes, cause=cause))
         rows.append(modelled(section, "compute power %", ref["compute_power_percent"],
-                             100 * share, 0.0, note="the flight chain at 1 V", fixes=fixes,
+                             100 * share, 0.0, note=note, fixes=fixes,
                              cause=cause))
         key = f"{uav} {model} berry@{OPERATING_VDD:g}"
         quantities = (("BERRY flight energy reduction %", "flight_energy_reduction_percent",
@@ -841,6 +844,8 @@ def compare_flight_chain(res: Results) -> list[Comparison]:
                                  cause=Cause(MODEL, "the C3F2's layer sizes")))
         elif key == "c5f4_params_ratio_vs_c3f2":
             rows.append(modelled("policy", key, paper, c5f4 / c3f2, 0.0,
+                                 note="the paper gives no C5F4 layer list; the layers are the "
+                                      "project's choice (berry_edge/nn/policies.py)",
                                  cause=Cause(MODEL, "the paper's C5F4 layer sizes are not "
                                                     "given in full: ours are a guess")))
         elif key == "fault_maps_per_case":
@@ -865,20 +870,23 @@ def compare_flight_chain(res: Results) -> list[Comparison]:
     return rows
 
 
-HEATSINK_ON_TOP = ("the heatsink sits on top of the stated take-off mass (frame + heatsink "
-                   "at 1 V)")
+THRUST_FROM_ACCELERATION = ("the thrust is fitted to the paper's acceleration pair, not to "
+                            "its payload")
 
 
 def _platform_row(key: str, paper: str, source: str, frame: Airframe, top) -> Comparison:
     uav = key.split("_")[0]
     if key.endswith("takeoff_mass_g"):
-        return modelled(uav, key, paper, top.mass_g, 0.0, note="frame + heatsink at 1 V",
-                        cause=Cause(MODEL, HEATSINK_ON_TOP))
+        return modelled(uav, key, paper, top.mass_g, 0.0, method="by construction",
+                        note="frame + the C3F2's heatsink at 1 V; the frame is the stated "
+                             "take-off mass less that heatsink",
+                        fixes="the frame mass (take-off mass less the 1 V heatsink)",
+                        cause=Cause(MODEL, "the frame is derived from this number"))
     if key.endswith("max_payload_g"):
         return modelled(uav, key, paper, frame.max_thrust_N / GRAVITY * 1e3 - top.mass_g, 0.0,
                         note="thrust / g minus the 1 V mass; the thrust is fitted to the "
                              "acceleration pair, not to the payload",
-                        cause=Cause(MODEL, HEATSINK_ON_TOP))
+                        cause=Cause(MODEL, THRUST_FROM_ACCELERATION))
     if key.endswith("battery_mAh"):
         volts = float(re.search(r"([\d.]+) V", source).group(1))
         return modelled(uav, key, paper, frame.battery_J / (3.6 * volts), 0.0,
