@@ -184,8 +184,8 @@ def test_calibration_targets_are_fitted_and_name_their_constant():
     assert rows[("0.8571 Vmin (BERRY)", "flight energy J")].label == PREDICTED
     chain = {r.quantity: r for r in compare_flight_chain(SimpleNamespace(budget=TINY_BUDGET))}
     assert chain["heatsink_g_at_1.28vmin"].label == FITTED
-    mass = chain["crazyflie_takeoff_mass_g"]
-    assert mass.label == PREDICTED and mass.verdict == DIFFERS and mass.kind == MODEL
+    mass = chain["crazyflie_takeoff_mass_g"]  # the frame is the stated mass less the heatsink
+    assert mass.label == FITTED and mass.verdict == AGREES and "frame" in mass.fixes
     assert chain["fault_maps_per_case"].kind == STATISTICS  # 1 map, not 500
 
 
