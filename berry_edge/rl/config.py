@@ -230,9 +230,9 @@ class LearnConfig(DQNConfig):
     guard_window: int = 25
     """Missions per window of the self-judging learner (`berry_edge.rl.guard`): weights
     frozen per window, the best kept by a one-sided test on the UAV's own missions, rollback
-    when significantly worse; 0: off (learn and deploy the last weights). On by default
-    since it never left a die significantly worse over 44 die runs (README, over many
-    dies), where the unguarded learner did (die 0 at 0.68 Vmin: 71 -> 50 %)."""
+    when significantly worse; 0: off (learn and deploy the last weights, the paper's
+    learner). On by default because an unguarded learner can leave a die worse than the
+    offline policy it started from (docs/results.md, over many dies)."""
     guard_confidence: float = 0.9
     """One-sided confidence at which the guard adopts a window's weights as better."""
     guard_rollback_confidence: float = 0.99
