@@ -1,4 +1,5 @@
-"""`berry-edge policy show c3f2|c5f4|FILE.npz [--vdd V] [--chip CHIP] [--uav UAV] [--json]`."""
+"""`berry-edge policy show c3f2|c5f4|FILE.npz [--vdd V] [--chip CHIP] [--uav UAV] [--json]`
+and `berry-edge policy import MODEL --out P.npz [--layers SPEC] [--missions N] [--json]`."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ from pathlib import Path
 
 from berry_edge.cli.util import add_group, add_vdd_argument, emit
 from berry_edge.errors import BerryError
+from berry_edge.experiments import policy_import
 from berry_edge.experiments.evaluate import on_board
 from berry_edge.hw.chip import parse_vdd
 from berry_edge.hw.systolic import ArrayConfig
@@ -32,6 +34,33 @@ def register(sub: argparse._SubParsersAction) -> None:
                       help="weight-, input- or output-stationary (default ws)")
     show.add_argument("--json", action="store_true", help="print one JSON object")
     show.set_defaults(func=_show)
+    imp = policy_sub.add_parser(
+        "import", help="a Stable-Baselines3 zip or a PyTorch state_dict as a policy file",
+        description="Imports a Stable-Baselines3 DQN (its Q-network) or PPO / A2C (its actor's "
+                    "logits; greedy action = argmax) trained on berry_edge/UavNav-v0, or a "
+                    "PyTorch state_dict with --layers, as a .npz policy file that every command "
+                    "takes. The network is derived from the file; it is deployed by the "
+                    "accelerator's per-layer int8 quantization with rounding. The report "
+                    "compares the float model and the int8 policy, error-free, on the same "
+                    "report missions. Needs torch (and stable-baselines3 for a zip).")
+    imp.add_argument("model", help="an SB3 .zip or a torch.save(model.state_dict()) file")
+    imp.add_argument("--out", required=True, help="the policy file to write (.npz)")
+    imp.add_argument("--name", help="the policy's architecture name (default: --out's stem)")
+    imp.add_argument("--layers", help="state_dict only: the layers in order, e.g. "
+                                      "conv2d:stride=4,relu,flatten,concat:key=goal,linear,"
+                                      "relu,linear (sizes come from the tensors)")
+    imp.add_argument("--outputs", default="q_values", choices=policy_import.OUTPUT_KINDS,
+                     help="state_dict only: Q-values (default) or an actor's logits")
+    imp.add_argument("--depth-scale", type=float, default=1.0,
+                     help="state_dict only: what the network's input is per unit of depth in "
+                          "[0, 1]: 1 (default) or 255 (raw uint8 codes)")
+    imp.add_argument("--missions", type=int, default=policy_import.REPORT_MISSIONS,
+                     help="report missions flown by the float and the int8 policy (default "
+                          f"{policy_import.REPORT_MISSIONS}; 0: no flights)")
+    imp.add_argument("--world", default="medium", help="world of the report missions")
+    imp.add_argument("--uav", default="crazyflie", help="airframe of the report missions")
+    imp.add_argument("--json", action="store_true", help="print one JSON object")
+    imp.set_defaults(func=_import)
 
 
 def _array(text: str, dataflow: str) -> ArrayConfig:
@@ -57,4 +86,23 @@ def _show(args: argparse.Namespace) -> int:
     given = Path(args.policy).stem if args.policy.endswith(".npz") else args.policy
     title = given if given == row["policy"] else f"{given} (architecture {row['policy']})"
     emit(row, args.json, f"policy {title}")
+    return 0
+
+
+def _import(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    if out.suffix != ".npz":
+        raise BerryError(f"--out must end in .npz: {out}")
+    if args.missions < 0:
+        raise BerryError(f"--missions must be 0 or more, got {args.missions}")
+    imported = policy_import.import_policy(args.model, args.name or out.stem, args.layers,
+                                           args.outputs, args.depth_scale)
+    report = (policy_import.int8_vs_float(imported, args.missions, args.world, args.uav)
+              if args.missions else None)
+    policy_import.save_imported(imported, out, report)
+    net = imported.network
+    row = {"policy": str(out), "source": imported.source["format"],
+           "outputs": net.outputs, "layers": len(net.layers), "params": net.n_params(),
+           "max_abs_diff_float_vs_model": imported.source["max_abs_diff"], **(report or {})}
+    emit(row, args.json, f"imported {args.model}")
     return 0

@@ -10,6 +10,10 @@ C5F4 in `berry_edge.nn.policies`) share all the code. Example::
                 {"type": "flatten"}, {"type": "concat", "key": "goal"},
                 {"type": "linear", "out": 25}]}
 
+An optional "outputs" says what the outputs are: "q_values" (the default: a DQN's) or
+"logits" (an actor-critic policy's actor, imported: `experiments.policy_import`); the greedy
+action is their argmax either way, and only Q-values can be learned on (`learn`).
+
 Observations are dicts of batched float32 arrays ({"depth": (B,1,H,W), "goal": (B,4)}).
 Parameters are exposed as one flat dict {"<layer index>.<W|b>": array} for the optimizers.
 """
@@ -37,6 +41,8 @@ _FIELDS = {
     "concat": {"key"},
 }
 
+OUTPUT_KINDS = ("q_values", "logits")
+
 
 def _positive_int(value: Any, where: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
@@ -52,6 +58,9 @@ def validate_arch(arch: Mapping[str, Any]) -> dict[str, Any]:
     if missing:
         raise BerryError(f"architecture spec lacks {', '.join(sorted(missing))}")
     out = copy.deepcopy(dict(arch))
+    if out.get("outputs", OUTPUT_KINDS[0]) not in OUTPUT_KINDS:
+        raise BerryError(f"architecture 'outputs' must be one of {', '.join(OUTPUT_KINDS)}, "
+                         f"got {out['outputs']!r}")
     obs = out["obs"]
     if not isinstance(obs, Mapping) or out["input"] not in obs:
         raise BerryError(f"architecture 'obs' must contain the input '{out['input']}'")
@@ -135,6 +144,11 @@ class Network:
     @property
     def name(self) -> str:
         return str(self.arch["name"])
+
+    @property
+    def outputs(self) -> str:
+        """What the outputs are: "q_values" or "logits" (see the module docstring)."""
+        return str(self.arch.get("outputs", OUTPUT_KINDS[0]))
 
     @property
     def n_outputs(self) -> int:

@@ -85,7 +85,11 @@ def check_learning_inputs(cfg: LearnConfig) -> Chip:
     if ber >= MAX_BER:
         raise BerryError(f"at {cfg.vdd_rel:g} Vmin chip {chip.name}'s BER is {ber:.0%}: "
                          f"every other cell fails (give a vdd where the BER is below 50%)")
-    check_policy_fits(cfg.init_from, cfg.world, cfg.uav)
+    net = check_policy_fits(cfg.init_from, cfg.world, cfg.uav)
+    if net.outputs != "q_values":
+        raise BerryError(f"--from {cfg.init_from}: its outputs are an actor-critic policy's "
+                         f"{net.outputs} (imported from PPO / A2C), not Q-values; on-device "
+                         "learning is DQN's TD update and warm-starts from a Q-network only")
     return chip
 
 
