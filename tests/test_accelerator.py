@@ -26,6 +26,12 @@ TINY = {"name": "tiny", "input": "depth", "obs": {"depth": [1, 12, 12], "goal": 
                    {"type": "linear", "out": 16}, {"type": "relu"},
                    {"type": "linear", "out": 5}]}
 
+LATE_CONCAT = {**TINY, "name": "late-concat", "layers": [
+    *TINY["layers"][:6], {"type": "linear", "out": 8}, {"type": "relu"},
+    {"type": "concat", "key": "goal"}, {"type": "linear", "out": 5}]}
+"""The goal concatenated after a linear layer, as SB3's CombinedExtractor does after
+NatureCNN's linear features (`experiments.policy_import`)."""
+
 
 def _obs(batch: int, seed: int = 0) -> dict[str, np.ndarray]:
     rng = np.random.default_rng(seed)
@@ -165,12 +171,15 @@ def test_backward_uses_the_weights_actually_read():
     assert set(grads) == set(net.params())
 
 
-def test_backward_close_to_float_gradients():
-    net = Network(TINY, seed=9)
-    acc = Accelerator()
+@pytest.mark.parametrize("arch", [TINY, LATE_CONCAT], ids=["tiny", "late-concat"])
+@pytest.mark.parametrize("unsigned", [False, True])
+def test_int8_forward_and_backward_close_to_float(arch, unsigned):
+    net = Network(arch, seed=9)
+    acc = Accelerator(unsigned_activations=unsigned, nonnegative_inputs=("depth",))
     acc.load(net)
-    obs = _obs(8)
+    obs = _obs(32)  # a batch of 8 leaves the late concat's 8 ReLU units too few samples
     q, cache = acc.forward(obs)
+    assert np.abs(q - net.forward(obs)).max() < 0.05 * np.abs(q).max()
     dq = np.ones_like(q) / q.size
     grads = acc.backward(cache, dq)
     net.forward(obs)

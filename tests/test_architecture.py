@@ -2,7 +2,8 @@
 
 Imports run one way: cli -> experiments -> rl -> accelerator -> (nn, nav) -> hw, with the
 shared base modules (errors, resources, schema, runio, reference) below all of them; argparse
-lives only in the CLI package. Function-level imports count too.
+lives only in the CLI package; torch and stable_baselines3 only in the policy importer.
+Function-level imports count too.
 """
 
 from __future__ import annotations
@@ -55,6 +56,10 @@ def _imports(path: Path) -> set[str]:
 
 
 MODULES = _modules()
+OPTIONAL = {"torch", "stable_baselines3"}
+"""The `sb3` extra's libraries, which only the policy importer may use (imported inside its
+functions), so that the rest of the package runs without them."""
+IMPORTER = "berry_edge.experiments.policy_import"
 
 
 def _violations(modules: dict[str, set[str]]) -> list[str]:
@@ -64,6 +69,8 @@ def _violations(modules: dict[str, set[str]]) -> list[str]:
         for name in imported:
             if name.split(".")[0] == "argparse" and area != "cli":
                 bad.append(f"{module} imports argparse outside berry_edge.cli")
+            if name.split(".")[0] in OPTIONAL and module != IMPORTER:
+                bad.append(f"{module} imports {name} (an optional extra: only {IMPORTER})")
             if not name.startswith("berry_edge."):
                 continue
             target = _area(name)
@@ -91,6 +98,7 @@ def test_imports_run_one_way_and_argparse_only_in_the_cli():
     ("berry_edge.nn.summary", {"berry_edge.nav.env"}, "nn may not depend on nav"),
     ("berry_edge.rl.train", {"argparse"}, "argparse outside berry_edge.cli"),
     ("berry_edge.runio", {"berry_edge.rl.config"}, "may not depend on rl"),
+    ("berry_edge.nn.summary", {"torch.nn"}, "an optional extra"),
 ])
 def test_the_checker_catches_a_violation(module, imported, message):
     """The rules above would fail on the walls the review found in the wrong place."""

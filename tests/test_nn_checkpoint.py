@@ -189,3 +189,14 @@ def test_load_policy_hands_out_independent_copies_and_sees_a_new_file(tmp_path):
     save_checkpoint(path, Network(ARCHITECTURES["c3f2"](), seed=2))
     third = load_policy(path)
     assert not np.array_equal(third.params()["0.W"], second.params()["0.W"])
+
+
+def test_what_the_outputs_are_is_kept_and_checked(tmp_path):
+    """An imported actor's logits stay marked as such through a save and a load (learn
+    refuses them), a network without the field has Q-values, and an unknown kind is refused."""
+    assert Network(TINY).outputs == "q_values"
+    path = save_checkpoint(tmp_path / "actor.npz", Network({**TINY, "outputs": "logits"}))
+    assert load_checkpoint(path).network.outputs == "logits"
+    assert load_checkpoint(path).network.clone().outputs == "logits"
+    with pytest.raises(BerryError, match="'outputs' must be one of q_values, logits"):
+        Network({**TINY, "outputs": "values"})

@@ -195,6 +195,11 @@ def _option_int(kind: str, name: str, value: str) -> int:
 def _state_dict_layers(state: Mapping[str, Any], specs: list[dict[str, Any]]) -> list[Layer]:
     """The spec's layers with the conv / linear ones given the file's weights in order."""
     weights = [name[: -len(".weight")] for name in state if name.endswith(".weight")]
+    odd = [p for p in weights if state[f"{p}.weight"].ndim not in (2, 4)]
+    if odd:
+        raise BerryError(f"unsupported layer {odd[0]}: its weight has shape "
+                         f"{tuple(state[f'{odd[0]}.weight'].shape)}, not a conv2d's or a "
+                         "linear's (a norm layer?)")
     used = {f"{p}.{k}" for p in weights for k in ("weight", "bias")}
     unused = [name for name in state if name not in used]
     if unused:
@@ -290,8 +295,7 @@ def _sb3_extractor(extractor: Any, space: Any) -> list[Layer]:
     extractor, then a concat of each other key (its extractor a Flatten)."""
     if type(extractor).__name__ != "CombinedExtractor":
         raise BerryError(f"the model's features extractor is {type(extractor).__name__}, not "
-                         "SB3's CombinedExtractor on the env's Dict observation (was the "
-                         "observation flattened?)")
+                         "SB3's CombinedExtractor of the env's Dict observation")
     keys = list(extractor.extractors)
     if keys[:1] != [INPUT] or sorted(keys) != sorted(OBS_SHAPE) or list(space.spaces) != keys:
         raise BerryError(f"the model observes {keys}, the env {list(OBS_SHAPE)} (depth first)")
@@ -315,10 +319,12 @@ def import_sb3(path: Path, name: str) -> Imported:
 
     policy = _sb3_policy(path)
     space = policy.observation_space
-    n = getattr(policy.action_space, "n", None)
-    if n != N_ACTIONS or not hasattr(space, "spaces"):
-        raise BerryError(f"{path}: the model acts in {policy.action_space} on {space}, not on "
-                         f"the env's Dict observation with Discrete({N_ACTIONS}) actions")
+    if not hasattr(space, "spaces"):
+        raise BerryError(f"{path}: the model observes one {type(space).__name__} of shape "
+                         f"{space.shape}, not the env's Dict (was the observation flattened?)")
+    if getattr(policy.action_space, "n", None) != N_ACTIONS:
+        raise BerryError(f"{path}: the model acts in {policy.action_space}, the env in "
+                         f"Discrete({N_ACTIONS})")
     if isinstance(policy, DQNPolicy):
         outputs, extractor, head = "q_values", policy.q_net.features_extractor, policy.q_net.q_net
         modules = [(head, "q_net.q_net")]
