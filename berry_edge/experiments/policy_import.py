@@ -377,8 +377,9 @@ def import_state_dict(path: Path, name: str, layers: str, outputs: str = "q_valu
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except (RuntimeError, OSError, EOFError, ValueError, pickle.UnpicklingError) as exc:
-        raise BerryError(f"{path}: not a readable PyTorch state_dict "
-                         f"({type(exc).__name__}: {str(exc).splitlines()[0][:120]})") from None
+        raise BerryError(f"{path}: not a file torch.load reads without unpickling code "
+                         f"({type(exc).__name__}; save one with torch.save(model.state_dict(), "
+                         "FILE))") from None
     if not isinstance(state, Mapping) or not all(torch.is_tensor(v) for v in state.values()):
         raise BerryError(f"{path}: not a state_dict (a mapping of names to tensors; save one "
                          "with torch.save(model.state_dict(), FILE))")
@@ -394,8 +395,11 @@ def import_policy(path: str | Path, name: str, layers: str | None = None,
     state_dict (`layers` required), checked against its model on a fixed batch."""
     path = Path(path)
     if not path.is_file():
-        raise BerryError(f"policy file not found: {path}")
-    is_sb3 = zipfile.is_zipfile(path) and "data" in zipfile.ZipFile(path).namelist()
+        raise BerryError(f"model file not found: {path}")
+    is_sb3 = False
+    if zipfile.is_zipfile(path):
+        with zipfile.ZipFile(path) as archive:
+            is_sb3 = "data" in archive.namelist()  # a torch.save zip has archive/data.pkl
     if is_sb3 and layers is not None:
         raise BerryError(f"{path} is a Stable-Baselines3 model: its layers come from the file "
                          "(drop --layers)")
