@@ -172,9 +172,12 @@ def test_the_import_writes_a_policy_file_with_its_paired_report(models, tmp_path
     assert load_policy(out).outputs == "q_values"
 
 
-def test_int8_vs_float_flies_the_same_missions_both_ways(models):
-    imported = import_policy(models["folder"] / "a2c.zip", "a2c")
-    imported.reference = None  # the float network itself: both rows see the same network
+def test_a_state_dict_is_reported_against_its_float_network(tmp_path):
+    """A state_dict has no torch model to fly: the float row is the imported network."""
+    torch.manual_seed(1)
+    torch.save(GoalNet().state_dict(), tmp_path / "net.pt")
+    imported = import_policy(tmp_path / "net.pt", "goalnet", GOAL_NET_LAYERS)
+    assert imported.reference is None and imported.source["max_abs_diff"] == 0.0
     report = int8_vs_float(imported, missions=3, world="sparse")
     assert report["seeds"] == f"{REPORT_SEED_BASE} + i, i < 3"
     assert 0 <= report["float_success"] <= 1 and 0 <= report["int8_success"] <= 1
