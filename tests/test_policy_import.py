@@ -222,3 +222,22 @@ def test_a_model_on_a_flattened_observation_is_refused(tmp_path):
     sb3.DQN("MlpPolicy", env, buffer_size=10, device="cpu").save(tmp_path / "flat.zip")
     with pytest.raises(BerryError, match="was the observation flattened"):
         import_policy(tmp_path / "flat.zip", "flat")
+
+
+@pytest.mark.slow
+def test_an_imported_dqn_is_evaluated_on_a_die_and_learns_on_it(models, tmp_path, capsys):
+    """evaluate (and sweep, tune-vdd, reproduce --policy, which load a policy the same way)
+    and learn take the imported file; learn puts its Q and target networks on the die."""
+    dqn = tmp_path / "dqn.npz"
+    assert main(["policy", "import", str(models["folder"] / "dqn.zip"), "--out", str(dqn),
+                 "--missions", "0"]) == 0
+    assert main(["evaluate", "--policy", str(dqn), "--chip", "chip2", "--vdd", "0.70",
+                 "--maps", "1", "--episodes", "1", "--workers", "1", "--json"]) == 0
+    assert '"success_rate"' in capsys.readouterr().out
+    run = tmp_path / "learn"
+    assert main(["learn", "--chip", "chip2", "--vdd", "0.70", "--from", str(dqn),
+                 "--baseline", str(dqn), "--steps", "40", "--episodes", "1",
+                 "--guard-window", "0", "--set", "learning_starts=32", "--workers", "1",
+                 "--no-progress", "--out", str(run)]) == 0
+    learned = load_checkpoint(run / "ondevice.npz").network
+    assert learned.arch["layers"] == load_checkpoint(dqn).network.arch["layers"]
