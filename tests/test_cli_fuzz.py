@@ -115,6 +115,8 @@ BASE = {  # a valid, quick invocation of each subcommand, which the fuzz then ch
     ("chip", "show"): ["chip2"],
     ("chip", "ecc"): ["chip2", "--dies", "1", "--words", "64", "--vdd", "0.70"],
     ("policy", "show"): ["c3f2"],
+    ("policy", "import"): ["tiny.npz", "--layers", "flatten,concat,linear", "--missions", "0",
+                           "--out", "OUT.npz"],
     ("flight",): [],
     ("world", "show"): ["medium"],
     ("train",): ["--steps", "64", "--no-progress", "--out", "OUT"],
@@ -172,7 +174,7 @@ def argument_vectors(draw) -> list[str]:
             values = draw(st.lists(VALUES, min_size=1, max_size=2 if action.nargs else 1))
             argv += [flag, *values]
     out = f"out{next(OUT_COUNTER)}"
-    return [*command, *(out if a == "OUT" else a for a in argv)]
+    return [*command, *(a.replace("OUT", out) if a.startswith("OUT") else a for a in argv)]
 
 
 def run_cli(argv: list[str]) -> tuple[int | str, str]:

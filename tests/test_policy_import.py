@@ -190,7 +190,7 @@ def test_a_state_dict_is_reported_against_its_float_network(tmp_path):
     (lambda _, t: [str(t), "--layers", "flatten,concat,linear,linear"],
      "unsupported layer norm: its weight has shape (16,)"),
     (lambda _, t: [str(t)], "give its layers with --layers"),
-    (lambda d, _: [str(d / "dqn.zip"), "--layers", "linear"], "drop --layers"),
+    (lambda d, _: [str(d / "dqn.zip"), "--layers", "linear"], "drop --layers, --outputs"),
 ])
 def test_unsupported_models_are_one_line_and_exit_2(models, tmp_path, capsys, make, message):
     net = nn.Sequential(nn.Flatten(), nn.Linear(2308, 16), nn.LayerNorm(16), nn.Linear(16, 25))

@@ -400,9 +400,9 @@ def import_policy(path: str | Path, name: str, layers: str | None = None,
     if zipfile.is_zipfile(path):
         with zipfile.ZipFile(path) as archive:
             is_sb3 = "data" in archive.namelist()  # a torch.save zip has archive/data.pkl
-    if is_sb3 and layers is not None:
-        raise BerryError(f"{path} is a Stable-Baselines3 model: its layers come from the file "
-                         "(drop --layers)")
+    if is_sb3 and (layers is not None or outputs != OUTPUT_KINDS[0] or depth_scale != 1):
+        raise BerryError(f"{path} is a Stable-Baselines3 model: its layers, outputs and input "
+                         "scaling come from the file (drop --layers, --outputs, --depth-scale)")
     if not is_sb3 and layers is None:
         raise BerryError(f"{path} is not a Stable-Baselines3 zip; for a PyTorch state_dict "
                          "give its layers with --layers (e.g. conv2d:stride=2,relu,flatten,"
