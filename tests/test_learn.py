@@ -196,6 +196,7 @@ def _bad_chip(tmp_path):
     (["--from", "missing.npz"], "policy file not found"),
     (["--from", "CORRUPT"], "not a readable"),
     (["--from", "MISMATCH"], "expects observations"),
+    (["--from", "ACTOR"], "not Q-values"),
     (["--world", "BADYAML"], "YAML"),
     (["--out", "UNWRITABLE"], "output"),
     (["--steps", "0"], "steps must be >= 1"),
@@ -205,12 +206,14 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(tiny_policy, tmp_path, 
     corrupt.write_bytes(b"\x00" * 100)
     small = tmp_path / "small.npz"
     save_checkpoint(small, Network({**TINY_ARCH, "obs": {"depth": [1, 32, 32], "goal": [4]}}))
+    actor = tmp_path / "actor.npz"  # an imported PPO's actor (berry-edge policy import)
+    save_checkpoint(actor, Network({**TINY_ARCH, "outputs": "logits"}))
     bad_yaml = tmp_path / "bad.yaml"
     bad_yaml.write_text("schema: 1\nname: [broken\n")
     blocker = tmp_path / "a_file"
     blocker.write_text("x")
-    subs = {"CORRUPT": str(corrupt), "MISMATCH": str(small), "BADYAML": str(bad_yaml),
-            "UNWRITABLE": str(blocker / "run"), "WEAK": "0.5"}
+    subs = {"CORRUPT": str(corrupt), "MISMATCH": str(small), "ACTOR": str(actor),
+            "BADYAML": str(bad_yaml), "UNWRITABLE": str(blocker / "run"), "WEAK": "0.5"}
     args = [subs.get(a, a) for a in edit]
     cmd = learn_cmd(tiny_policy, tmp_path / "run")
     if "--vdd" in args and args[-1] == "0.5":
