@@ -13,7 +13,7 @@ from berry_edge.experiments.evaluate import Case, evaluate
 from berry_edge.hw.biterrors import FreshBitErrors, Site
 from berry_edge.hw.quant import quantize
 from berry_edge.nav.env import decode_depth, encode_depth
-from berry_edge.nn.checkpoint import load_checkpoint
+from berry_edge.nn.checkpoint import load_checkpoint, save_checkpoint
 from berry_edge.nn.network import Network
 from berry_edge.nn.optim import Adam
 from berry_edge.rl.config import TrainConfig
@@ -399,3 +399,14 @@ def test_td_target_is_double_dqn_not_the_target_networks_max():
     plain = loss_with(t_next.max(axis=1))
     assert loss == pytest.approx(double, rel=1e-6)
     assert abs(plain - double) > 1e-3 * abs(double)
+
+
+def test_train_refuses_an_actor_critic_warm_start(tmp_path):
+    """An imported PPO / A2C actor (outputs: logits) cannot seed DQN training."""
+    from berry_edge.errors import BerryError
+    from berry_edge.rl.train import initial_network
+
+    actor = tmp_path / "actor.npz"
+    save_checkpoint(actor, Network({**TINY_ARCH, "outputs": "logits"}))
+    with pytest.raises(BerryError, match="not Q-values"):
+        initial_network(TrainConfig(init_from=str(actor)))

@@ -84,7 +84,8 @@ def check_learning_inputs(cfg: LearnConfig) -> Chip:
     ber = chip.ber(cfg.vdd_rel)
     if ber >= MAX_BER:
         raise BerryError(f"at {cfg.vdd_rel:g} Vmin chip {chip.name}'s BER is {ber:.0%}: "
-                         f"every other cell fails (give a vdd where the BER is below 50%)")
+                         f"random data reads as noise (give a vdd where the BER is below "
+                         f"{MAX_BER:.0%})")
     net = check_policy_fits(cfg.init_from, cfg.world, cfg.uav)
     if net.outputs != "q_values":
         raise BerryError(f"--from {cfg.init_from}: its outputs are an actor-critic policy's "

@@ -78,7 +78,12 @@ def selectable(cfg: TrainConfig, updates: int) -> bool:
 
 def initial_network(cfg: TrainConfig) -> Network:
     if cfg.init_from:
-        return load_policy(cfg.init_from)
+        net = load_policy(cfg.init_from)
+        if net.outputs != "q_values":
+            raise BerryError(f"--from {cfg.init_from}: its outputs are an actor-critic "
+                             f"policy's {net.outputs}, not Q-values; DQN training warm-starts "
+                             "from a Q-network only")
+        return net
     if cfg.policy not in ARCHITECTURES:
         raise BerryError(f"unknown policy architecture '{cfg.policy}' "
                          f"(choose {', '.join(ARCHITECTURES)})")
