@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 
 from berry_edge.errors import BerryError
 
 _PACKAGE = Path(__file__).resolve().parent
+_shipped = threading.local()
 
 
 def data_dir(kind: str) -> Path:
@@ -33,6 +37,9 @@ def resolve(kind: str, name_or_path: str | Path, suffix: str, what: str) -> Path
     `what` names the thing in the error message ('chip', 'world', 'policy', ...).
     """
     text = str(name_or_path)
+    local = getattr(_shipped, "files", {}).get(text)
+    if local is not None:
+        return local
     path = Path(text).expanduser()
     if text.endswith(suffix) or path.parent != Path("."):
         if path.is_dir():
@@ -46,3 +53,17 @@ def resolve(kind: str, name_or_path: str | Path, suffix: str, what: str) -> Path
     names = ", ".join(bundled_names(kind, suffix)) or "none"
     raise BerryError(f"unknown {what} {text!r} (bundled: {names}; "
                      f"or give a path to a {suffix} file)")
+
+
+@contextmanager
+def shipped_files(files: Mapping[str, Path]) -> Iterator[None]:
+    """Inside the block, `resolve` of a text in `files` (a path as the client typed it) is
+    the local copy `files[text]` of that file's content: a cluster task reads the client's
+    files wherever it runs, and its rows keep the text the user gave. Per thread (a Dask
+    worker runs each task in one thread); nestable."""
+    before = getattr(_shipped, "files", {})
+    _shipped.files = {**before, **files}
+    try:
+        yield
+    finally:
+        _shipped.files = before

@@ -14,7 +14,7 @@ import sys
 from berry_edge import __version__
 from berry_edge.cli import chip, evaluate, learn, nav, policy, reproduce, train
 from berry_edge.cli.util import command_line
-from berry_edge.errors import BerryError
+from berry_edge.errors import BerryError, ClusterError
 from berry_edge.interrupts import Stopped, handle_signals
 
 AREAS = [chip, policy, nav, train, learn, evaluate, reproduce]
@@ -59,6 +59,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with handle_signals(exiting=exiting):
             return int(args.func(args) or 0)
+    except ClusterError as exc:
+        print(f"berry-edge: error: {one_line(str(exc))}\n"
+              f"continue with: {exc.resume or command_line(argv)}", file=sys.stderr)
+        return 2
     except BerryError as exc:
         print(f"berry-edge: error: {one_line(str(exc))}", file=sys.stderr)
         return 2

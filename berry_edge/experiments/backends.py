@@ -6,15 +6,26 @@ results are identical whichever runs them; only the wall time differs.
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import multiprocessing as mp
+import os
 import signal
+import tempfile
+import time
+import weakref
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import CancelledError, ProcessPoolExecutor, as_completed
+from pathlib import Path
 from typing import Any
 
-from berry_edge.blas import available_cores
-from berry_edge.errors import BerryError
+import yaml
+
+from berry_edge.blas import available_cores, one_blas_thread
+from berry_edge.errors import BerryError, ClusterError
 from berry_edge.interrupts import on_leave, requested
+from berry_edge.resources import shipped_files
+from berry_edge.runio import atomic_path
 
 Task = tuple[Any, int]
 
@@ -88,38 +99,229 @@ def run_local(fn: Callable, tasks: Sequence[Task], workers: int | None = None,
         pool.shutdown()
 
 
+POLL_S = 1.0
+"""How often a Dask run with nothing finished looks at its scheduler and workers."""
+WORKERLESS_S = 60.0
+"""How long a Dask run waits for a worker (at connect, or after the last one left) before
+it stops with one line: a cluster without workers never finishes a task."""
+PATH_FIELDS = ("policy", "chip", "world", "uav", "init_from", "baseline")
+"""The fields of a task's inputs (`Case`, `LearnConfig`, anything holding them) that name a
+data file: sent to the workers as content."""
+SHIPPED_DIR = Path(tempfile.gettempdir()) / "berry-edge-shipped"
+"""Where a worker keeps the files a client sent, by content digest."""
+
+_checked: weakref.WeakSet = weakref.WeakSet()
+
+
 def connect_dask(scheduler: Any) -> Any:
     """A `distributed.Client` for an address ('tcp://host:8786'), a `LocalCluster` or an
-    existing client (returned as is); an unreachable scheduler is a BerryError."""
+    existing client (returned as is), whose workers run this berry-edge (`check_workers`);
+    an unreachable scheduler is a BerryError."""
     try:
         from distributed import Client
     except ImportError:
         raise BerryError("--scheduler needs Dask: pip install 'berry-edge[dask]'") from None
     if isinstance(scheduler, Client):
-        return scheduler
+        client = scheduler
+    else:
+        try:
+            client = (Client(scheduler, timeout="5s") if isinstance(scheduler, str)
+                      else Client(scheduler))
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise BerryError(f"cannot reach the Dask scheduler {scheduler}: {exc}") from None
+    if client not in _checked:
+        try:
+            check_workers(client)
+        except BaseException:
+            if client is not scheduler:
+                client.close()
+            raise
+        _checked.add(client)
+    return client
+
+
+def scheduler_address(client: Any) -> str:
+    return str(getattr(client.scheduler, "address", client.scheduler))
+
+
+def check_workers(client: Any, wait_s: float = WORKERLESS_S) -> None:
+    """Every worker runs the client's berry-edge (the same version and code, `dask_probe`),
+    else a ClusterError naming the workers that differ; no worker within `wait_s`: a
+    ClusterError too (a run without workers would wait forever)."""
+    import cloudpickle
+
+    from berry_edge.experiments import dask_probe
+
+    address = scheduler_address(client)
     try:
-        return Client(scheduler, timeout="5s") if isinstance(scheduler, str) else Client(
-            scheduler)
-    except (OSError, TimeoutError, ValueError) as exc:
-        raise BerryError(f"cannot reach the Dask scheduler {scheduler}: {exc}") from None
+        client.wait_for_workers(1, timeout=wait_s)
+    except TimeoutError:
+        raise ClusterError(f"no Dask worker joined the scheduler {address} in {wait_s:g} s "
+                           "(start workers: docs/cluster.md)") from None
+    cloudpickle.register_pickle_by_value(dask_probe)
+    try:
+        theirs = client.run(dask_probe.installation, on_error="return")
+    finally:
+        cloudpickle.unregister_pickle_by_value(dask_probe)
+    mine = dask_probe.installation()
+    bad = {worker: str(found) for worker, found in sorted(theirs.items()) if found != mine}
+    if bad:
+        names = "; ".join(f"{w}: {found}" for w, found in bad.items())
+        raise ClusterError(f"{len(bad)} of {len(theirs)} Dask workers of {address} do not run "
+                           f"this {mine}: {names} (install the same berry-edge on every "
+                           "worker: docs/cluster.md)")
+
+
+def _file_content(text: str) -> tuple[str, dict[str, bytes]]:
+    """A data file's content (and, for a chip profile, its frozen map beside it) and their
+    digest: the same bytes give the same directory on a worker."""
+    path = Path(text).expanduser()
+    files = {path.name: path.read_bytes()}
+    if path.suffix == ".yaml":
+        try:
+            frozen = (yaml.safe_load(files[path.name]) or {}).get("frozen_map")
+        except (yaml.YAMLError, AttributeError):
+            frozen = None  # not a chip profile; the task names the problem if it matters
+        if isinstance(frozen, str):
+            if Path(frozen).is_absolute() or ".." in Path(frozen).parts:
+                raise BerryError(f"with --scheduler, the frozen map of chip {text!r} must sit "
+                                 f"in the profile's directory, got {frozen!r}")
+            files[frozen] = (path.parent / frozen).read_bytes()
+    digest = hashlib.sha256()
+    for name, content in sorted(files.items()):
+        digest.update(name.encode() + b"\0" + hashlib.sha256(content).digest())
+    return digest.hexdigest()[:24], files
+
+
+def _path_texts(value: Any) -> Iterator[str]:
+    """The texts in `value` (a task's inputs) that name a data file by path, not a bundled
+    name (the rule of `berry_edge.resources.resolve`)."""
+    if isinstance(value, tuple | list):
+        for item in value:
+            yield from _path_texts(item)
+    elif dataclasses.is_dataclass(value) and not isinstance(value, type):
+        for field in dataclasses.fields(value):
+            item = getattr(value, field.name)
+            if (field.name in PATH_FIELDS and isinstance(item, str)
+                    and (item.endswith((".yaml", ".npz")) or Path(item).parent != Path("."))):
+                yield item
+            elif not isinstance(item, str):
+                yield from _path_texts(item)
+
+
+def shipment(tasks: Sequence[Task]) -> dict[str, tuple[str, dict[str, bytes]]]:
+    """The content of every data file the tasks name by path, by the text that names it:
+    what the workers need instead of the client's paths."""
+    return {text: _file_content(text) for text in dict.fromkeys(_path_texts(list(tasks)))}
+
+
+def _unpack(files: dict[str, tuple[str, dict[str, bytes]]]) -> dict[str, Path]:
+    """The shipped files written under SHIPPED_DIR/<digest>/ (once per content; atomically,
+    dated in the past so `filecache` parses each once) -> their local paths."""
+    local = {}
+    for text, (digest, contents) in files.items():
+        where = SHIPPED_DIR / digest
+        for name, content in contents.items():
+            target = where / name
+            if not target.is_file():
+                target.parent.mkdir(parents=True, exist_ok=True)
+                with atomic_path(target) as tmp:
+                    tmp.write_bytes(content)
+                os.utime(target, (0, 0))
+        local[text] = where / Path(text).name
+    return local
+
+
+def on_worker(fn: Callable, files: dict[str, tuple[str, dict[str, bytes]]], *args: Any) -> Any:
+    """`fn(*args)` as a Dask task: one numba and one BLAS thread (a worker's task threads
+    share its cores), the client's data files in place of its paths."""
+    import numba
+
+    numba.set_num_threads(1)
+    with one_blas_thread(), shipped_files(_unpack(files)):
+        return fn(*args)
+
+
+def _lost(client: Any, address: str) -> ClusterError:
+    return ClusterError(f"lost the Dask scheduler {address} (status {client.status}); the "
+                        "tasks finished so far are kept")
 
 
 def run_dask(fn: Callable, tasks: Sequence[Task], scheduler: Any
              ) -> Iterator[tuple[int, Any]]:
     """The same on a Dask distributed cluster: `scheduler` is an address
-    ('tcp://host:8786') or an existing `distributed.Client` / `LocalCluster`."""
-    own = isinstance(scheduler, str)
+    ('tcp://host:8786') or an existing `distributed.Client` / `LocalCluster`. Tasks are
+    submitted at once and their results gathered in batches as they finish. A lost
+    scheduler, or no worker for WORKERLESS_S, is a ClusterError."""
+    own = not _is_client(scheduler)
     client = connect_dask(scheduler)
     from distributed import as_completed as dask_completed
 
+    address = scheduler_address(client)
+    futures: list[Any] = []
     try:
-        futures = [client.submit(fn, *task, pure=False) for task in tasks]
+        if not tasks:
+            return
+        [files] = client.scatter([shipment(tasks)], hash=False)
+        n = len(tasks)
+        specs, indices = zip(*tasks, strict=True)
+        futures = client.map(on_worker, [fn] * n, [files] * n, specs, indices, pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
-        for future in dask_completed(futures):
-            yield index[future.key], future.result()
+        pending = dask_completed(futures)
+        idle, workerless = time.monotonic(), None
+        while not pending.is_empty():
+            batch = pending.next_batch(block=False)
+            if not batch:
+                time.sleep(0.01)
+                if time.monotonic() - idle >= POLL_S:
+                    idle = time.monotonic()
+                    workerless = _watch(client, address, workerless)
+                continue
+            if any(f.cancelled() for f in batch) or client.status != "running":
+                raise _lost(client, address)
+            try:
+                results = client.gather(batch)
+            except ImportError as exc:
+                raise ClusterError(f"a Dask worker of {address} cannot run the task: "
+                                   f"{exc}") from None
+            except (CancelledError, OSError, TimeoutError):
+                if client.status != "running" or any(f.cancelled() for f in batch):
+                    raise _lost(client, address) from None
+                raise
+            idle, workerless = time.monotonic(), None
+            for future, result in zip(batch, results, strict=True):
+                yield index[future.key], result
     finally:
+        if client.status == "running":
+            client.cancel(futures)
         if own:
             client.close()
+
+
+def _is_client(scheduler: Any) -> bool:
+    try:
+        from distributed import Client
+    except ImportError:
+        return False
+    return isinstance(scheduler, Client)
+
+
+def _watch(client: Any, address: str, workerless: float | None) -> float | None:
+    """Raises the ClusterError of a lost scheduler, or of no worker since WORKERLESS_S;
+    returns since when there is no worker (None: there are workers)."""
+    if client.status != "running":
+        raise _lost(client, address)
+    try:
+        workers = client.nthreads()
+    except (OSError, TimeoutError, CancelledError):
+        raise _lost(client, address) from None
+    if workers:
+        return None
+    now = time.monotonic()
+    if workerless is not None and now - workerless >= WORKERLESS_S:
+        raise ClusterError(f"no Dask worker left on the scheduler {address} for "
+                           f"{WORKERLESS_S:g} s; the tasks finished so far are kept")
+    return workerless or now
 
 
 def run_tasks(fn: Callable, tasks: Sequence[Task], workers: int | None = None,
