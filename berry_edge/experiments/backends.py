@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import logging
 import multiprocessing as mp
 import os
 import signal
@@ -134,7 +135,7 @@ def connect_dask(scheduler: Any) -> Any:
             check_workers(client)
         except BaseException:
             if client is not scheduler:
-                client.close()
+                close_dask(client)
             raise
         _checked.add(client)
     return client
@@ -295,7 +296,21 @@ def run_dask(fn: Callable, tasks: Sequence[Task], scheduler: Any
         if client.status == "running":
             client.cancel(futures)
         if own:
-            client.close()
+            close_dask(client)
+
+
+def close_dask(client: Any) -> None:
+    """Closes a client; after a lost scheduler, without the traceback distributed logs when
+    closing cancels its reconnection (the run has said what happened in one line)."""
+    if client.status in ("running", "closed"):
+        client.close()
+        return
+    log = logging.getLogger("distributed")
+    level, log.level = log.level, logging.CRITICAL + 1
+    try:
+        client.close(timeout=5)
+    finally:
+        log.setLevel(level)
 
 
 def _is_client(scheduler: Any) -> bool:

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from berry_edge.errors import BerryError
-from berry_edge.experiments.backends import connect_dask
+from berry_edge.experiments.backends import close_dask, connect_dask
 from berry_edge.experiments.evaluate import validate_case
 from berry_edge.experiments.reproduce import ablation
 from berry_edge.experiments.reproduce.budget import Budget
@@ -103,7 +103,7 @@ def reproduce(tables: Sequence[str], budget: Budget, out: Path, workers: int = 1
         claim_reproduce_dir(out, budget, force)
     except BerryError:
         if isinstance(scheduler, str):
-            client.close()
+            close_dask(client)
         raise
     started, finished_before = time.perf_counter(), finished_tasks(out / TASKS_DIR)
     try:
@@ -112,7 +112,7 @@ def reproduce(tables: Sequence[str], budget: Budget, out: Path, workers: int = 1
         raise Interrupted.of(exc, tasks, out / TASKS_DIR) from None
     finally:
         if isinstance(scheduler, str):
-            client.close()
+            close_dask(client)
         invocations = record_invocation(out, time.perf_counter() - started,
                                         finished_tasks(out / TASKS_DIR) - finished_before,
                                         workers, command)
