@@ -121,6 +121,12 @@ def write_text_atomic(path: Path, text: str) -> None:
         tmp.write_text(text)
 
 
+def write_bytes_atomic(path: Path, content: bytes) -> None:
+    """`path.write_bytes(content)`, atomically."""
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(content)
+
+
 def save_arrays(path: Path, arrays: dict[str, Any]) -> None:
     """A resumable checkpoint (`np.savez` of `arrays`), written atomically."""
     import numpy as np

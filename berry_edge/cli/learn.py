@@ -16,7 +16,7 @@ from berry_edge.cli.util import (
     warn_if_no_updates,
     worker_count,
 )
-from berry_edge.errors import BerryError
+from berry_edge.errors import BerryError, ClusterError
 from berry_edge.experiments.ondevice import (
     REPORT_FILE,
     TABLE_FILE,
@@ -60,7 +60,10 @@ on-device table. Ctrl-C saves a checkpoint; continue with --resume RUN_DIR.
 --dies K learns on dies --die .. --die + K - 1, each its own UAV and run directory
 (RUN_DIR/die-D), on --workers processes, and prints the table over the dies: per die the
 offline and on-device success on that die's missions with their paired difference, and the
-mean with the spread. --resume continues such a job die by die.
+mean with the spread. --resume continues such a job die by die. With --scheduler
+tcp://host:8786 each die is a task on that Dask cluster (docs/cluster.md): its run directory
+comes back into RUN_DIR/die-D with the same files as a local run; a die cut short there
+starts again when the job is resumed.
 """
 
 
@@ -108,7 +111,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--force", action="store_true", help="replace an existing run directory")
     p.add_argument("--resume", metavar="RUN_DIR",
                    help="continue an interrupted run with its saved config (other options "
-                        "but --workers, --no-progress and --no-keep-checkpoint are ignored)")
+                        "but --workers, --scheduler, --no-progress and --no-keep-checkpoint "
+                        "are ignored)")
     p.add_argument("--keep-checkpoint", action=argparse.BooleanOptionalAction, default=True,
                    help=f"keep the resume checkpoint ({STATE_FILE}) of a finished run; "
                         "--no-keep-checkpoint deletes it once report.json and table.txt are "
@@ -117,6 +121,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=worker_count, default=None,
                    help="processes for the dies of --dies and for the final evaluation, also "
                         "with --resume (default: all cores)")
+    p.add_argument("--scheduler", metavar="ADDR",
+                   help="with --dies: run each die as a task on this Dask scheduler "
+                        "(tcp://host:8786) instead of --workers processes, also with --resume")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_learn)
 
@@ -144,6 +151,9 @@ def _learn(args: argparse.Namespace) -> int:
         out = prepare_run_dir(out, args.force, command_line(["learn", "--resume", str(out)]))
         if not warn_if_no_updates(cfg.steps, cfg.learning_starts, "learn"):
             warn_if_no_window_closes(cfg)
+    if args.scheduler is not None and cfg.dies < 2:
+        raise BerryError("--scheduler runs the dies of --dies K (K >= 2) on a Dask cluster; "
+                         "one die runs here")
     try:
         if cfg.dies > 1:
             return _learn_dies(cfg, out, args)
@@ -214,8 +224,13 @@ def interrupted_message(argv: list[str], out: Path, cfg: LearnConfig) -> str:
 
 
 def _learn_dies(cfg: LearnConfig, out: Path, args: argparse.Namespace) -> int:
-    report = learn_dies(cfg, out, resume=bool(args.resume), workers=args.workers,
-                        progress=not args.no_progress)
+    try:
+        report = learn_dies(cfg, out, resume=bool(args.resume), workers=args.workers,
+                            progress=not args.no_progress, scheduler=args.scheduler)
+    except ClusterError as exc:  # the finished dies are kept: --resume continues the job
+        exc.resume = command_line(["learn", "--resume", str(out), "--scheduler",
+                                   args.scheduler])
+        raise
     dropped = drop_checkpoints(out, cfg) if not args.keep_checkpoint else []
     decoding = ", unsigned activation decoding" if cfg.unsigned_activations else ""
     print(f"on-device learning on {cfg.dies} dies of {report['chip']} at {cfg.vdd_rel:g} Vmin, "

@@ -26,7 +26,7 @@ from berry_edge.blas import available_cores, one_blas_thread
 from berry_edge.errors import BerryError, ClusterError
 from berry_edge.interrupts import on_leave, requested
 from berry_edge.resources import shipped_files
-from berry_edge.runio import atomic_path
+from berry_edge.runio import write_bytes_atomic
 
 Task = tuple[Any, int]
 
@@ -146,8 +146,8 @@ def scheduler_address(client: Any) -> str:
 
 
 def check_workers(client: Any, wait_s: float = WORKERLESS_S) -> None:
-    """Every worker runs the client's berry-edge (the same version and code, `dask_probe`),
-    else a ClusterError naming the workers that differ; no worker within `wait_s`: a
+    """The scheduler and every worker run the client's berry-edge (the same version and
+    code, `dask_probe`), else a ClusterError naming those that differ; no worker within `wait_s`: a
     ClusterError too (a run without workers would wait forever)."""
     import cloudpickle
 
@@ -161,16 +161,18 @@ def check_workers(client: Any, wait_s: float = WORKERLESS_S) -> None:
                            "(start workers: docs/cluster.md)") from None
     cloudpickle.register_pickle_by_value(dask_probe)
     try:
-        theirs = client.run(dask_probe.installation, on_error="return")
+        theirs = {"the scheduler": client.run_on_scheduler(dask_probe.installation),
+                  **client.run(dask_probe.installation, on_error="return")}
     finally:
         cloudpickle.unregister_pickle_by_value(dask_probe)
     mine = dask_probe.installation()
-    bad = {worker: str(found) for worker, found in sorted(theirs.items()) if found != mine}
+    bad = {where: str(found) for where, found in theirs.items() if found != mine}
     if bad:
         names = "; ".join(f"{w}: {found}" for w, found in bad.items())
-        raise ClusterError(f"{len(bad)} of {len(theirs)} Dask workers of {address} do not run "
-                           f"this {mine}: {names} (install the same berry-edge on every "
-                           "worker: docs/cluster.md)")
+        raise ClusterError(f"{len(bad)} of {len(theirs)} Dask processes of {address} (the "
+                           f"scheduler and each worker) do not run this {mine}: {names} "
+                           "(install the same berry-edge everywhere and restart them: "
+                           "docs/cluster.md)")
 
 
 def _file_content(text: str) -> tuple[str, dict[str, bytes]]:
@@ -226,8 +228,7 @@ def _unpack(files: dict[str, tuple[str, dict[str, bytes]]]) -> dict[str, Path]:
             target = where / name
             if not target.is_file():
                 target.parent.mkdir(parents=True, exist_ok=True)
-                with atomic_path(target) as tmp:
-                    tmp.write_bytes(content)
+                write_bytes_atomic(target, content)
                 os.utime(target, (0, 0))
         local[text] = where / Path(text).name
     return local

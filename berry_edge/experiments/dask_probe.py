@@ -3,7 +3,8 @@
 `installation()` is sent to every worker by value (the client registers this module with
 cloudpickle's pickle-by-value), so it runs on a worker that cannot import berry-edge too and
 reports that instead of failing to unpickle. It imports nothing of berry-edge at module
-level for the same reason.
+level for the same reason. The scheduler is probed too: it unpickles the task graph, which
+holds berry-edge's objects.
 """
 
 from __future__ import annotations
@@ -19,9 +20,12 @@ def installation() -> str:
         import berry_edge
     except Exception as exc:  # any import failure is what the client reports
         return f"no berry-edge ({type(exc).__name__}: {exc})"
-    root = Path(berry_edge.__file__).parent
-    digest = hashlib.sha256()
-    for path in sorted(root.rglob("*.py")):
-        digest.update(path.relative_to(root).as_posix().encode() + b"\0")
-        digest.update(path.read_bytes())
-    return f"berry-edge {berry_edge.__version__} (code {digest.hexdigest()[:12]})"
+    code = getattr(berry_edge, "_probed_code", None)
+    if code is None:  # once per process: the code it runs, even if the files change later
+        root = Path(berry_edge.__file__).parent
+        digest = hashlib.sha256()
+        for path in sorted(root.rglob("*.py")):
+            digest.update(path.relative_to(root).as_posix().encode() + b"\0")
+            digest.update(path.read_bytes())
+        code = berry_edge._probed_code = digest.hexdigest()[:12]
+    return f"berry-edge {berry_edge.__version__} (code {code})"

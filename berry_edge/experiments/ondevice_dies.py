@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import json
 import math
+import tempfile
+from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -26,12 +28,12 @@ from tqdm import tqdm
 
 from berry_edge.blas import available_cores
 from berry_edge.errors import BerryError
-from berry_edge.experiments.backends import process_pool, run_local
+from berry_edge.experiments.backends import process_pool, run_dask, run_local
 from berry_edge.experiments.ondevice import REPORT_FILE, TABLE_FILE, check_inputs, learn
 from berry_edge.rl.config import LearnConfig
 from berry_edge.rl.ondevice import CONFIG_FILE, STATE_FILE, Interrupted, check_resumable
 from berry_edge.rl.plots import plot_on_device_dies
-from berry_edge.runio import record_run
+from berry_edge.runio import record_run, write_bytes_atomic
 
 MODES = ("offline_berry", "on_device_berry", "baseline")
 
@@ -56,10 +58,34 @@ def learn_one_die(cfg: LearnConfig, out_dir: str) -> dict[str, Any]:
     return learn(cfg, out, resume=resume, progress=False, workers=1)
 
 
+def run_files(run_dir: Path) -> dict[str, bytes]:
+    """A run directory's files by their path inside it."""
+    if not run_dir.is_dir():
+        return {}
+    return {p.relative_to(run_dir).as_posix(): p.read_bytes()
+            for p in sorted(run_dir.rglob("*")) if p.is_file()}
+
+
+def learn_one_die_remote(cfg: LearnConfig, files: dict[str, bytes]) -> dict[str, bytes]:
+    """`learn_one_die` as a cluster task: the die's run directory travels as content (what
+    the client holds of it, e.g. a checkpoint to continue from, and back the finished run's
+    files), so no path of the client needs to exist on the worker."""
+    with tempfile.TemporaryDirectory(prefix="berry-edge-die-") as tmp:
+        out = die_dir(Path(tmp), cfg.die)  # its name is in the files (learning.png's title)
+        for name, content in files.items():
+            (out / name).parent.mkdir(parents=True, exist_ok=True)
+            (out / name).write_bytes(content)
+        learn_one_die(cfg, str(out))
+        return run_files(out)
+
+
 def learn_dies(cfg: LearnConfig, out_dir: Path, resume: bool = False,
-               workers: int | None = None, progress: bool = True) -> dict[str, Any]:
-    """Learns on dies cfg.die .. cfg.die + cfg.dies - 1 on `workers` processes and writes
-    the table over them. `resume` continues a job started with `cfg` in `out_dir`."""
+               workers: int | None = None, progress: bool = True,
+               scheduler: Any = None) -> dict[str, Any]:
+    """Learns on dies cfg.die .. cfg.die + cfg.dies - 1 on `workers` processes, or as one
+    task per die on the Dask cluster `scheduler` (each die's files written into DIR/die-D
+    as it finishes: the same layout and files as locally), and writes the table over them.
+    `resume` continues a job started with `cfg` in `out_dir`."""
     if resume:
         if (out_dir / REPORT_FILE).is_file():
             raise BerryError(f"{out_dir} has already finished ({REPORT_FILE} is there)")
@@ -67,31 +93,57 @@ def learn_dies(cfg: LearnConfig, out_dir: Path, resume: bool = False,
     check_inputs(cfg)
     if not resume:
         record_run(out_dir, "learn", cfg.to_dict())
-    tasks = [(c, str(die_dir(out_dir, c.die))) for c in die_configs(cfg)]
-    reports: list[Any] = [None] * len(tasks)
-    pool = process_pool(min(workers or available_cores(), len(tasks))) if len(tasks) > 1 else None
+    configs = die_configs(cfg)
+    reports: list[Any] = [None] * len(configs)
     try:
-        with tqdm(total=len(tasks), disable=not progress, unit="die",
+        with tqdm(total=len(configs), disable=not progress, unit="die",
                   desc=f"learn {cfg.chip} {cfg.vdd_rel:g} Vmin, {cfg.dies} dies") as bar:
-            for i, report in run_local(learn_one_die, tasks, 1, pool):
+            for i, report in _run_dies(configs, out_dir, workers, scheduler):
                 reports[i] = report
                 bar.update()
     except KeyboardInterrupt:
         raise Interrupted(str(out_dir)) from None
-    finally:
-        if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
     report = dies_table(cfg, reports)
     (out_dir / REPORT_FILE).write_text(json.dumps(report, indent=2) + "\n")
     (out_dir / TABLE_FILE).write_text(format_dies_table(report) + "\n")
     mean = report["mean"]
-    plot_on_device_dies(out_dir, [die_dir(out_dir, c.die) for c in die_configs(cfg)],
+    plot_on_device_dies(out_dir, [die_dir(out_dir, c.die) for c in configs],
                         cfg.steps, {
                             "offline, report missions (mean)":
                                 mean["offline_berry"]["mean"] / 100,
                             "on-device, report missions (mean)":
                                 mean["on_device_berry"]["mean"] / 100})
     return report
+
+
+def _run_dies(configs: list[LearnConfig], out_dir: Path, workers: int | None,
+              scheduler: Any) -> Iterator[tuple[int, dict[str, Any]]]:
+    """(die index, report) as the dies finish: locally on a process pool, or on the cluster
+    for the dies without a report yet (a finished die is read back, never sent)."""
+    if scheduler is None:
+        tasks = [(c, str(die_dir(out_dir, c.die))) for c in configs]
+        pool = (process_pool(min(workers or available_cores(), len(tasks)))
+                if len(tasks) > 1 else None)
+        try:
+            yield from run_local(learn_one_die, tasks, 1, pool)
+        finally:
+            if pool is not None:
+                pool.shutdown(wait=True, cancel_futures=True)
+        return
+    todo = []
+    for i, c in enumerate(configs):
+        report_file = die_dir(out_dir, c.die) / REPORT_FILE
+        if report_file.is_file():
+            yield i, json.loads(report_file.read_text())
+        else:
+            todo.append(i)
+    tasks = [(configs[i], run_files(die_dir(out_dir, configs[i].die))) for i in todo]
+    for k, files in run_dask(learn_one_die_remote, tasks, scheduler):
+        run_dir = die_dir(out_dir, configs[todo[k]].die)
+        for name, content in sorted(files.items(), key=lambda f: f[0] == REPORT_FILE):
+            (run_dir / name).parent.mkdir(parents=True, exist_ok=True)
+            write_bytes_atomic(run_dir / name, content)  # report.json last: the die is done
+        yield todo[k], json.loads(files[REPORT_FILE])
 
 
 def check_resumable_job(cfg: LearnConfig, out_dir: Path) -> None:
