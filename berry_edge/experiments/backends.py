@@ -306,12 +306,12 @@ def close_dask(client: Any) -> None:
     if client.status in ("running", "closed"):
         client.close()
         return
-    log = logging.getLogger("distributed")
-    level, log.level = log.level, logging.CRITICAL + 1
+    before = logging.root.manager.disable  # distributed's loggers set their own levels
+    logging.disable(logging.CRITICAL)
     try:
         client.close(timeout=5)
     finally:
-        log.setLevel(level)
+        logging.disable(before)
 
 
 def _is_client(scheduler: Any) -> bool:
