@@ -206,3 +206,37 @@ def test_a_worker_without_berry_edge_is_refused_in_one_line(cluster, inputs, tmp
     assert f"{bare}: no berry-edge (ImportError: berry-edge is not installed here)" in lines[0]
     assert "1 of 3 Dask processes" in lines[0]
     assert lines[1].startswith("continue with: berry-edge evaluate")
+
+
+def test_tasks_carry_the_files_they_name_by_path_not_bundled_names(inputs, tmp_path,
+                                                                    monkeypatch):
+    from berry_edge.experiments import backends
+    from berry_edge.experiments.evaluate import Case
+    from berry_edge.resources import resolve, shipped_files
+
+    monkeypatch.chdir(inputs)
+    case = Case(policy="mine.npz", chip="chip2", vdd_rel=0.7, world=str(inputs / "world.yaml"))
+    files = backends.shipment([(case, 0), (case, 1)])
+    assert sorted(files) == sorted(["mine.npz", str(inputs / "world.yaml")])
+    monkeypatch.setattr(backends, "SHIPPED_DIR", tmp_path / "worker")
+    monkeypatch.chdir(tmp_path)  # the worker's cwd: no mine.npz there
+    local = backends._unpack(files)
+    with shipped_files(local):
+        policy = resolve("policies", "mine.npz", ".npz", "policy")
+        assert policy.read_bytes() == (inputs / "mine.npz").read_bytes()
+        assert policy.is_relative_to(tmp_path / "worker")
+        assert resolve("chips", "chip2", ".yaml", "chip").name == "chip2.yaml"
+    assert backends._unpack(files) == local, "one directory per content"
+
+
+def test_a_scheduler_without_workers_is_one_error_not_a_hang(monkeypatch):
+    import distributed
+
+    from berry_edge.errors import ClusterError
+    from berry_edge.experiments import backends
+
+    monkeypatch.setattr(backends, "WORKERLESS_S", 1.0)
+    with distributed.LocalCluster(n_workers=0, dashboard_address=None,
+                                  scheduler_kwargs={"host": "127.0.0.1"}) as empty:
+        with pytest.raises(ClusterError, match="no Dask worker joined the scheduler"):
+            list(backends.run_dask(max, [(1, 2)], empty.scheduler_address))

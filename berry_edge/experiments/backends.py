@@ -145,7 +145,7 @@ def scheduler_address(client: Any) -> str:
     return str(getattr(client.scheduler, "address", client.scheduler))
 
 
-def check_workers(client: Any, wait_s: float = WORKERLESS_S) -> None:
+def check_workers(client: Any) -> None:
     """The scheduler and every worker run the client's berry-edge (the same version and
     code, `dask_probe`), else a ClusterError naming those that differ; no worker within `wait_s`: a
     ClusterError too (a run without workers would wait forever)."""
@@ -155,9 +155,10 @@ def check_workers(client: Any, wait_s: float = WORKERLESS_S) -> None:
 
     address = scheduler_address(client)
     try:
-        client.wait_for_workers(1, timeout=wait_s)
+        client.wait_for_workers(1, timeout=WORKERLESS_S)
     except TimeoutError:
-        raise ClusterError(f"no Dask worker joined the scheduler {address} in {wait_s:g} s "
+        raise ClusterError(f"no Dask worker joined the scheduler {address} in "
+                           f"{WORKERLESS_S:g} s "
                            "(start workers: docs/cluster.md)") from None
     cloudpickle.register_pickle_by_value(dask_probe)
     try:
