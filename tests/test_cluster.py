@@ -240,3 +240,22 @@ def test_a_scheduler_without_workers_is_one_error_not_a_hang(monkeypatch):
                                   scheduler_kwargs={"host": "127.0.0.1"}) as empty:
         with pytest.raises(ClusterError, match="no Dask worker joined the scheduler"):
             list(backends.run_dask(max, [(1, 2)], empty.scheduler_address))
+
+
+@pytest.mark.slow
+def test_reproduce_with_its_learning_runs_on_a_cluster_gives_the_local_tables(
+        cluster, tiny_policy, tmp_path):
+    from test_reproduce import TINY_BUDGET, _tiny_policies
+
+    from berry_edge.experiments.reproduce import reproduce
+
+    cluster.start()
+    for out, where in (("local", {"workers": 1}), ("dask", {"scheduler": cluster.address})):
+        reproduce(["robustness", "on-device"], TINY_BUDGET, tmp_path / out,
+                  policies=_tiny_policies(tiny_policy), progress=False, **where)
+    learned = list((tmp_path / "dask" / "runs").glob("learn-*/report.json"))
+    assert learned, "the learning runs' files came back from the cluster"
+    for table, name in (("robustness", "missions.csv"), ("robustness", "comparison.csv"),
+                        ("on-device", "comparison.csv"), ("on-device", "dies.csv")):
+        assert ((tmp_path / "dask" / table / name).read_bytes()
+                == (tmp_path / "local" / table / name).read_bytes()), (table, name)

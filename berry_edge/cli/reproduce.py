@@ -32,8 +32,9 @@ tables:
 """ + "\n".join(f"  {name:<13} {t.reproduces}" for name, t in TABLES.items()) + """
   all           every table above
 
---scheduler tcp://host:8786 sends the evaluation tasks to an existing Dask cluster (the
-`dask` extra; workers need berry-edge installed); the learning runs stay on this machine.
+--scheduler tcp://host:8786 sends every task, the learning runs and the evaluation tasks
+together, to an existing Dask cluster (the `dask` extra; docs/cluster.md): the outputs are
+written here, as locally.
 """
 
 
@@ -62,7 +63,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, default=available_cores(),
                    help="processes (default: all cores)")
     p.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786) for the "
-                                       "evaluation tasks")
+                                       "tasks (docs/cluster.md)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_reproduce)
 

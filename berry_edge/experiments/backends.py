@@ -28,7 +28,8 @@ from berry_edge.interrupts import on_leave, requested
 from berry_edge.resources import shipped_files
 from berry_edge.runio import write_bytes_atomic
 
-Task = tuple[Any, int]
+Task = tuple[Any, ...]
+"""A task's arguments: (case, map index) for most, whatever `fn` takes."""
 
 
 def _init_worker() -> None:
@@ -267,8 +268,8 @@ def run_dask(fn: Callable, tasks: Sequence[Task], scheduler: Any
             return
         [files] = client.scatter([shipment(tasks)], hash=False)
         n = len(tasks)
-        specs, indices = zip(*tasks, strict=True)
-        futures = client.map(on_worker, [fn] * n, [files] * n, specs, indices, pure=False)
+        futures = client.map(on_worker, [fn] * n, [files] * n, *zip(*tasks, strict=True),
+                             pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
         pending = dask_completed(futures)
         idle, workerless = time.monotonic(), None

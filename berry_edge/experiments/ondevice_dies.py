@@ -58,25 +58,34 @@ def learn_one_die(cfg: LearnConfig, out_dir: str) -> dict[str, Any]:
     return learn(cfg, out, resume=resume, progress=False, workers=1)
 
 
-def run_files(run_dir: Path) -> dict[str, bytes]:
-    """A run directory's files by their path inside it."""
-    if not run_dir.is_dir():
+def resumable_files(run_dir: Path) -> dict[str, bytes]:
+    """What a cluster task needs of a run directory to continue it, by path inside it: its
+    files if it holds a checkpoint, else nothing (the run starts afresh, as locally)."""
+    if not (run_dir / STATE_FILE).is_file():
         return {}
     return {p.relative_to(run_dir).as_posix(): p.read_bytes()
             for p in sorted(run_dir.rglob("*")) if p.is_file()}
 
 
-def learn_one_die_remote(cfg: LearnConfig, files: dict[str, bytes]) -> dict[str, bytes]:
-    """`learn_one_die` as a cluster task: the die's run directory travels as content (what
-    the client holds of it, e.g. a checkpoint to continue from, and back the finished run's
-    files), so no path of the client needs to exist on the worker."""
-    with tempfile.TemporaryDirectory(prefix="berry-edge-die-") as tmp:
-        out = die_dir(Path(tmp), cfg.die)  # its name is in the files (learning.png's title)
-        for name, content in files.items():
-            (out / name).parent.mkdir(parents=True, exist_ok=True)
-            (out / name).write_bytes(content)
+def learn_remote(cfg: LearnConfig, name: str, files: dict[str, bytes]) -> dict[str, bytes]:
+    """`learn_one_die` as a cluster task: the run directory travels as content (what the
+    client holds of it, and back the finished run's files, by path inside it), so no path of
+    the client needs to exist on the worker. `name` is the directory's name on the client:
+    the files hold it (learning.png's title)."""
+    with tempfile.TemporaryDirectory(prefix="berry-edge-learn-") as tmp:
+        out = Path(tmp) / name
+        write_run_files(out, files)
         learn_one_die(cfg, str(out))
-        return run_files(out)
+        return {p.relative_to(out).as_posix(): p.read_bytes()
+                for p in sorted(out.rglob("*")) if p.is_file()}
+
+
+def write_run_files(run_dir: Path, files: dict[str, bytes]) -> None:
+    """A run's files written into `run_dir`, each atomically and report.json last: its
+    presence marks the run finished."""
+    for name, content in sorted(files.items(), key=lambda f: f[0] == REPORT_FILE):
+        (run_dir / name).parent.mkdir(parents=True, exist_ok=True)
+        write_bytes_atomic(run_dir / name, content)
 
 
 def learn_dies(cfg: LearnConfig, out_dir: Path, resume: bool = False,
@@ -137,12 +146,10 @@ def _run_dies(configs: list[LearnConfig], out_dir: Path, workers: int | None,
             yield i, json.loads(report_file.read_text())
         else:
             todo.append(i)
-    tasks = [(configs[i], run_files(die_dir(out_dir, configs[i].die))) for i in todo]
-    for k, files in run_dask(learn_one_die_remote, tasks, scheduler):
-        run_dir = die_dir(out_dir, configs[todo[k]].die)
-        for name, content in sorted(files.items(), key=lambda f: f[0] == REPORT_FILE):
-            (run_dir / name).parent.mkdir(parents=True, exist_ok=True)
-            write_bytes_atomic(run_dir / name, content)  # report.json last: the die is done
+    dirs = [die_dir(out_dir, configs[i].die) for i in todo]
+    tasks = [(configs[i], d.name, resumable_files(d)) for i, d in zip(todo, dirs, strict=True)]
+    for k, files in run_dask(learn_remote, tasks, scheduler):
+        write_run_files(dirs[k], files)
         yield todo[k], json.loads(files[REPORT_FILE])
 
 

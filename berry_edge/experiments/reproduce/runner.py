@@ -6,7 +6,9 @@ learning task is one die's on-device run (`experiments.ondevice.learn`) in DIR/r
 which checkpoints as it learns; its report and learning curve land in DIR/tasks/<id>.json
 (then the checkpoint is deleted; the run directory keeps the learned policy and metrics).
 A killed run re-run with the same command skips the finished tasks, resumes the learning
-runs from their checkpoints and reaches the same numbers bit for bit.
+runs from their checkpoints and reaches the same numbers bit for bit. On a Dask cluster the
+learning runs are tasks too, submitted with the evaluation tasks; a learning run's directory
+travels as content, so one cut short on the cluster starts again from what the client holds.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from tqdm import tqdm
 from berry_edge.experiments.backends import process_pool, run_tasks
 from berry_edge.experiments.evaluate import Case, run_task
 from berry_edge.experiments.ondevice import REPORT_FILE, learn
+from berry_edge.experiments.ondevice_dies import learn_remote, resumable_files, write_run_files
 from berry_edge.experiments.sweep import task_id
 from berry_edge.rl.config import LearnConfig
 from berry_edge.rl.ondevice import METRICS_FILE, STATE_FILE
@@ -89,6 +92,24 @@ def run_one(spec: Case | LearnTask, index: int) -> Any:
     return learn_die(spec)
 
 
+def run_remote(spec: Case | LearnTask, arg: Any) -> Any:
+    """A task on a Dask cluster: an evaluation task's rows (`arg`: the map index), or a
+    learning run's files (`arg`: what the client holds of its run directory,
+    `ondevice_dies.learn_remote`), which the client writes back before it reads the result
+    from them (`learn_die`)."""
+    if isinstance(spec, Case):
+        return run_task(spec, arg)
+    return learn_remote(spec.cfg, Path(spec.run_dir).name, arg)
+
+
+def remote_args(task: Task) -> tuple[Any, Any]:
+    """`run_remote`'s arguments for a task: a learning run's directory goes as content."""
+    spec, index = task
+    if isinstance(spec, LearnTask):
+        return spec, resumable_files(Path(spec.run_dir))
+    return spec, index
+
+
 def learn_die(task: LearnTask) -> dict[str, Any]:
     """Learns (resuming from a checkpoint if there is one) and evaluates one die."""
     out = Path(task.run_dir)
@@ -119,33 +140,31 @@ def load_result(store: Path, task: Task) -> Any:
 
 def execute(tasks: Sequence[Task], store: Path, workers: int, client: Any = None,
             progress: bool = True) -> None:
-    """Runs every task whose file is not in `store` yet. Learning runs
-    go first (they are the long ones) and stay on this machine: the learner checkpoints on
-    SIGINT/SIGTERM, which needs a process's main thread, and Dask runs tasks in threads;
-    with a `client` the evaluation tasks go to the cluster."""
+    """Runs every task whose file is not in `store` yet, learning runs first (they are the
+    long ones): on `workers` local processes, or with a `client` all of them at once on its
+    Dask cluster, the learning runs' directories travelling as content (`run_remote`)."""
     store.mkdir(parents=True, exist_ok=True)
     todo = [t for t in tasks if not (store / f"{key_of(t)}.json").is_file()]
-    learning = [t for t in todo if isinstance(t[0], LearnTask)]
-    evaluation = [t for t in todo if not isinstance(t[0], LearnTask)]
+    todo.sort(key=lambda t: not isinstance(t[0], LearnTask))
     total = sum(cost_of(t) for t in tasks)
-    batches = [(learning + evaluation, None)] if client is None else [
-        (learning, None), (evaluation, client)]
-    pool = process_pool(workers) if workers > 1 and len(todo) > 1 else None
+    pool = process_pool(workers) if client is None and workers > 1 and len(todo) > 1 else None
+    results = (run_tasks(run_one, todo, workers, None, pool) if client is None
+               else run_tasks(run_remote, [remote_args(t) for t in todo], scheduler=client))
     with tqdm(total=total, initial=total - sum(cost_of(t) for t in todo), unit="mission",
               unit_scale=True, disable=not progress, desc="reproduce",
               bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} missions [{elapsed}<{remaining}]"
               ) as bar:
         try:
-            for batch, scheduler in batches:
-                if not batch:
-                    continue
-                for i, result in run_tasks(run_one, batch, workers, scheduler, pool):
-                    with atomic_path(store / f"{key_of(batch[i])}.json") as tmp:
-                        tmp.write_text(json.dumps(_record(batch[i], result)))
-                    spec = batch[i][0]
-                    if isinstance(spec, LearnTask):  # recorded: its 20 MB checkpoint is done
-                        (Path(spec.run_dir) / STATE_FILE).unlink(missing_ok=True)
-                    bar.update(cost_of(batch[i]))
+            for i, result in results:
+                spec = todo[i][0]
+                if isinstance(spec, LearnTask) and client is not None:
+                    write_run_files(Path(spec.run_dir), result)
+                    result = learn_die(spec)  # read back from the files just written
+                with atomic_path(store / f"{key_of(todo[i])}.json") as tmp:
+                    tmp.write_text(json.dumps(_record(todo[i], result)))
+                if isinstance(spec, LearnTask):  # recorded: its 20 MB checkpoint is done
+                    (Path(spec.run_dir) / STATE_FILE).unlink(missing_ok=True)
+                bar.update(cost_of(todo[i]))
         finally:
             if pool is not None:
                 pool.shutdown(cancel_futures=True)
