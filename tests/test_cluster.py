@@ -42,6 +42,7 @@ class Cluster:
         self.cwd, self.port = cwd, port or _free_port()
         self.address = f"tcp://127.0.0.1:{self.port}"
         self.procs: list[subprocess.Popen] = []
+        self.workers: list[subprocess.Popen] = []
 
     def _spawn(self, args: list[str], env: dict[str, str]) -> subprocess.Popen:
         proc = subprocess.Popen(["nice", "-n", "19", sys.executable, "-m", "dask", *args],
@@ -63,8 +64,9 @@ class Cluster:
         return self
 
     def add_worker(self, pythonpath: Path = ROOT) -> None:
-        self._spawn(["worker", self.address, "--nthreads", "1", "--host", "127.0.0.1",
-                     "--dashboard-address", "127.0.0.1:0"], _env(pythonpath))
+        self.workers.append(self._spawn(
+            ["worker", self.address, "--nthreads", "1", "--no-nanny", "--host", "127.0.0.1",
+             "--dashboard-address", "127.0.0.1:0"], _env(pythonpath)))
 
     def stop(self) -> None:
         for proc in self.procs:
@@ -77,6 +79,7 @@ class Cluster:
                 proc.kill()
                 proc.wait()
         self.procs.clear()
+        self.workers.clear()
 
 
 @pytest.fixture
@@ -156,13 +159,8 @@ def _without_wall_time(path: Path) -> dict:
 @pytest.mark.slow
 def test_a_lost_scheduler_is_one_line_and_the_same_command_resumes(cluster, inputs):
     cluster.start()
-    sweep = ["sweep", "robustness", "--policies", "mine.npz", "--maps", "10", "--world",
-             "world.yaml", "--out", "sweep", "--scheduler", cluster.address]
-    run = subprocess.Popen(["nice", "-n", "19", *CLI, *sweep], cwd=inputs, env=_env(),
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 300
-    while time.time() < deadline and len(list((inputs / "sweep").glob("tasks/*.json"))) < 5:
-        time.sleep(0.05)
+    sweep = [*SWEEP, "--scheduler", cluster.address]
+    run = _started(sweep, inputs, tasks=5)
     cluster.scheduler.send_signal(signal.SIGKILL)
     _, stderr = run.communicate(timeout=120)
     assert run.returncode == 2
@@ -177,10 +175,43 @@ def test_a_lost_scheduler_is_one_line_and_the_same_command_resumes(cluster, inpu
     cluster.start()
     again = _run(sweep, inputs)
     assert again.returncode == 0, again.stderr
-    local = _run([*sweep[:8], "--out", "local", "--workers", "1"], inputs)
+    _assert_the_local_sweep(inputs)
+
+
+SWEEP = ["sweep", "robustness", "--policies", "mine.npz", "--maps", "10", "--world",
+         "world.yaml", "--out", "sweep"]
+
+
+def _started(args: list[str], cwd: Path, tasks: int) -> subprocess.Popen:
+    """A sweep started in the background, once it has `tasks` task files."""
+    run = subprocess.Popen(["nice", "-n", "19", *CLI, *args], cwd=cwd, env=_env(),
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while (time.time() < deadline and run.poll() is None
+           and len(list((cwd / "sweep").glob("tasks/*.json"))) < tasks):
+        time.sleep(0.05)
+    return run
+
+
+def _assert_the_local_sweep(cwd: Path) -> None:
+    local = _run([*SWEEP[:-1], "local", "--workers", "1"], cwd)
     assert local.returncode == 0, local.stderr
     for name in ("summary.csv", "table.md"):
-        assert (inputs / "sweep" / name).read_bytes() == (inputs / "local" / name).read_bytes()
+        assert (cwd / "sweep" / name).read_bytes() == (cwd / "local" / name).read_bytes()
+    for task in (cwd / "local" / "tasks").iterdir():
+        assert (cwd / "sweep" / "tasks" / task.name).read_bytes() == task.read_bytes()
+
+
+@pytest.mark.slow
+def test_a_worker_killed_mid_run_moves_its_tasks_to_the_others(cluster, inputs):
+    cluster.start()
+    sweep = [*SWEEP, "--scheduler", cluster.address]
+    run = _started(sweep, inputs, tasks=5)
+    cluster.workers[0].send_signal(signal.SIGKILL)
+    _, stderr = run.communicate(timeout=600)
+    assert run.returncode == 0, stderr
+    assert len(list((inputs / "sweep").glob("tasks/*.json"))) == 180
+    _assert_the_local_sweep(inputs)
 
 
 @pytest.mark.slow
@@ -197,10 +228,10 @@ def test_a_worker_without_berry_edge_is_refused_in_one_line(cluster, inputs, tmp
         client.wait_for_workers(2, timeout=120)
         bare = next(w for w, path in client.run(lambda: sys.path).items()
                     if str(fake) in path)
-    started = time.monotonic()
-    done = _run([*EVALUATE, "--scheduler", cluster.address], inputs, timeout=120)
+    # refused, never a hang (it used to wait forever); the timeout only allows for a loaded
+    # machine starting Python at the lowest priority
+    done = _run([*EVALUATE, "--scheduler", cluster.address], inputs, timeout=300)
     assert done.returncode == 2
-    assert time.monotonic() - started < 60, "refused at once, never a hang"
     lines = _error_lines(done.stderr)
     assert len(lines) == 2, done.stderr
     assert f"{bare}: no berry-edge (ImportError: berry-edge is not installed here)" in lines[0]

@@ -266,7 +266,8 @@ def run_dask(fn: Callable, tasks: Sequence[Task], scheduler: Any
     try:
         if not tasks:
             return
-        [files] = client.scatter([shipment(tasks)], hash=False)
+        # a task of its own, not scattered data: lost with a worker, it is computed again
+        files = client.submit(dict, shipment(tasks), pure=False)
         n = len(tasks)
         futures = client.map(on_worker, [fn] * n, [files] * n, *zip(*tasks, strict=True),
                              pure=False)
