@@ -161,7 +161,7 @@ def _learn(args: argparse.Namespace) -> int:
                        workers=args.workers)
         dropped = drop_checkpoints(out, cfg) if not args.keep_checkpoint else []
     except (Interrupted, Stopped):
-        print(interrupted_message(args.argv, out, cfg), file=sys.stderr)
+        print(interrupted_message(args.argv, out, cfg, args.scheduler), file=sys.stderr)
         return stop_exit_code()
     except Diverged as exc:
         print(f"berry-edge: training diverged: {exc}", file=sys.stderr)
@@ -204,9 +204,19 @@ def warn_if_no_window_closes(cfg: LearnConfig) -> None:
               "a smaller --guard-window (0: off)", file=sys.stderr)
 
 
-def interrupted_message(argv: list[str], out: Path, cfg: LearnConfig) -> str:
+def resume_command(out: Path, scheduler: str | None = None) -> str:
+    """The command that continues the run in `out` (on the same cluster, if one ran it)."""
+    return command_line(["learn", "--resume", str(out),
+                         *(["--scheduler", scheduler] if scheduler else [])])
+
+
+def interrupted_message(argv: list[str], out: Path, cfg: LearnConfig,
+                        scheduler: str | None = None) -> str:
     """What an interrupted `learn` saved and the command that continues it."""
-    resume = f"resume with: {command_line(['learn', '--resume', str(out)])}"
+    resume = f"resume with: {resume_command(out, scheduler)}"
+    if cfg.dies > 1 and scheduler:
+        return (f"berry-edge: interrupted; the finished dies are kept in {out / 'die-D'} "
+                f"(those cut short on the cluster start again)\n{resume}")
     if cfg.dies > 1:
         return (f"berry-edge: interrupted; each die's run keeps its last checkpoint in "
                 f"{out / 'die-D' / STATE_FILE}\n{resume}")
@@ -220,7 +230,7 @@ def interrupted_message(argv: list[str], out: Path, cfg: LearnConfig) -> str:
              else f"while learning; {{}} holds step {done} of {cfg.steps} (episode "
                   f"{int(progress['episode'])})")
     return (f"berry-edge: interrupted {phase.format(out / STATE_FILE)}\n"
-            f"resume with: {command_line(['learn', '--resume', str(out)])}")
+            f"{resume}")
 
 
 def _learn_dies(cfg: LearnConfig, out: Path, args: argparse.Namespace) -> int:
@@ -228,8 +238,7 @@ def _learn_dies(cfg: LearnConfig, out: Path, args: argparse.Namespace) -> int:
         report = learn_dies(cfg, out, resume=bool(args.resume), workers=args.workers,
                             progress=not args.no_progress, scheduler=args.scheduler)
     except ClusterError as exc:  # the finished dies are kept: --resume continues the job
-        exc.resume = command_line(["learn", "--resume", str(out), "--scheduler",
-                                   args.scheduler])
+        exc.resume = resume_command(out, args.scheduler)
         raise
     dropped = drop_checkpoints(out, cfg) if not args.keep_checkpoint else []
     decoding = ", unsigned activation decoding" if cfg.unsigned_activations else ""
