@@ -261,10 +261,12 @@ def test_the_readme_quotes_the_committed_indexes_as_the_command_wrote_them():
     blocks = dict(re.findall(r"<!-- reproduce-summary: (\S+)[^>]*-->\n(.*?)"
                              r"<!-- /reproduce-summary -->", readme, re.S))
     assert set(blocks) == {"results/paper/report.md", "results/paper-quick/report.md"}
-    for path, block in blocks.items():
-        index = (ROOT / path).read_text()
-        assert block.splitlines() == [line for line in index.splitlines()
-                                      if line.startswith("|")], path
+    for path, block in blocks.items():  # the index's first table: the counts per table
+        lines = (ROOT / path).read_text().splitlines()
+        first = next(i for i, line in enumerate(lines) if line.startswith("|"))
+        end = next((i for i in range(first, len(lines)) if not lines[i].startswith("|")),
+                   len(lines))
+        assert block.splitlines() == lines[first:end], path
     quick, full = ((ROOT / "results" / name / "report.md").read_text()
                    for name in ("paper-quick", "paper"))
     assert "SMOKE RUN" in quick and "Command: `berry-edge reproduce all --quick" in quick
