@@ -290,7 +290,7 @@ def run_dask(fn: Callable, tasks: Sequence[Task], scheduler: Any
                 raise ClusterError(f"a Dask worker of {address} cannot run the task: "
                                    f"{exc}") from None
             except (CancelledError, OSError, TimeoutError):
-                if client.status != "running" or any(f.cancelled() for f in batch):
+                if any(f.cancelled() for f in batch) or not _answers(client):
                     raise _lost(client, address) from None
                 raise
             idle, workerless = time.monotonic(), None
@@ -323,6 +323,18 @@ def _is_client(scheduler: Any) -> bool:
     except ImportError:
         return False
     return isinstance(scheduler, Client)
+
+
+def _answers(client: Any) -> bool:
+    """Whether the scheduler still answers: a gather's connection error (a reset socket) can
+    be its loss, seen before the client's status says so."""
+    if client.status != "running":
+        return False
+    try:
+        client.nthreads()
+    except (OSError, TimeoutError, CancelledError):
+        return False
+    return client.status == "running"
 
 
 def _watch(client: Any, address: str, workerless: float | None) -> float | None:
