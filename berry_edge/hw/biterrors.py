@@ -170,6 +170,12 @@ def flip_random_bits(data: np.ndarray, p: float, seed: int, stream: int = 0) -> 
     return out
 
 
+def random_bit_mask(size: int, p: float, seed: int, stream: int = 0) -> np.ndarray:
+    """`size` uint8 bytes whose bits are set independently w.p. p: the XOR mask (or the
+    faulty-cell / stuck-value mask) `flip_random_bits` would apply to `size` bytes."""
+    return flip_random_bits(np.zeros(size, np.uint8), p, seed, stream)
+
+
 def flip_random_bits_reference(data: np.ndarray, p: float, seed: int,
                                stream: int = 0) -> np.ndarray:
     """Plain-numpy twin of `flip_random_bits`."""
@@ -264,8 +270,7 @@ class FreshBitErrors:
         """The uint8 XOR mask of one sample's `size` activation bytes at `site`'s layer."""
         key = (site.gemm, size)
         if key not in self._masks:
-            self._masks[key] = flip_random_bits(np.zeros(size, np.uint8), self.p, self.seed,
-                                                self.stream(site))
+            self._masks[key] = random_bit_mask(size, self.p, self.seed, self.stream(site))
         return self._masks[key]
 
     def __call__(self, codes: np.ndarray, site: Site) -> np.ndarray:
@@ -306,8 +311,7 @@ class PersistentBitErrors:
         key = (buffer, gemm, size)
         if key not in self._masks:
             stream = derive_key(self.map_index, gemm, 1 if buffer == WEIGHTS else 2)
-            zeros = np.zeros(size, np.uint8)
-            self._masks[key] = flip_random_bits(zeros, self.p, self.seed, stream)
+            self._masks[key] = random_bit_mask(size, self.p, self.seed, stream)
         return self._masks[key]
 
     def _corrupt(self, codes: np.ndarray, buffer: str, gemm: int, shape: tuple[int, ...]
@@ -343,8 +347,7 @@ class StuckAtBitErrors(PersistentBitErrors):
         key = ("stuck/" + buffer, gemm, size)
         if key not in self._masks:
             stream = derive_key(self.map_index, gemm, 3 if buffer == WEIGHTS else 4)
-            self._masks[key] = flip_random_bits(np.zeros(size, np.uint8), 0.5, self.seed,
-                                                stream)
+            self._masks[key] = random_bit_mask(size, 0.5, self.seed, stream)
         return self._masks[key]
 
     def _corrupt(self, codes: np.ndarray, buffer: str, gemm: int, shape: tuple[int, ...]
