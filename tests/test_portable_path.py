@@ -24,6 +24,9 @@ UPDATE_DIGEST = "cb116ccdf7261405"
 """`portable_probe.update_digest()`: the training arithmetic (fixed-order GEMMs and norms,
 docs/architecture.md §9). Re-make it only for a change meant to change training's rounding,
 and say so."""
+FLOAT_UPDATE_DIGEST = "44de0a9888a55b97"
+"""`portable_probe.update_digest(float_clean_pass=True)`: the paper recipe's training
+arithmetic (the float clean pass, `rl.float_pass`); the same rule."""
 
 
 def _probe(out: Path, env: dict[str, str]) -> dict:
@@ -47,6 +50,7 @@ def test_the_avx2_run_took_the_avx2_path(probes):
 def test_update_digest_is_the_committed_one_on_both_paths(probes):
     native, avx2 = probes
     assert native["update"] == avx2["update"] == UPDATE_DIGEST
+    assert native["float_update"] == avx2["float_update"] == FLOAT_UPDATE_DIGEST
 
 
 def test_pinned_rows_are_the_same_on_both_paths(probes):
