@@ -31,6 +31,23 @@ def test_matmul_equals_twin(seed):
     np.testing.assert_array_equal(got, gemm.matmul_reference(a, b))
 
 
+@pytest.mark.parametrize("seed", range(20))
+def test_matmul_nt_has_the_bits_of_matmul_with_a_transpose(seed):
+    # a Linear layer's x @ W.T, computed as (W @ x.T).T: the same bits, NaN and signed
+    # zeros included
+    rng = np.random.default_rng(100 + seed)
+    m, k, n = (int(v) for v in rng.integers(1, 80, 3))
+    dtype = (np.float32, np.float64)[seed % 2]
+    a = (rng.standard_normal((m, k)) * 10.0 ** rng.integers(-3, 4)).astype(dtype)
+    w = rng.standard_normal((n, k)).astype(dtype)
+    if seed % 4 == 1:
+        a.flat[0], w.flat[-1] = np.nan, -0.0
+    got = gemm.matmul_nt(a, w)
+    want = gemm.matmul(a, w.T)
+    assert got.flags.c_contiguous and got.dtype == dtype and got.shape == (m, n)
+    np.testing.assert_array_equal(got.view(np.uint8), want.view(np.uint8))
+
+
 def test_matmul_adds_products_in_k_order():
     # 1 + 2^-24 - 1 in float32: in order, 1 + 2^-24 rounds to 1 and the result is 0; in the
     # other order -1 + 2^-24 is exact and the result is 2^-24

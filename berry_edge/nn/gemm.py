@@ -195,6 +195,16 @@ def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return c
 
 
+def matmul_nt(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """C = A @ B.T for B (N, K) row-major (a Linear layer's x @ W.T), with the bits of
+    `matmul(a, b.T)`: computed as (B @ A.T).T, whose every output is the same products
+    summed in the same order (fma(a, b, c) = fma(b, a, c)). B's N rows become the kernel's
+    long side and A.T (small for a batch) is the only operand copied, where `matmul(a, b.T)`
+    would copy all of B.T and stream it once per tile of A's few rows."""
+    a, b = _operands(a, np.asarray(b).T)
+    return np.ascontiguousarray(matmul(b.T, a.T).T)
+
+
 def matmul_reference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Plain-numpy twin of `matmul`: C = 0, then C = fma(A[:, k], B[k], C) for k in order."""
     a, b = _operands(a, b)

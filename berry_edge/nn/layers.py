@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from berry_edge.nn import functional as F
-from berry_edge.nn.gemm import matmul
+from berry_edge.nn.gemm import matmul, matmul_nt
 
 
 class Layer:
@@ -126,7 +126,7 @@ class Linear(Layer):
 
     def forward(self, x: np.ndarray) -> np.ndarray:
         self._cache = (x,)
-        return matmul(x, self.params["W"].T) + self.params["b"]
+        return matmul_nt(x, self.params["W"]) + self.params["b"]
 
     def backward(self, dy: np.ndarray) -> np.ndarray:
         (x,) = self._cache
