@@ -1,5 +1,5 @@
-"""One exit-code rule for a failing file system (README, Command line): a read-only --out
-and a full disk are one line and exit 2, like bad input, and nothing is left behind."""
+"""One exit-code rule for a failing file system (docs/running.md, exit codes): a read-only
+--out and a full disk are one line and exit 2, like bad input, and nothing is left behind."""
 
 import errno
 from pathlib import Path
@@ -40,8 +40,11 @@ def test_a_full_disk_is_one_line_exit_2(monkeypatch, tmp_path):
     assert "No space left on device" in lines[0] and "rows.csv" in lines[0]
 
 
-def test_the_readme_states_the_rule_once():
-    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
-    flat = " ".join(readme.split())
-    assert "exit 3" not in flat and "exit code 3" not in flat
-    assert "exit code 2, and so is a failing file system" in flat
+def test_the_docs_state_the_rule_once():
+    root = Path(__file__).resolve().parent.parent
+    readme, running = ((root / name).read_text() for name in ("README.md", "docs/running.md"))
+    for text in (readme, running):
+        flat = " ".join(text.split())
+        assert "exit 3" not in flat and "exit code 3" not in flat
+    assert "exit code 2, and so is a failing file system" in " ".join(running.split())
+    assert "exit code 2" in readme and "docs/running.md" in readme

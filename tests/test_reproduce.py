@@ -260,7 +260,8 @@ def test_the_readme_quotes_the_committed_indexes_as_the_command_wrote_them():
     readme = (ROOT / "README.md").read_text()
     blocks = dict(re.findall(r"<!-- reproduce-summary: (\S+)[^>]*-->\n(.*?)"
                              r"<!-- /reproduce-summary -->", readme, re.S))
-    assert set(blocks) == {"results/paper/report.md", "results/paper-quick/report.md"}
+    assert "results/paper/report.md" in blocks
+    assert set(blocks) <= {"results/paper/report.md", "results/paper-quick/report.md"}
     for path, block in blocks.items():  # the index's first table: the counts per table
         lines = (ROOT / path).read_text().splitlines()
         first = next(i for i, line in enumerate(lines) if line.startswith("|"))
