@@ -41,9 +41,10 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
 import berry_edge
-from berry_edge.experiments.tune import wilson, z_for
+from berry_edge.constants import REPORT_SEED_BASE, SELECTION_SEED_BASE
 from berry_edge.nav.camera import HEIGHT, WIDTH
-from berry_edge.rl.rollout import REPORT_SEED_BASE, SELECTION_SEED_BASE, training_seed
+from berry_edge.rl.rollout import training_seed
+from berry_edge.stats import wilson
 
 DEPTH_SIZE = HEIGHT * WIDTH
 REPORT_MISSIONS = 200
@@ -195,7 +196,7 @@ def main(argv: list[str] | None = None) -> None:
     ends = fly(model, make_env(args.world), range(REPORT_SEED_BASE,
                                                   REPORT_SEED_BASE + args.report_missions))
     successes = sum(bool(i["success"]) for i in ends)
-    low, high = wilson(successes, len(ends), z_for(0.95))
+    low, high = wilson(successes, len(ends))
     ok = [i for i in ends if i["success"]] or ends
     minutes = (time.perf_counter() - started) / 60
     print(f"SB3 {stable_baselines3.__version__}, torch {torch.__version__}, {args.steps} steps, "

@@ -1,9 +1,9 @@
 """The house rules of the code base, checked by walking every module's imports.
 
 Imports run one way: cli -> experiments -> rl -> accelerator -> (nn, nav) -> hw, with the
-shared base modules (errors, resources, schema, runio, reference) below all of them; argparse
-lives only in the CLI package; torch and stable_baselines3 only in the policy importer.
-Function-level imports count too.
+shared base modules (constants, errors, resources, schema, runio, stats, reference, ...)
+below all of them; argparse lives only in the CLI package; torch and stable_baselines3 only
+in the policy importer. Function-level imports count too.
 """
 
 from __future__ import annotations

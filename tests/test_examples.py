@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from berry_edge.experiments.tune import wilson, z_for
+from berry_edge.stats import wilson
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
@@ -34,7 +34,7 @@ def test_sb3_dqn_trains_saves_and_reports_a_wilson_interval(tmp_path, capsys):
                       r"interval ([\d.]+)-([\d.]+)\)", out)
     assert found, out
     successes = int(found[2])
-    low, high = wilson(successes, 4, z_for(0.95))
+    low, high = wilson(successes, 4)
     assert [float(found[k]) for k in (1, 3, 4)] == [round(100 * v, 1)
                                                     for v in (successes / 4, low, high)]
     assert "+-" not in out
@@ -46,8 +46,3 @@ def test_sb3_dqn_refuses_a_nonpositive_budget(capsys):
         load_example("sb3_dqn").main(["--steps", "0"])
     assert "argument --steps: must be a positive integer, got 0" in capsys.readouterr().err
 
-
-def test_the_wilson_interval_is_not_walds():
-    """191/200 (the issue's PPO figure): Wilson 91.7-97.6 %, where Wald would give 92.6-98.4."""
-    low, high = wilson(191, 200, z_for(0.95))
-    assert (round(100 * low, 1), round(100 * high, 1)) == (91.7, 97.6)

@@ -11,13 +11,20 @@ from conftest import EASY_WORLD, TINY_ARCH
 
 from berry_edge.cli import main
 from berry_edge.errors import BerryError
-from berry_edge.experiments.evaluate import RANDOM_MAP_SEED, Case, evaluate, mission_seeds
+from berry_edge.experiments.evaluate import (
+    RANDOM_MAP_SEED,
+    Case,
+    evaluate,
+    mission_seeds,
+    summarize,
+)
 from berry_edge.hw.biterrors import PersistentBitErrors, Site
 from berry_edge.hw.chip import Chip
 from berry_edge.nav.flight import C3F2
 from berry_edge.nn.checkpoint import save_checkpoint
 from berry_edge.nn.network import Network
 from berry_edge.nn.summary import load_policy
+from berry_edge.stats import wilson
 
 
 @pytest.fixture(scope="module")
@@ -73,6 +80,19 @@ def test_summary_fields(tiny_policy):
         assert key in s
     assert 0.0 <= s["success_rate"] <= 1.0
     assert s["energy_savings_vs_nominal"] == pytest.approx(1.0)
+
+
+def test_the_summary_interval_is_wilsons_over_the_missions():
+    """2 successes of 2 missions on two maps: the 95 % interval is Wilson's [0.342, 1], not
+    the normal approximation's 1 +- 1.4e-06."""
+    case = Case(policy="c3f2-berry", chip="chip2", vdd_rel=0.70, episodes=1)
+    row = {"success": 1, "collided": 0, "flight_energy_J": 50.0, "flight_time_s": 7.0,
+           "flight_distance_m": 15.0, "ber": 0.01}
+    s = summarize(case, [[row], [row]])
+    assert (s["success_rate_ci95_low"], s["success_rate_ci95_high"]) == wilson(2, 2)
+    assert 0.34 < s["success_rate_ci95_low"] < 0.35 and s["success_rate_ci95_high"] == 1.0
+    lost = summarize(case, [[row], [{**row, "success": 0}]])
+    assert (lost["success_rate_ci95_low"], lost["success_rate_ci95_high"]) == wilson(1, 2)
 
 
 def test_cli_writes_rows_and_never_overwrites(tiny_policy, tmp_path, capsys):

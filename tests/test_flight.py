@@ -33,7 +33,7 @@ from berry_edge.nav.flight import (
     straight_mission,
 )
 from berry_edge.nn.summary import load_policy
-from berry_edge.rl.rollout import REPORT_SEED_BASE
+from berry_edge.stats import mean_interval
 
 DATA = Path(__file__).parent / "data"
 PAPER_SR = 0.884
@@ -107,7 +107,7 @@ def test_calibration_regression_planner_mission_within_2_percent_of_the_paper():
     times = flight_times(chain, MISSIONS.lengths, MISSIONS.turns)
     assert times.mean() == pytest.approx(6.81, rel=0.02)
     assert (times * chain.total_power_W).mean() == pytest.approx(53.19, rel=0.02)
-    assert calibrate.ci95(times) < 0.02 * times.mean()
+    assert mean_interval(times).half_width < 0.02 * times.mean()
 
 
 def test_calibration_regression_the_script_reproduces_the_constants():
@@ -137,7 +137,6 @@ def test_calibration_prints_every_target_and_its_error():
 def test_stored_missions_are_the_planners():
     """The stored legs are what the planner flies now (the first three report maps, legs
     read back from the visited positions as the environment times them)."""
-    assert calibrate.REPORT_SEED_BASE == REPORT_SEED_BASE
     flown = calibrate.fly_planner(3)
     width = flown.lengths.shape[1]
     np.testing.assert_array_equal(flown.seeds, MISSIONS.seeds[:3])

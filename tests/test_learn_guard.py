@@ -22,8 +22,9 @@ from berry_edge.hw.protection import Protection
 from berry_edge.nn.checkpoint import load_checkpoint, save_checkpoint
 from berry_edge.nn.network import Network
 from berry_edge.rl.config import LearnConfig
-from berry_edge.rl.guard import PolicyGuard, Window, z_score
+from berry_edge.rl.guard import PolicyGuard, Window
 from berry_edge.rl.ondevice import learning_protection
+from berry_edge.stats import two_proportion_z
 
 
 def _acc() -> Accelerator:
@@ -47,14 +48,9 @@ def _perturb(acc: Accelerator, by: float) -> None:
     acc.write_back("q")
 
 
-def test_z_score_is_the_pooled_two_proportion_statistic():
-    a, b = Window(0, 0, 18, 20), Window(0, 0, 10, 20)
-    pooled = 28 / 40
-    expected = (0.9 - 0.5) / np.sqrt(pooled * (1 - pooled) * (2 / 20))
-    assert z_score(a, b) == pytest.approx(expected)
-    assert z_score(b, a) == pytest.approx(-expected)
-    assert z_score(Window(0, 0, 20, 20), Window(0, 0, 20, 20)) == 0.0
-    assert z_score(Window(0, 0), b) == 0.0
+def z_score(a: Window, b: Window) -> float:
+    """The guard's test statistic of window a over window b."""
+    return two_proportion_z(a.successes, a.missions, b.successes, b.missions)
 
 
 def test_guard_adopts_only_significantly_better_weights_and_rolls_back_worse_ones():
@@ -306,7 +302,6 @@ def test_the_guard_adopts_on_the_one_sided_quantile():
     """At confidence 0.9 the guard adopts a window whose z over the incumbent is 1.43
     (17/25 against 12/25): above the one-sided quantile 1.28, below the two-sided 1.64, so
     a guard that tested two-sided would keep the incumbent."""
-    from berry_edge.rl.guard import PolicyGuard, Window, z_score
 
     class Device:
         def __init__(self):

@@ -16,6 +16,7 @@ from torch import nn  # noqa: E402
 import berry_edge  # noqa: E402
 from berry_edge.accelerator import Accelerator  # noqa: E402
 from berry_edge.cli import main  # noqa: E402
+from berry_edge.constants import REPORT_SEED_BASE  # noqa: E402
 from berry_edge.errors import BerryError  # noqa: E402
 from berry_edge.experiments.policy_import import import_policy, int8_vs_float  # noqa: E402
 from berry_edge.nav.env import (  # noqa: E402
@@ -26,7 +27,7 @@ from berry_edge.nav.env import (  # noqa: E402
 )
 from berry_edge.nn.checkpoint import load_checkpoint  # noqa: E402
 from berry_edge.nn.summary import load_policy  # noqa: E402
-from berry_edge.rl.rollout import REPORT_SEED_BASE, stack  # noqa: E402
+from berry_edge.rl.rollout import stack  # noqa: E402
 
 NATURE_CNN_HEAD = ["conv2d", "relu", "conv2d", "relu", "conv2d", "relu", "flatten", "linear",
                    "relu", "concat", "linear", "relu", "linear", "relu", "linear"]

@@ -28,7 +28,6 @@ from berry_edge.experiments.reproduce.stats import (
     VERDICTS,
     Cause,
     Missions,
-    Resampler,
     half_unit,
     modelled,
     sampled,
@@ -36,6 +35,7 @@ from berry_edge.experiments.reproduce.stats import (
 from berry_edge.experiments.reproduce.tables import SWEEP_VDD, Plan, Results, RobustVoltage
 from berry_edge.nav.flight import Airframe
 from berry_edge.reference import paper_table
+from berry_edge.stats import Resampler
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -18,7 +18,7 @@ from berry_edge.experiments.reproduce.ablation import (
     plan_ablation,
 )
 from berry_edge.experiments.reproduce.policies import TRAIN_COMMANDS
-from berry_edge.experiments.reproduce.stats import Missions, Resampler
+from berry_edge.experiments.reproduce.stats import Missions
 from berry_edge.experiments.reproduce.tables import (
     Plan,
     Results,
@@ -30,6 +30,7 @@ from berry_edge.experiments.reproduce.tables import (
 from berry_edge.experiments.sweep import task_id
 from berry_edge.hw.biterrors import StuckAtBitErrors
 from berry_edge.hw.chip import Chip
+from berry_edge.stats import Resampler
 
 ABLATION_POLICIES = sorted({n for c in CONFIGURATIONS for n in (c.classical, c.berry)})
 

@@ -34,7 +34,6 @@ from berry_edge.experiments.reproduce.stats import (
     STATISTICS,
     UNRESOLVED,
     Cause,
-    Resampler,
     binomial_error,
     by_factor,
     on_grid,
@@ -56,6 +55,7 @@ from berry_edge.experiments.reproduce.tables import (
     robustness_bers,
     success_cause,
 )
+from berry_edge.stats import Resampler
 
 WHY = Cause(MODEL, "a named simplification")
 
@@ -318,13 +318,3 @@ def test_the_index_counts_predicted_and_fitted_apart_and_classes_per_table(tmp_p
     assert lines[2].startswith("| t | 3 | 1 | 2 | 1 | 0 | 1 | 0 | 1 | 0 | 0 | 1 |")
     assert "| t | 0 | 1 | 0 | 1 |" in lines
 
-
-def test_the_bootstrap_interval_is_the_central_95_percent():
-    """Resampler.estimate's interval is the 2.5 and 97.5 % percentiles of the resampled
-    values: here the first unit drawn by each resample, uniform on 0..999, so about 25 and
-    975 (a 90 % interval would give about 50 and 950)."""
-    from berry_edge.experiments.reproduce.stats import Resampler
-
-    point, low, high = Resampler(1000).estimate(lambda idx: idx[:, 0].astype(float))
-    assert point == 0.0
-    assert 10 < low < 40 and 960 < high < 990

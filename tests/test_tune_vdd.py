@@ -1,4 +1,5 @@
-"""The per-die voltage search: its statistics, its bisection and its bad input."""
+"""The per-die voltage search: its targets, its bisection and its bad input (its Wilson
+interval: tests/test_stats.py)."""
 
 from __future__ import annotations
 
@@ -7,14 +8,7 @@ from conftest import EASY_WORLD
 
 from berry_edge.errors import BerryError
 from berry_edge.experiments.evaluate import Case
-from berry_edge.experiments.tune import Target, tune_vdd, wilson, z_for
-
-
-def test_wilson_interval_and_quantile():
-    assert z_for(0.95) == pytest.approx(1.959964, abs=1e-6)
-    lo, hi = wilson(45, 50, 1.959964)
-    assert (lo, hi) == pytest.approx((0.7864, 0.9565), abs=1e-4)  # textbook values
-    assert wilson(0, 10, 1.96)[0] == 0.0 and wilson(10, 10, 1.96)[1] == 1.0
+from berry_edge.experiments.tune import Target, tune_vdd
 
 
 def test_targets():

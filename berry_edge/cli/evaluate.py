@@ -20,9 +20,10 @@ from berry_edge.cli.util import (
     stop_exit_code,
     worker_count,
 )
+from berry_edge.constants import REFERENCE_CHIP, ROBUST_FRACTION
 from berry_edge.errors import BerryError
 from berry_edge.experiments.evaluate import MAX_MAPS, Case, check_count, evaluate
-from berry_edge.hw.chip import REFERENCE_CHIP, Chip
+from berry_edge.hw.chip import Chip
 from berry_edge.interrupts import Stopped
 from berry_edge.runio import write_csv, write_text_atomic
 
@@ -173,18 +174,18 @@ def _sweep(args: argparse.Namespace) -> int:
     return 0
 
 
-TUNE_HELP = """\
+TUNE_HELP = f"""\
 The lowest supply at which a policy still meets its target on one die (or each of K dies).
 The target is a fraction of the policy's success rate on the same die at nominal supply
-(--target, default 0.85) or the paper's criterion, at most --within-points percentage points
-below it. Each voltage is decided with --confidence: missions are flown in batches (the same
-missions at every voltage) until the Wilson interval of the success rate lies above or below
-the target, or --max-missions is reached (then the point estimate decides and the result
-says "undecided"). A bisection over a 0.01 Vmin grid from the chip's lowest profiled
-voltage to --high finds the voltage in about six decided steps, because a die's faulty cells
-at a lower voltage include those at a higher one. Prints the voltage, its success rate with
-the interval, the processing energy savings (protection overheads included), the mission
-energy and the missions per battery there.
+(--target, default {ROBUST_FRACTION:g}) or the paper's criterion, at most --within-points
+percentage points below it. Each voltage is decided with --confidence: missions are flown in
+batches (the same missions at every voltage) until the Wilson interval of the success rate
+lies above or below the target, or --max-missions is reached (then the point estimate
+decides and the result says "undecided"). A bisection over a 0.01 Vmin grid from the chip's
+lowest profiled voltage to --high finds the voltage in about six decided steps, because a
+die's faulty cells at a lower voltage include those at a higher one. Prints the voltage, its
+success rate with the interval, the processing energy savings (protection overheads
+included), the mission energy and the missions per battery there.
 """
 
 
@@ -199,7 +200,8 @@ def register_tune(sub: argparse._SubParsersAction) -> None:
     # a --die 0 given with --dies only if its default is not 0
     dies.add_argument("--dies", type=int, metavar="K", help="dies 0..K-1, each on its own")
     p.add_argument("--target", type=float, default=None,
-                   help="fraction of the nominal success rate to keep (default 0.85)")
+                   help="fraction of the nominal success rate to keep (default "
+                        f"{ROBUST_FRACTION:g})")
     p.add_argument("--within-points", type=float, default=None, metavar="X",
                    help="instead: at most X points below the nominal rate (the paper: 1)")
     p.add_argument("--confidence", type=float, default=0.95,
@@ -221,7 +223,7 @@ def _tune(args: argparse.Namespace) -> int:
         raise BerryError("give --target or --within-points, not both")
     target = (Target(fraction=None, within_points=args.within_points)
               if args.within_points is not None
-              else Target(fraction=0.85 if args.target is None else args.target))
+              else Target(fraction=ROBUST_FRACTION if args.target is None else args.target))
     chip = Chip.load(args.chip)
     case = Case(policy=args.policy, chip=args.chip, world=args.world, uav=args.uav,
                 unsigned_activations=args.unsigned_activations,

@@ -6,8 +6,9 @@ import argparse
 from pathlib import Path
 
 from berry_edge.cli.util import add_group, add_vdd_argument, emit
+from berry_edge.constants import REFERENCE_CHIP
 from berry_edge.errors import BerryError
-from berry_edge.hw.chip import REFERENCE_CHIP, Chip
+from berry_edge.hw.chip import Chip
 from berry_edge.nav.env import UavNavEnv
 from berry_edge.nav.flight import VELOCITY_MODES, Airframe, flight_report
 from berry_edge.nav.planner import fly

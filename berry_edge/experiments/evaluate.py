@@ -32,11 +32,12 @@ from tqdm import tqdm
 
 from berry_edge.accelerator import Accelerator
 from berry_edge.blas import one_blas_thread
+from berry_edge.constants import REFERENCE_CHIP, REPORT_SEED_BASE
 from berry_edge.errors import BerryError
 from berry_edge.experiments.backends import run_tasks
 from berry_edge.filecache import settled_version
 from berry_edge.hw.biterrors import PersistentBitErrors, StuckAtBitErrors
-from berry_edge.hw.chip import REFERENCE_CHIP, Chip
+from berry_edge.hw.chip import Chip
 from berry_edge.hw.protection import NO_PROTECTION, Protection, protection_label
 from berry_edge.hw.systolic import DEFAULT_ARRAY, ArrayConfig, network_cost
 from berry_edge.nav.env import UavNavEnv, nonnegative_observations
@@ -44,7 +45,8 @@ from berry_edge.nav.flight import Airframe, Compute
 from berry_edge.nn.network import Network
 from berry_edge.nn.summary import load_policy
 from berry_edge.resources import resolve
-from berry_edge.rl.rollout import REPORT_SEED_BASE, check_policy_fits, fly_missions
+from berry_edge.rl.rollout import check_policy_fits, fly_missions
+from berry_edge.stats import wilson
 
 RANDOM_MAP_SEED = 0xBE22
 """Root seed of the random bit-error maps (the same for every policy: paired maps)."""
@@ -238,9 +240,12 @@ def check_count(flag: str, value: int, most: int) -> None:
 
 
 def summarize(case: Case, rows_per_map: Sequence[Sequence[dict[str, Any]]]) -> dict[str, Any]:
-    """Success rate (mean and spread over maps), flight figures of the successful missions
-    (NaN when none succeeded), missions per battery, BER and processing energy savings
-    (with the protection's energy overhead per inference charged)."""
+    """Success rate (mean and spread over maps, and the 95 % Wilson interval over all the
+    missions, taken as independent: the missions of one map share its faults, so where maps
+    differ it is too narrow; `reproduce` bootstraps over maps instead),
+    flight figures of the successful missions (NaN when none succeeded), missions per
+    battery, BER and processing energy savings (with the protection's energy overhead per
+    inference charged)."""
     per_map = [np.mean([r["success"] for r in rows]) for rows in rows_per_map]
     rows = [r for m in rows_per_map for r in m]
     ok = [r for r in rows if r["success"]]
@@ -252,6 +257,7 @@ def summarize(case: Case, rows_per_map: Sequence[Sequence[dict[str, Any]]]) -> d
     airframe = Airframe.load(case.uav)
     energy = mean_of_successes("flight_energy_J")
     sr = float(np.mean(per_map))
+    low, high = wilson(sum(int(r["success"]) for r in rows), len(rows))
     ref = Chip.load(case.chip or REFERENCE_CHIP)
     savings = ref.energy_savings(vdd)
     if case.protection.any:
@@ -265,7 +271,8 @@ def summarize(case: Case, rows_per_map: Sequence[Sequence[dict[str, Any]]]) -> d
         "episodes_total": len(rows),
         "success_rate": sr,
         "success_rate_std": float(np.std(per_map, ddof=1)) if len(per_map) > 1 else 0.0,
-        "success_rate_ci95": 1.96 * math.sqrt(max(sr * (1 - sr), 1e-12) / len(rows)),
+        "success_rate_ci95_low": low,
+        "success_rate_ci95_high": high,
         "flight_distance_m": mean_of_successes("flight_distance_m"),
         "flight_time_s": mean_of_successes("flight_time_s"),
         "flight_energy_J": energy,

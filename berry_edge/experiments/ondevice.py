@@ -22,6 +22,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from berry_edge import stats
 from berry_edge.errors import BerryError
 from berry_edge.experiments.evaluate import Case, run_all, summarize, validate_case
 from berry_edge.hw.chip import Chip
@@ -113,14 +114,12 @@ def on_device_table(cfg: LearnConfig, chip: Chip, policy_path: Path,
 
 
 def paired_difference(a: list[dict[str, Any]], b: list[dict[str, Any]]) -> dict[str, float]:
-    """Success of policy a minus policy b on the same missions, in points, with its 95 %
-    interval (normal approximation of the mean of the per-mission differences)."""
-    d = [x["success"] - y["success"] for x, y in zip(a, b, strict=True)]
-    n = len(d)
-    mean = sum(d) / n
-    var = sum((v - mean) ** 2 for v in d) / (n - 1) if n > 1 else 0.0
-    return {"diff_points": round(100 * mean, 1),
-            "ci95_points": round(100 * 1.96 * math.sqrt(var / n), 1)}
+    """Success of policy a minus policy b on the same missions (mission i of both flown from
+    the same seed), in points, with the half-width of its 95 % interval
+    (`berry_edge.stats.paired_difference`), each rounded to 0.1 point."""
+    paired = stats.paired_difference([x["success"] for x in a], [y["success"] for y in b])
+    return {"diff_points": round(100 * paired.mean, 1),
+            "ci95_points": round(100 * paired.half_width, 1)}
 
 
 def learning_energies(counters: dict[str, float], vdd_volts: float, learned: bool

@@ -16,14 +16,12 @@ the per-die mean and spread of the learning missions' success over the steps.
 from __future__ import annotations
 
 import json
-import math
 import tempfile
 from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from tqdm import tqdm
 
 from berry_edge.blas import available_cores
@@ -34,6 +32,7 @@ from berry_edge.rl.config import LearnConfig
 from berry_edge.rl.ondevice import CONFIG_FILE, STATE_FILE, Interrupted, check_resumable
 from berry_edge.rl.plots import plot_on_device_dies
 from berry_edge.runio import record_run, write_bytes_atomic
+from berry_edge.stats import mean_interval
 
 MODES = ("offline_berry", "on_device_berry", "baseline")
 
@@ -178,11 +177,11 @@ def dies_table(cfg: LearnConfig, reports: list[dict[str, Any]]) -> dict[str, Any
                      "learning_wall_time_s": r["learning_wall_time_s"]})
     mean = {}
     for key in (*MODES, "diff_points"):
-        values = np.array([d[key] for d in dies], float)
-        std = float(values.std(ddof=1)) if len(values) > 1 else 0.0
-        mean[key] = {"mean": round(float(values.mean()), 1), "std": round(std, 1),
-                     "ci95": round(1.96 * std / math.sqrt(len(values)), 1),
-                     "min": float(values.min()), "max": float(values.max())}
+        values = [d[key] for d in dies]
+        over = mean_interval(values)  # the dies as independent draws
+        mean[key] = {"mean": round(over.mean, 1), "std": round(over.sd, 1),
+                     "ci95": round(over.half_width, 1),
+                     "min": float(min(values)), "max": float(max(values))}
     return {"chip": reports[0]["chip"], "vdd_rel": cfg.vdd_rel, "uav": cfg.uav,
             "world": cfg.world, "eval_missions": cfg.eval_episodes,
             "unsigned_activations": cfg.unsigned_activations, "write_verify": cfg.write_verify,

@@ -49,10 +49,10 @@ from typing import Any
 import numpy as np
 
 from berry_edge.accelerator.device import Accelerator, QuantConfig
+from berry_edge.constants import REPORT_SEED_BASE
 from berry_edge.errors import BerryError
 from berry_edge.experiments.evaluate import on_board
 from berry_edge.experiments.ondevice import paired_difference
-from berry_edge.experiments.tune import wilson, z_for
 from berry_edge.nav.env import (
     UavNavEnv,
     decode_depth,
@@ -62,7 +62,8 @@ from berry_edge.nav.env import (
 from berry_edge.nn.checkpoint import save_checkpoint
 from berry_edge.nn.network import OUTPUT_KINDS, Network, Obs
 from berry_edge.nn.policies import N_ACTIONS, OBS_SHAPE
-from berry_edge.rl.rollout import REPORT_SEED_BASE, fly_missions, stack
+from berry_edge.rl.rollout import fly_missions, stack
+from berry_edge.stats import wilson
 
 INPUT = "depth"
 """The observation the network's layers start from; the others are concatenated."""
@@ -435,7 +436,7 @@ def int8_vs_float(imported: Imported, missions: int = REPORT_MISSIONS, world: st
                               "seeds": f"{REPORT_SEED_BASE} + i, i < {missions}"}
     for kind, infos in flown.items():
         wins = sum(int(i["success"]) for i in infos)
-        low, high = wilson(wins, missions, z_for(0.95))
+        low, high = wilson(wins, missions)
         report[f"{kind}_success"] = round(wins / missions, 4)
         report[f"{kind}_wilson95"] = [round(low, 4), round(high, 4)]
     paired = paired_difference(flown["int8"], flown["float"])

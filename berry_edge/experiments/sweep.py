@@ -18,6 +18,7 @@ from typing import Any
 
 from tqdm import tqdm
 
+from berry_edge.constants import REFERENCE_CHIP, ROBUST_FRACTION
 from berry_edge.errors import BerryError
 from berry_edge.experiments.backends import run_tasks
 from berry_edge.experiments.evaluate import (
@@ -39,8 +40,6 @@ PROFILED_BERS = {"chip1": (0.0016, 0.0074), "chip2": (0.00067, 0.0032)}
 """The paper's profiled-chip table: both chips at the two voltages where chip 1 shows these."""
 VOLTAGE_GRID = (0.86, 0.83, 0.80, 0.77, 0.75, 0.73, 0.71, 0.70, 0.68, 0.66, 0.64)
 UNSIGNED_LABEL = "decoded unsigned (bit 7 ignored)"
-ROBUST_FRACTION = 0.85
-"""A policy keeps its ground at p while its success rate is >= 85 % of its error-free rate."""
 
 
 ADDED_PROTECTION_FIELDS = ("activation_remap",)
@@ -81,8 +80,8 @@ def robustness_cases(policies: Sequence[str], base: Case) -> list[Case]:
 
 def chip_cases(policies: Sequence[str], base: Case) -> list[Case]:
     """Both chips at the two voltages of the profiled-chip table."""
-    ref = Chip.load("chip1")
-    volts = [round(ref.curve.vdd_at(p), 4) for p in PROFILED_BERS["chip1"]]
+    ref = Chip.load(REFERENCE_CHIP)
+    volts = [round(ref.curve.vdd_at(p), 4) for p in PROFILED_BERS[REFERENCE_CHIP]]
     return [replace(base, policy=pol, chip=chip, vdd_rel=v, ber=None)
             for pol in policies for chip in ("chip1", "chip2") for v in volts]
 

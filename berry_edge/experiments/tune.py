@@ -3,16 +3,18 @@
 `berry-edge tune-vdd --chip C --die D --policy P` answers the hardware engineer's question
 "how low can *this* die go?". The target is stated one of two ways:
 
-- `fraction` (default 0.85): the success rate at V is at least that fraction of the policy's
-  rate on the same die at nominal supply (the reference, flown on the same missions);
+- `fraction` (default `constants.ROBUST_FRACTION`): the success rate at V is at least
+  that fraction of the policy's rate on the same die at nominal supply (the reference, flown
+  on the same missions);
 - `within_points` (the paper's criterion, e.g. 1.0): at most that many percentage points
   below the reference.
 
 A voltage is *decided* against the target threshold t with a stated confidence: missions are
 flown in batches (the same missions at every voltage, paired) until the Wilson interval of
-the success rate at V lies wholly above t (meets) or wholly below it (misses), or the mission
-budget runs out (then the point estimate decides and the result says "undecided"). The
-threshold itself comes from the reference rate measured on `max_missions` missions.
+the success rate at V (`berry_edge.stats.wilson`) lies wholly above t (meets) or wholly
+below it (misses), or the mission budget runs out (then the point estimate decides and the
+result says "undecided"). The threshold itself comes from the reference rate measured on
+`max_missions` missions.
 
 The search is a bisection over a 0.01 Vmin grid between the chip's lowest profiled voltage
 and `high`: a die's faulty cells at a lower voltage include those at a higher one (nested
@@ -22,13 +24,13 @@ about log2(grid size) decided voltages instead of one per grid point.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 from berry_edge.blas import available_cores
+from berry_edge.constants import ROBUST_FRACTION
 from berry_edge.errors import BerryError
 from berry_edge.experiments.backends import process_pool, run_tasks
 from berry_edge.experiments.evaluate import (
@@ -40,29 +42,12 @@ from berry_edge.experiments.evaluate import (
     validate_case,
 )
 from berry_edge.hw.chip import Chip
+from berry_edge.stats import wilson
 
 GRID_STEP = 0.01
 SEED_STRIDE = 1_000_000
 """Mission seeds of batch b start at b x SEED_STRIDE past the report seeds (disjoint from
 every die's and batch's others)."""
-
-
-def wilson(successes: int, n: int, z: float) -> tuple[float, float]:
-    """The Wilson score interval of a binomial proportion."""
-    if n == 0:
-        return 0.0, 1.0
-    p = successes / n
-    denom = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
-
-
-def z_for(confidence: float) -> float:
-    """The two-sided normal quantile for a confidence level (0.95 -> 1.96)."""
-    from statistics import NormalDist
-
-    return NormalDist().inv_cdf(0.5 + confidence / 2)
 
 
 @dataclass
@@ -87,7 +72,7 @@ class Probe:
 
 @dataclass(frozen=True)
 class Target:
-    fraction: float | None = 0.85
+    fraction: float | None = ROBUST_FRACTION
     within_points: float | None = None
 
     def __post_init__(self) -> None:
@@ -112,11 +97,11 @@ class Target:
 class Search:
     """Flies batches of missions of one case on one die, voltage by voltage."""
 
-    def __init__(self, case: Case, die: int, batch: int, max_missions: int, z: float,
+    def __init__(self, case: Case, die: int, batch: int, max_missions: int, confidence: float,
                  run: Callable[[list], Any]):
         self.case, self.die, self.batch = case, die, batch
         self.max_batches = max(1, -(-max_missions // batch))
-        self.z, self.run = z, run
+        self.confidence, self.run = confidence, run
         self.probes: dict[float, Probe] = {}
 
     def fly(self, vdd: float, batches: int) -> Probe:
@@ -136,7 +121,7 @@ class Search:
         batches = min(2, self.max_batches)
         while True:
             probe = self.fly(vdd, batches)
-            lo, hi = wilson(probe.successes, probe.missions, self.z)
+            lo, hi = wilson(probe.successes, probe.missions, self.confidence)
             if lo >= threshold:
                 probe.verdict = "meets"
                 return probe
@@ -174,7 +159,7 @@ def tune_vdd(case: Case, die: int, target: Target = Target(), *, high: float = 1
         def run(tasks: list) -> Any:
             return run_tasks(run_task, tasks, workers, scheduler, pool)
 
-        search = Search(case, die, batch, max_missions, z_for(confidence), run)
+        search = Search(case, die, batch, max_missions, confidence, run)
         reference = search.fly(chip.nominal_rel, search.max_batches)
         threshold = target.threshold(reference.rate)
         steps = round((high - low) / GRID_STEP)
@@ -197,17 +182,16 @@ def tune_vdd(case: Case, die: int, target: Target = Target(), *, high: float = 1
 def _report(case: Case, chip: Chip, die: int, target: Target, confidence: float,
             reference: Probe, threshold: float, grid: list[float], hi_i: int, lo_i: int,
             search: Search) -> dict[str, Any]:
-    z = search.z
     found = hi_i < len(grid)
     best = search.probes[grid[hi_i]] if found else None
     probes = [{"vdd_rel": p.vdd_rel, "missions": p.missions, "success_rate": p.rate,
-               "ci": wilson(p.successes, p.missions, z), "verdict": p.verdict}
+               "ci": wilson(p.successes, p.missions, confidence), "verdict": p.verdict}
               for v, p in sorted(search.probes.items(), reverse=True) if v != chip.nominal_rel]
     report: dict[str, Any] = {
         "policy": case.policy, "chip": chip.name, "die": die, "target": target.describe(),
         "confidence": confidence,
         "reference_success_rate": reference.rate,
-        "reference_ci": wilson(reference.successes, reference.missions, z),
+        "reference_ci": wilson(reference.successes, reference.missions, confidence),
         "threshold": threshold,
         "lowest_vdd_rel": best.vdd_rel if best else None,
         "next_lower_vdd_rel": grid[lo_i] if found and lo_i >= 0 else None,
@@ -218,8 +202,8 @@ def _report(case: Case, chip: Chip, die: int, target: Target, confidence: float,
     if best is not None:
         summary = summarize(replace(case, vdd_rel=best.vdd_rel, episodes=search.batch),
                             [best.rows])
-        report |= {"success_rate": best.rate, "success_ci": wilson(best.successes,
-                                                                   best.missions, z),
+        report |= {"success_rate": best.rate,
+                   "success_ci": wilson(best.successes, best.missions, confidence),
                    "verdict": best.verdict, "ber": summary["ber"],
                    "energy_savings_vs_nominal": summary["energy_savings_vs_nominal"],
                    "flight_energy_J": summary["flight_energy_J"],

@@ -23,9 +23,6 @@ from berry_edge.resources import resolve
 from berry_edge.schema import Section, read_yaml
 
 SCHEMA_VERSION = 1
-REFERENCE_CHIP = "chip1"
-"""The chip whose profile stands for "the chip" where none is given: random BER p maps to a
-voltage through its V-BER curve, and commands without --chip hold --vdd to its range."""
 P_MEANINGS = ("bit_error_rate", "faulty_cell_fraction")
 """What a profile's p(v) is (`berry_edge.hw.curve`); a profile that does not say gives the
 faulty-cell fraction, as every profile did before the choice existed."""

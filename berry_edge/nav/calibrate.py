@@ -47,6 +47,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from berry_edge.constants import REPORT_SEED_BASE
 from berry_edge.errors import BerryError
 from berry_edge.hw import energy
 from berry_edge.hw.chip import parse_vdd
@@ -62,10 +63,8 @@ from berry_edge.nav.flight import (
 )
 from berry_edge.nav.planner import fly
 from berry_edge.reference import paper_table
+from berry_edge.stats import mean_interval
 
-REPORT_SEED_BASE = 2_000_000_000
-"""The report maps' first seed, berry_edge.rl.rollout.REPORT_SEED_BASE (nav may not import rl;
-a test keeps the two equal)."""
 MAPS = 250
 NOMINAL = parse_vdd("nominal")
 MIN_MISSIONS = 200
@@ -294,7 +293,8 @@ def learning_step_energy(threshold_volts: float) -> float:
 
 
 def ci95(values: np.ndarray) -> float:
-    return float(1.96 * np.std(values, ddof=1) / math.sqrt(len(values)))
+    """The half-width of the 95 % interval of the mean over the missions."""
+    return mean_interval(values).half_width
 
 
 def report(result: Fit, missions: Missions) -> list[str]:

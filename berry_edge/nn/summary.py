@@ -5,10 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from berry_edge.constants import REFERENCE_CHIP
 from berry_edge.errors import BerryError
 from berry_edge.filecache import cached_load
 from berry_edge.hw import energy
-from berry_edge.hw.chip import REFERENCE_CHIP, Chip
+from berry_edge.hw.chip import Chip
 from berry_edge.hw.systolic import DEFAULT_ARRAY, ArrayConfig, network_cost
 from berry_edge.nn.checkpoint import load_checkpoint
 from berry_edge.nn.network import Network

@@ -10,8 +10,9 @@ the held-out report maps. `PolicyGuard` learns in windows:
   this die is measured first;
 - when a window has `window` missions (and updates are owed) it closes, the owed updates run
   at once and the next window flies the new weights;
-- a closed window's weights become the *incumbent* only if a one-sided two-proportion z-test
-  says they beat the incumbent's window at `confidence`; if the test says they are worse at
+- a closed window's weights become the *incumbent* only if a one-sided pooled two-proportion
+  z-test (`berry_edge.stats.rate_exceeds`) says they beat the incumbent's window at
+  `confidence`; if the test says they are worse at
   `rollback_confidence`, learning rolls back to the incumbent's weights (Q and target) and
   goes on from there. Learning often dips before it recovers, so rolling back takes
   stronger evidence than adopting;
@@ -24,15 +25,14 @@ the winner's curse of picking the best window is paid for by the test's margin.
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass, field
-from statistics import NormalDist
 from typing import Any
 
 import numpy as np
 
 from berry_edge.accelerator import Accelerator
 from berry_edge.runio import arrays_under
+from berry_edge.stats import rate_exceeds
 
 PREFIX = "guard/"
 
@@ -51,15 +51,11 @@ class Window:
     def rate(self) -> float:
         return self.successes / self.missions if self.missions else 0.0
 
-
-def z_score(a: Window, b: Window) -> float:
-    """Pooled two-proportion z statistic of a's rate over b's (0 if either is empty or both
-    are all-success or all-failure)."""
-    if not a.missions or not b.missions:
-        return 0.0
-    pooled = (a.successes + b.successes) / (a.missions + b.missions)
-    se = math.sqrt(pooled * (1 - pooled) * (1 / a.missions + 1 / b.missions))
-    return (a.rate - b.rate) / se if se > 0 else 0.0
+    def beats(self, other: Window, confidence: float) -> bool:
+        """Whether this window's success rate is above `other`'s at `confidence` (the
+        one-sided test, `berry_edge.stats.rate_exceeds`)."""
+        return rate_exceeds(self.successes, self.missions, other.successes, other.missions,
+                            confidence)
 
 
 @dataclass
@@ -91,11 +87,10 @@ class PolicyGuard:
         or rolls the accelerator's networks back to the incumbent's."""
         cand = self.current
         self.closed.append(cand)
-        if (self.incumbent is None
-                or z_score(cand, self.incumbent) > NormalDist().inv_cdf(self.confidence)):
+        if self.incumbent is None or cand.beats(self.incumbent, self.confidence):
             self.incumbent = cand
             self.best = acc.weights_state()
-        elif z_score(self.incumbent, cand) > NormalDist().inv_cdf(self.rollback_confidence):
+        elif self.incumbent.beats(cand, self.rollback_confidence):
             acc.restore_weights(self.best)
             self.rollbacks += 1
 

@@ -1,11 +1,8 @@
 """Flying seeded missions in lock-step with batched greedy inference on the accelerator.
 
-Mission seeds partition the seed space so a map used for training is never used to pick a
-checkpoint or to report a result:
-
-- training episodes:   seeds in [0, 10^9), hashed from (run seed, env, episode);
-- selection maps:      10^9 + i (held-out evaluations during training, to keep the best);
-- report maps:         2 * 10^9 + i (`berry-edge evaluate`, the numbers we publish).
+Mission seeds partition the seed space (`berry_edge.constants`: training seeds below
+SELECTION_SEED_BASE, selection maps from it, report maps from REPORT_SEED_BASE), so a map
+used for training is never used to pick a checkpoint or to report a result.
 """
 
 from __future__ import annotations
@@ -15,14 +12,12 @@ from typing import Any
 
 import numpy as np
 
+from berry_edge.constants import SELECTION_SEED_BASE
 from berry_edge.errors import BerryError
 from berry_edge.hw.hashing import derive_key
 from berry_edge.nav.env import UavNavEnv
 from berry_edge.nn.network import Network
 from berry_edge.nn.summary import load_policy
-
-SELECTION_SEED_BASE = 1_000_000_000
-REPORT_SEED_BASE = 2_000_000_000
 
 Obs = dict[str, np.ndarray]
 QFunction = Callable[[Obs], np.ndarray]

@@ -36,7 +36,7 @@ from berry_edge.experiments.reproduce.runner import (
     load_result,
     record_invocation,
 )
-from berry_edge.experiments.reproduce.stats import Missions, Resampler
+from berry_edge.experiments.reproduce.stats import Missions
 from berry_edge.experiments.reproduce.tables import TABLES, Plan, Results
 from berry_edge.interrupts import Stopped, requested
 from berry_edge.nav.flight import Airframe
@@ -44,6 +44,7 @@ from berry_edge.rl.config import command_of
 from berry_edge.rl.ondevice import STATE_FILE, check_learning_inputs
 from berry_edge.rl.ondevice import Interrupted as LearningInterrupted
 from berry_edge.runio import check_output_location, claim_dir, guess_maker
+from berry_edge.stats import Resampler
 
 __all__ = ["TABLES", "Budget", "Interrupted", "Policies", "reproduce"]
 

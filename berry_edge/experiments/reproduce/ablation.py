@@ -34,14 +34,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from berry_edge.constants import REFERENCE_CHIP, ROBUST_FRACTION
 from berry_edge.experiments.reproduce.budget import Budget
 from berry_edge.experiments.reproduce.policies import Policies
-from berry_edge.experiments.reproduce.shapes import (
-    LEARNED,
-    ROBUST_FRACTION,
-    robust_ber,
-    robust_ber_estimate,
-)
+from berry_edge.experiments.reproduce.shapes import LEARNED, robust_ber, robust_ber_estimate
 from berry_edge.experiments.reproduce.stats import (
     Comparison,
     by_factor,
@@ -57,7 +53,7 @@ from berry_edge.experiments.reproduce.tables import (
     _planner,
     robustness_bers,
 )
-from berry_edge.hw.chip import REFERENCE_CHIP, Chip
+from berry_edge.hw.chip import Chip
 from berry_edge.reference import paper_table
 
 REPORTED_BERS = (0.001, 0.005, 0.01)

@@ -13,9 +13,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from berry_edge.constants import ROBUST_FRACTION
 from berry_edge.experiments.evaluate import summarize
 from berry_edge.experiments.reproduce.figures import FIGURES
-from berry_edge.experiments.reproduce.shapes import ROBUST_FRACTION, SHAPES
+from berry_edge.experiments.reproduce.shapes import SHAPES
 from berry_edge.experiments.reproduce.stats import (
     AGREES,
     CLASSES,
@@ -27,13 +28,13 @@ from berry_edge.experiments.reproduce.stats import (
     PAPER_MISSIONS,
     PREDICTED,
     RELATIVE_RESOLUTION,
-    RESAMPLES,
     UNRESOLVED,
     VERDICTS,
     Comparison,
 )
 from berry_edge.experiments.reproduce.tables import Results, Table
 from berry_edge.runio import atomic_path, write_csv
+from berry_edge.stats import RESAMPLES
 
 REPORT = "report.md"
 INTERVALS = (

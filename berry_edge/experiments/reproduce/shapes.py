@@ -15,6 +15,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from berry_edge.constants import ROBUST_FRACTION
 from berry_edge.experiments.reproduce.stats import (
     LEARNING,
     MODEL,
@@ -25,7 +26,6 @@ from berry_edge.experiments.reproduce.stats import (
     modelled,
     not_run,
     on_grid,
-    percentile_interval,
     sampled,
     scaled_error,
 )
@@ -47,9 +47,8 @@ from berry_edge.experiments.reproduce.tables import (
 )
 from berry_edge.nav.flight import Airframe
 from berry_edge.reference import paper_table
+from berry_edge.stats import percentile_interval
 
-ROBUST_FRACTION = 0.85
-"""Robust: a success rate at least this fraction of the policy's own error-free rate."""
 SHAPE = "shape"
 """The section of every shape check."""
 
@@ -92,7 +91,7 @@ def robust_ber_estimate(p_grid: np.ndarray, success: np.ndarray, boot: np.ndarra
     the 95 % percentile interval from `boot` (B, P), one success curve per bootstrap resample
     (e.g. `Results.resampler`'s index sets)."""
     point = float(robust_ber(p_grid, success, fraction))
-    return percentile_interval(point, robust_ber(p_grid, boot, fraction))
+    return (point, *percentile_interval(robust_ber(p_grid, boot, fraction)))
 
 
 def _paper_rates(scheme: str) -> np.ndarray:

@@ -1,11 +1,11 @@
 """Our value of a paper number with its 95 % interval, and the verdict against the paper.
 
-Intervals are percentile bootstraps over fault maps (over dies for the on-device table):
-the missions of one map share its faults, so they are not independent draws and a Wilson
-interval over missions would be too narrow. Every case of a table is resampled with the same
-map indices (the cases fly the same maps and missions), so differences between cases
-(energy reductions, the lowest robust voltage) are paired. The resampling is seeded: the same
-missions give the same intervals bit for bit.
+Intervals are percentile bootstraps over fault maps (over dies for the on-device table,
+`berry_edge.stats.Resampler`): the missions of one map share its faults, so they are not
+independent draws and a Wilson interval over missions would be too narrow. Every case of a
+table is resampled with the same map indices (the cases fly the same maps and missions), so
+differences between cases (energy reductions, the lowest robust voltage) are paired. The
+resampling is seeded: the same missions give the same intervals bit for bit.
 
 Every paper number is `fitted` (a calibration target: some constant of this project was fixed
 to reproduce it, and the row says which) or `predicted`; only predicted numbers test the
@@ -23,12 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from berry_edge.experiments.tune import wilson
+from berry_edge.stats import normal_half_width, wilson
 
-Z95 = 1.959964
-RESAMPLES = 1000
-BOOTSTRAP_SEED = 2023
-CONFIDENCE = 0.95
 AGREES, UNRESOLVED, DIFFERS, NOT_RUN = "agrees", "unresolved", "differs", "not run"
 VERDICTS = (AGREES, UNRESOLVED, DIFFERS, NOT_RUN)
 FITTED, PREDICTED = "fitted", "predicted"
@@ -51,37 +47,6 @@ FACTOR_RESOLUTION = 2.0
 """An agreement on a log-scale value (a robust BER, a ratio of them) whose 95 % interval spans
 more than this factor is `unresolved`."""
 
-Estimator = Callable[[np.ndarray], np.ndarray]
-"""Index sets (B, units) -> one value per set (B,)."""
-
-
-class Resampler:
-    """The point index set (every unit once) and RESAMPLES bootstrap index sets."""
-
-    def __init__(self, units: int) -> None:
-        rng = np.random.default_rng(BOOTSTRAP_SEED)
-        self.units = units
-        self.point = np.arange(units)[None]
-        self.boot = rng.integers(0, units, (RESAMPLES, units))
-
-    def estimate(self, fn: Estimator) -> tuple[float, float, float]:
-        """(point value, low, high) of the 95 % percentile interval; NaN where undefined."""
-        with np.errstate(divide="ignore", invalid="ignore"):  # e.g. no mission succeeded
-            point = float(fn(self.point)[0])
-            values = fn(self.boot)
-        return percentile_interval(point, values)
-
-
-def percentile_interval(point: float, values: np.ndarray) -> tuple[float, float, float]:
-    """(point, low, high): the 95 % percentile interval of the finite bootstrap `values`
-    (NaN bounds when none is finite)."""
-    values = values[np.isfinite(values)]
-    if not values.size:
-        return point, float("nan"), float("nan")
-    tail = (1 - CONFIDENCE) / 2
-    low, high = np.quantile(values, [tail, 1 - tail], method="inverted_cdf")
-    return point, float(low), float(high)
-
 
 def at_least_wilson(estimate: tuple[float, float, float], successes: int, n: int
                     ) -> tuple[float, float, float]:
@@ -89,7 +54,7 @@ def at_least_wilson(estimate: tuple[float, float, float], successes: int, n: int
     of its `n` missions where that is wider: a bootstrap of a sample that is all successes
     (or all failures, or a single map) has no spread to resample."""
     point, low, high = estimate
-    w_low, w_high = wilson(successes, n, Z95)
+    w_low, w_high = wilson(successes, n)
     return point, min(low, 100 * w_low), max(high, 100 * w_high)
 
 
@@ -184,9 +149,10 @@ RELATIVE = relative()
 def binomial_error(*rates_percent: float, n: int = PAPER_MISSIONS) -> float:
     """The paper's 95 % sampling error, in points, of a success rate it prints (a binomial
     proportion over `n` missions), or of a difference between several of its rates (their
-    errors in quadrature: independent cases)."""
-    return 100 * Z95 * float(np.sqrt(sum(
-        (r / 100) * (1 - r / 100) / n for r in rates_percent)))
+    errors in quadrature: independent cases). The normal approximation's half-width: it must
+    be symmetric to combine in quadrature with ours (`sampled`), and the paper's rates over
+    its 500 missions are far enough from 0 and 100 % for it."""
+    return 100 * normal_half_width(sum((r / 100) * (1 - r / 100) for r in rates_percent), n)
 
 
 def scaled_error(estimate: tuple[float, float, float], ours: int, paper: int = PAPER_MISSIONS

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from berry_edge.constants import REFERENCE_CHIP
 from berry_edge.experiments.evaluate import Case, on_board
 from berry_edge.experiments.reproduce.budget import PAPER_LEARN_STEPS, Budget
 from berry_edge.experiments.reproduce.policies import TRAIN_COMMANDS, Policies
@@ -27,11 +28,9 @@ from berry_edge.experiments.reproduce.stats import (
     MODEL,
     SIMULATOR,
     STATISTICS,
-    Z95,
     Cause,
     Comparison,
     Missions,
-    Resampler,
     at_least_wilson,
     binomial_error,
     modelled,
@@ -48,9 +47,8 @@ from berry_edge.nn.network import Network
 from berry_edge.nn.policies import ARCHITECTURES
 from berry_edge.reference import paper_table, sweep_points
 from berry_edge.rl.config import LearnConfig
+from berry_edge.stats import Resampler, normal_half_width
 
-REFERENCE_CHIP = "chip1"
-"""The paper's voltage-based tables use chip 1's V-BER curve."""
 SWEEP_VDD = tuple(round(v, 4) for v, _ in sweep_points())
 """The paper's 13 sweep voltages in multiples of V_min (0.600 V .. 0.450 V over 0.70 V)."""
 OPERATING_VDD = SWEEP_VDD[6]
@@ -472,7 +470,7 @@ class RobustVoltage:
         _, low, high = self.res.estimate(lambda idx: 100 * (
             self.at_pick(lambda m, i: m.success_rate(i), idx) - self.top.success_rate(idx)))
         rate, n = float(self.top.success.mean()), self.top.success.size
-        binomial = 100 * Z95 * np.sqrt(2 * max(rate * (1 - rate), 1 / n) / n)
+        binomial = 100 * normal_half_width(2 * max(rate * (1 - rate), 1 / n), n)
         return max((high - low) / 2 if np.isfinite(low) else np.inf, binomial)
 
     def resolved(self) -> bool:
@@ -771,7 +769,7 @@ def notes_guarded(res: Results) -> list[str]:
             for d in range(res.budget.dies)]
     if not all(k in res.learned for pair in keys for k in pair):
         return []
-    resampler = Resampler(res.budget.dies)
+    resampler = dies_resampler(res)
     lines = ["## The guarded learner (beyond the paper)", "",
              "This project's self-judging learner (`berry-edge learn`'s default: weights "
              "frozen per window of 25 missions, the best kept by a one-sided test, rollback "
