@@ -9,12 +9,11 @@ from berry_edge.experiments.evaluate import Case, evaluate
 from berry_edge.experiments.sweep import (
     ROBUSTNESS_BERS,
     chip_cases,
-    robust_ber,
     robustness_cases,
-    robustness_markdown,
     run_sweep,
     task_id,
 )
+from berry_edge.experiments.sweep_report import robust_ber, robustness_markdown
 
 
 def test_robust_ber_is_the_last_p_before_the_first_drop():
@@ -90,7 +89,7 @@ def test_task_ids_of_earlier_sweeps_are_kept():
 
 
 def test_tables_say_when_activations_were_decoded_unsigned():
-    from berry_edge.experiments.sweep import chips_markdown
+    from berry_edge.experiments.sweep_report import chips_markdown
 
     row = {"policy": "p.npz", "chip": "chip2", "vdd_rel": 0.7, "ber": 0.01, "success_rate": 0.8,
            "flight_energy_J": 70.0, "missions": 40.0, "energy_savings_vs_nominal": 4.16,

@@ -12,12 +12,11 @@ from berry_edge.experiments.evaluate import Case, evaluate
 from berry_edge.experiments.sweep import (
     PROTECTION_GRID,
     SCHEMES,
-    lowest_robust_vdd,
-    markdown,
     protection_cases,
     scheme_of,
     task_id,
 )
+from berry_edge.experiments.sweep_report import lowest_robust_vdd, markdown
 from berry_edge.hw.protection import Protection
 
 

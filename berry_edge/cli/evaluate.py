@@ -148,11 +148,10 @@ def _sweep(args: argparse.Namespace) -> int:
         GRIDS,
         check_sweep,
         claim_sweep_dir,
-        markdown,
-        plot_protection,
         run_sweep,
         tasks_done,
     )
+    from berry_edge.experiments.sweep_report import markdown, plot_protection
 
     base = Case(policy=args.policies[0], world=args.world, uav=args.uav,
                 episodes=args.episodes, unsigned_activations=args.unsigned_activations)
