@@ -1,6 +1,10 @@
-"""Shared fixtures: a tiny policy and an easy world that learn in seconds."""
+"""Shared fixtures: a tiny policy and an easy world that learn in seconds; the loader of the
+repository's scripts (examples/, tools/), which are not modules of the package."""
 
+import importlib.util
+import sys
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 import pytest
@@ -9,6 +13,7 @@ from berry_edge.nn.checkpoint import save_checkpoint
 from berry_edge.nn.network import Network
 
 DATA = Path(__file__).resolve().parent / "data"
+REPOSITORY = Path(__file__).resolve().parent.parent
 EASY_WORLD = str(DATA / "world_easy.yaml")
 
 TINY_ARCH = {
@@ -18,6 +23,19 @@ TINY_ARCH = {
                {"type": "concat", "key": "goal"}, {"type": "linear", "out": 64},
                {"type": "relu"}, {"type": "linear", "out": 25}],
 }
+
+
+def load_script(relative: str) -> ModuleType:
+    """The repository's script at `relative` (e.g. "tools/calibrate_flight.py"), imported as
+    a module named after its folder and file (registered in sys.modules, as an import does:
+    dataclasses look their module up there)."""
+    path = REPOSITORY / relative
+    name = f"{path.parent.name}_{path.stem}"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, path)
+        sys.modules[name] = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(sys.modules[name])
+    return sys.modules[name]
 
 
 def assert_names_the_field(load, path: Path, field: str | None) -> None:

@@ -3,27 +3,17 @@ library a script needs is not installed."""
 
 from __future__ import annotations
 
-import importlib.util
 import re
-from pathlib import Path
 
 import pytest
+from conftest import load_script
 
 from berry_edge.stats import wilson
-
-EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
-
-
-def load_example(name: str):
-    spec = importlib.util.spec_from_file_location(f"example_{name}", EXAMPLES / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def test_sb3_dqn_trains_saves_and_reports_a_wilson_interval(tmp_path, capsys):
     pytest.importorskip("stable_baselines3")
-    example = load_example("sb3_dqn")
+    example = load_script("examples/sb3_dqn.py")
     example.main(["--steps", "240", "--learning-starts", "100", "--eval-every", "120",
                   "--selection-missions", "2", "--report-missions", "4", "--world", "sparse",
                   "--out", str(tmp_path)])
@@ -43,6 +33,6 @@ def test_sb3_dqn_trains_saves_and_reports_a_wilson_interval(tmp_path, capsys):
 def test_sb3_dqn_refuses_a_nonpositive_budget(capsys):
     pytest.importorskip("stable_baselines3")
     with pytest.raises(SystemExit):
-        load_example("sb3_dqn").main(["--steps", "0"])
+        load_script("examples/sb3_dqn.py").main(["--steps", "0"])
     assert "argument --steps: must be a positive integer, got 0" in capsys.readouterr().err
 

@@ -14,13 +14,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import assert_names_the_field
+from conftest import assert_names_the_field, load_script
 
 from berry_edge.cli import main
 from berry_edge.experiments.evaluate import on_board
 from berry_edge.hw import energy
 from berry_edge.hw.chip import parse_vdd
-from berry_edge.nav import calibrate
 from berry_edge.nav.flight import (
     C3F2,
     Airframe,
@@ -35,6 +34,7 @@ from berry_edge.nav.flight import (
 from berry_edge.nn.summary import load_policy
 from berry_edge.stats import mean_interval
 
+calibrate = load_script("tools/calibrate_flight.py")
 DATA = Path(__file__).parent / "data"
 PAPER_SR = 0.884
 UAV_YAML = (Path(__file__).parents[1] / "sim" / "uavs" / "crazyflie.yaml").read_text()
@@ -111,7 +111,7 @@ def test_calibration_regression_planner_mission_within_2_percent_of_the_paper():
 
 
 def test_calibration_regression_the_script_reproduces_the_constants():
-    """`python -m berry_edge.nav.calibrate` fitted on the stored missions gives the constants
+    """`python tools/calibrate_flight.py` fitted on the stored missions gives the constants
     of sim/uavs/*.yaml and berry_edge/hw/energy.py (to their printed 5 digits)."""
     cf, tello = Airframe.load("crazyflie"), Airframe.load("tello")
     result = calibrate.fit(MISSIONS, cf, tello)

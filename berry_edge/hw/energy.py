@@ -10,7 +10,7 @@ V_nom = 1.00 V and V_min = 0.70 V reproduces its processing-energy-savings colum
 paper's column has none.
 
 Frequency follows the alpha-power law f(V) = K * (V - V_th)^alpha / V. alpha is a textbook
-value, not fitted. V_th and K are fitted by `python -m berry_edge.nav.calibrate`: V_th to the
+value, not fitted. V_th and K are fitted by `python tools/calibrate_flight.py`: V_th to the
 ratio of the paper's learning energies at 0.70 and 0.77 Vmin (the step time the lower clock
 stretches), and K (the clock at 1 V) so that the command latency of the flown missions (the
 C3F2 forward pass, cycles / f(V)) gives the paper's flight times at 1 V and 0.77 Vmin. The
@@ -29,7 +29,7 @@ NOMINAL_VOLTS = 1.00
 """The paper's nominal supply, the baseline of every energy comparison."""
 
 ALPHA_POWER_VTH_VOLTS = 0.27126
-"""Threshold voltage of the alpha-power law, calibrated (berry_edge.nav.calibrate): the step
+"""Threshold voltage of the alpha-power law, calibrated (tools/calibrate_flight.py): the step
 time it stretches from 0.77 to 0.70 Vmin gives the ratio of the paper's learning energies at
 those voltages (on-device table; docs/calibration.md has the residuals). The textbook value
 it replaces was 0.30 V."""
@@ -37,12 +37,12 @@ ALPHA_POWER_ALPHA = 1.3
 """Velocity-saturation exponent of the alpha-power law (1 < alpha < 2), a textbook value, not
 fitted."""
 NOMINAL_FREQUENCY_HZ = 10.960e6
-"""Effective accelerator clock at the nominal supply, calibrated (berry_edge.nav.calibrate):
+"""Effective accelerator clock at the nominal supply, calibrated (tools/calibrate_flight.py):
 with the C3F2 forward pass's systolic cycles it gives the per-leg command latency that, with
 the turns, takes the paper's 6.81 s at 1 V and 6.35 s at 0.77 Vmin. It lumps everything of the
 decision loop that scales with the clock, so it is lower than a bare array's clock."""
 LEARNING_STEP_ENERGY_NOMINAL_J = 0.80335
-"""Processor energy of one on-device learning step at 1 V, calibrated (berry_edge.nav.calibrate)
+"""Processor energy of one on-device learning step at 1 V, calibrated (tools/calibrate_flight.py)
 as the level, least squares in log, of the paper's four learning energies (on-device table;
 1,807-2,775 J on the Tello); ALPHA_POWER_VTH_VOLTS sets their ratio between voltages."""
 

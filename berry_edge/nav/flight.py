@@ -20,7 +20,7 @@ One function per link (docs/architecture.md, §5), for the network the accelerat
     flight energy  E = (P_rotor(m) + P_c) * T,  P_rotor(m) = P_ref * (m / m_takeoff)^k
     missions       N = SR * E_battery / E_mission
 
-Every constant of `sim/uavs/*.yaml` is fitted by `python -m berry_edge.nav.calibrate` (the
+Every constant of `sim/uavs/*.yaml` is fitted by `python tools/calibrate_flight.py` (the
 heatsink law, thrust and velocity law to the paper's pairs at 1.28 and 0.79 Vmin; the turn
 acceleration, the accelerator's clock, the powers and the rotor exponent on the scripted
 planner's missions over the medium world's report maps, to the paper's 1 V and 0.77 Vmin
@@ -62,7 +62,7 @@ battery of `flight_report` use it unless given a measured one."""
 REFERENCE_MISSIONS = "planner_medium"
 """The flown reference missions (sim/missions/planner_medium.npz): the scripted planner's
 successful missions on the medium world's first 250 report maps, which
-`berry_edge.nav.calibrate` fits the chain to."""
+`tools/calibrate_flight.py` fits the chain to."""
 Real = float | np.ndarray
 
 

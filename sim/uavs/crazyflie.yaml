@@ -1,5 +1,5 @@
 # Bitcraze Crazyflie 2.x nano quadrotor, the paper's main platform (setup section).
-# Every "fitted:" constant comes from `python -m berry_edge.nav.calibrate` (run it to
+# Every "fitted:" constant comes from `python tools/calibrate_flight.py` (run it to
 # reproduce them and their residuals) with the chain of berry_edge/nav/flight.py, and names
 # the paper number it reproduces. The heatsink and velocity pairs at 1.28 / 0.79 Vmin are exact;
 # the acceleration pair is within 1.3 % (one thrust for two numbers once the take-off mass is

@@ -1,7 +1,7 @@
 # DJI Tello micro UAV, the paper's second platform. Same accelerator as the Crazyflie, so the
 # compute power, heatsink law, safe-velocity law, turn law and rotor exponent are the
-# Crazyflie's (sim/uavs/crazyflie.yaml); the constants marked "fitted:" come from `python -m
-# berry_edge.nav.calibrate` (the Crazyflie's planner missions, timed with this chain) and
+# Crazyflie's (sim/uavs/crazyflie.yaml); the constants marked "fitted:" come from `python
+# tools/calibrate_flight.py` (the Crazyflie's planner missions, timed with this chain) and
 # reproduce the paper's Tello numbers named next to them. Held out: the paper's 9.91% lower
 # flight energy at 0.77 Vmin (UAVs table); this chain gives 16.7% (its thrust margin is thin,
 # so the lighter heatsink speeds it up a lot), and the thrust that gives 9.91% would make the

@@ -342,7 +342,7 @@ VOLTAGE_COLUMNS = (("flight distance m", "flight_distance_m", "flight_distance")
 
 MISSION_FITS = {
     (None, "flight_time_s"): "the turn acceleration and clock, fitted to it on the scripted "
-                             "planner's missions (nav/calibrate.py), not on a policy's",
+                             "planner's missions (tools/calibrate_flight.py), not on a policy's",
     (None, "flight_energy_J"): "the compute and rotor power at 1 V, fitted to it on the "
                                "scripted planner's missions, not on a policy's",
     (OPERATING_VDD, "flight_time_s"): "the turn acceleration and clock, fitted to it on the "

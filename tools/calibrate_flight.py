@@ -1,6 +1,13 @@
 """Fit every constant of the flight chain, once, from scratch.
 
-    python -m berry_edge.nav.calibrate
+    python tools/calibrate_flight.py
+
+A script of the repository, not of the package: it writes nothing, and what it fits is
+copied by hand into the data and modules the package reads at run time (the constants of
+`sim/uavs/*.yaml` and `berry_edge/hw/energy.py`, the flown reference missions
+`sim/missions/planner_medium.npz` that `berry-edge flight` and `reproduce`'s flight-chain
+table time). The package never imports it; `tests/test_flight.py` does, to hold the stored
+constants to a fresh fit.
 
 The missions are the scripted planner's (berry_edge.nav.planner) on the medium world's first
 MAPS report maps (seeds REPORT_SEED_BASE + i), the successful ones: a fixed reference that no
