@@ -53,8 +53,10 @@ dot-product kernel. For K < 32 the channel kernel always won (the dot-product ti
 32).
 
 Pair kernel (AVX2 without VNNI, K < 32: `use_pairs`): the channel kernel's shape with AVX2's
-vpmaddwd. A and B^T are widened to int16 and seen as int32 words of two (`_pairs`); B^T's
-words are regrouped 8 channels per vector; a word of A, broadcast, times a vector of B words
+vpmaddwd. A and B^T are widened to int16, read as int32 words of two int16: A's rows in one
+flat buffer (`_widen_rows`; an odd K's last word takes the next row's first value, which B's
+zero pad cancels), B^T's rows padded to an even K (`_pairs`) and regrouped 8 channels per
+vector; a word of A, broadcast, times a vector of B words
 gives 8 channels' sums of two products, added into 6 rows x 2 channel groups of
 accumulators. No reduction tree and no K padding beyond an even K.
 """
@@ -528,15 +530,17 @@ _PAIR_MR, _PAIR_NG = 6, 2  # rows x channel groups per tile: 12 of AVX2's 16 reg
 
 
 def _make_ptile(mr: int, ng: int):
-    """Intrinsic ptile(a32, pb, out, i, g0, n): AVX2 pair tile over channels.
+    """Intrinsic ptile(a16, pb, out, i, g0, n): AVX2 pair tile over channels.
 
-    out[i+r, 8g+l] = sum_q pmaddwd(a32[i+r, q], pb[g, q, l]) for r < mr and the ng groups g
-    from g0, stored where 8g+l < n; a32 and pb hold two int16 per int32 word (`_pairs`).
+    out[i+r, 8g+l] = sum_q pmaddwd(a16[i+r, 2q:2q+2], pb[g, q, l]) for r < mr and the ng
+    groups g from g0, stored where 8g+l < n; a16 holds A widened to int16 (`_widen_rows`:
+    a row's last word of an odd K reaches one int16 past it, which meets B's zero pad), pb two
+    int16 per int32 word (`_pairs`).
     """
 
     @intrinsic
-    def ptile(typingctx, a32, pb, out, i, g0, n):
-        sig = types.void(a32, pb, out, i, g0, n)
+    def ptile(typingctx, a16, pb, out, i, g0, n):
+        sig = types.void(a16, pb, out, i, g0, n)
 
         def codegen(context, builder, signature, args):
             av, pv, ov = (context.make_array(t)(context, builder, v)
@@ -570,7 +574,7 @@ def _make_ptile(mr: int, ng: int):
                 aoff = builder.mul(loop.index, const(4))
                 for r in range(mr):
                     word = builder.load(builder.bitcast(at(arows[r], aoff), i32.as_pointer()),
-                                        align=4)
+                                        align=2)
                     xv = builder.insert_element(ir.Constant(v32, None), word,
                                                 ir.Constant(i32, 0))
                     xv = builder.bitcast(builder.shuffle_vector(
@@ -620,11 +624,25 @@ def _pairs(x: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
+def _widen_rows(x: np.ndarray) -> np.ndarray:
+    # (R, K) int8 -> (R, K) int16 rows of one flat buffer with one zero int16 after the last
+    # row, so a 4-byte word at any even column is inside the buffer. One flat loop: a copy
+    # per row (or a padded row layout) does not vectorize for a K this short.
+    r, k = x.shape
+    flat = x.reshape(-1)
+    wide = np.empty(r * k + 1, dtype=np.int16)
+    for t in range(r * k):
+        wide[t] = flat[t]
+    wide[r * k] = 0
+    return wide[:r * k].reshape(r, k)
+
+
+@numba.njit(cache=True, nogil=True)
 def _gemm_int8_pairs_nb(a: np.ndarray, bt: np.ndarray, out: np.ndarray) -> None:
     # out (M, N) = A @ B through the AVX2 pair kernel; a (M, K), bt (N, K) C-contiguous
     m = a.shape[0]
     n = bt.shape[0]
-    a32 = _pairs(a)
+    a16 = _widen_rows(a)
     words = _pairs(bt)  # (N, Q)
     # channel groups contiguous, their count rounded up to whole tiles: a tile's missing
     # group reads zeros and stores nothing (its channels are >= n)
@@ -636,10 +654,10 @@ def _gemm_int8_pairs_nb(a: np.ndarray, bt: np.ndarray, out: np.ndarray) -> None:
     for g0 in range(0, ng, _PAIR_NG):
         if m >= _PAIR_MR:
             for b in range(nb):
-                _ptile_rows(a32, pb, out, block_start(b, nb, m, _PAIR_MR), g0, n)
+                _ptile_rows(a16, pb, out, block_start(b, nb, m, _PAIR_MR), g0, n)
         else:
             for i in range(m):
-                _ptile_row(a32, pb, out, i, g0, n)
+                _ptile_row(a16, pb, out, i, g0, n)
 
 
 @numba.njit(cache=True, inline="always")
