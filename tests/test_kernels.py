@@ -235,6 +235,9 @@ def test_avx2_pair_kernel_is_exact(seed):
                                   kernels.gemm_int8_reference(a, bt))
 
 
-def test_pair_kernel_is_chosen_only_without_vnni_for_small_k():
-    assert kernels.use_pairs(15488, 25, 16) == (kernels._HAS_AVX2 and not kernels._HAS_VNNI)
+def test_pair_kernel_is_chosen_only_without_vnni_for_small_k_or_many_rows():
+    avx2_only = kernels._HAS_AVX2 and not kernels._HAS_VNNI
+    assert kernels.use_pairs(15488, 25, 16) == avx2_only
+    assert kernels.use_pairs(2592, 144, 32) == avx2_only
     assert not kernels.use_pairs(32, 1028, 1024)
+    assert not kernels.use_pairs(81, 288, 32)

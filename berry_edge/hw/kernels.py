@@ -52,12 +52,12 @@ repacking of B^T (~50 us for 1 MiB) is not amortized, so batch-1 linear layers k
 dot-product kernel. For K < 32 the channel kernel always won (the dot-product tile pads K to
 32).
 
-Pair kernel (AVX2 without VNNI, K < 32: `use_pairs`): the channel kernel's shape with AVX2's
-vpmaddwd. A and B^T are widened to int16, read as int32 words of two int16: A's rows in one
-flat buffer (`_widen_rows`; an odd K's last word takes the next row's first value, which B's
-zero pad cancels), B^T's rows padded to an even K (`_pairs`) and regrouped 8 channels per
-vector; a word of A, broadcast, times a vector of B words
-gives 8 channels' sums of two products, added into 6 rows x 2 channel groups of
+Pair kernel (AVX2 without VNNI, K < 32 or many rows of few channels: `use_pairs`): the
+channel kernel's shape with AVX2's vpmaddwd. A and B^T are widened to int16, read as int32
+words of two int16: A's rows in one flat buffer (`_widen_rows`; an odd K's last word takes the
+next row's first value, which B's zero pad cancels), B^T's rows padded to an even K (`_pairs`)
+and regrouped 8 channels per vector; a word of A, broadcast, times a vector of B words gives 8
+channels' sums of two products, added into 6 rows x 2 channel groups of
 accumulators. No reduction tree and no K padding beyond an even K.
 """
 
@@ -726,9 +726,11 @@ def use_vnni(m: int, k: int, n: int) -> bool:
 
 def use_pairs(m: int, k: int, n: int) -> bool:
     """The AVX2 pair kernel's dispatch rule: without VNNI, for K < 32, where the dot-product
-    tile's 16-int8 chunks pad or overlap K (the K = 25 first convolutions: 1.35-1.6x the
-    dot-product tile under `hw.cpu.AVX2_ENVIRONMENT`; from K = 144 on it lost, 0.6-0.96x)."""
-    return _HAS_AVX2 and not _HAS_VNNI and k < 32
+    tile's 16-int8 chunks pad or overlap K, and for GEMMs of many rows and few channels (the
+    convolutions at batch size 32), where the tile's reduction tree costs more than the
+    pair kernel's broadcasts; the dot-product tile keeps the linear layers and short-M
+    convolutions (measured on an AVX2-only CPU: benchmarks/README.md)."""
+    return _HAS_AVX2 and not _HAS_VNNI and (k < 32 or (m >= 512 and n <= 64))
 
 
 def kernel_name(m: int, k: int, n: int) -> str:
