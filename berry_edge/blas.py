@@ -1,15 +1,13 @@
 """One BLAS thread on the hot paths (DQN updates, evaluation tasks), for every caller.
 
-Beside numba's threads a second OpenBLAS thread makes the float GEMMs of an update slower on
-a 2-core machine: `DQNAgent.update` of the C3F2 policy on chip 2 at 0.70 Vmin took 24 ms with
-one BLAS thread against 70 ms with two on an idle 2-core VM (170 against 330 ms while other
-jobs loaded it), and parallel evaluation already uses processes for the cores. Setting
-OPENBLAS_NUM_THREADS before numpy loads would only help the command line, so the limit is
-taken here with threadpoolctl, around the calls that need it. An explicit BLAS thread
-setting in the environment (OPENBLAS_NUM_THREADS, MKL_NUM_THREADS) wins, and is applied
-here too: set after numpy loaded (as a script may do), it would otherwise not be in force,
-and two processes whose OpenBLAS kept its second thread ran a C3F2 TD pass in 35-58 ms each
-side by side, against 8.5 ms each with one thread (8.3 alone).
+Why one: beside numba's threads, a second OpenBLAS thread makes the small float GEMMs of an
+update several times slower on a machine of few cores (its threads hand work over and spin),
+and parallel evaluation already uses processes for the cores (figures:
+benchmarks/README.md). Setting OPENBLAS_NUM_THREADS before numpy loads would only help the
+command line, so the limit is taken here with threadpoolctl, around the calls that need it.
+An explicit BLAS thread setting in the environment (OPENBLAS_NUM_THREADS, MKL_NUM_THREADS)
+wins, and is applied here too: set after numpy loaded (as a script may do), it would
+otherwise not be in force.
 """
 
 from __future__ import annotations
