@@ -148,6 +148,21 @@ def test_evaluate_and_learn_dies_on_a_cluster_give_the_local_files(cluster, inpu
             assert a.read_bytes() == b.read_bytes(), name
 
 
+TUNE = ["tune-vdd", "--chip", "chip2", "--policy", "mine.npz", "--world", "world.yaml",
+        "--dies", "3", "--high", "0.8", "--batch", "2", "--max-missions", "4", "--json"]
+
+
+@pytest.mark.slow
+def test_tune_vdd_dies_as_cluster_tasks_give_the_local_reports(cluster, inputs):
+    cluster.start()
+    local = _run([*TUNE, "--workers", "1"], inputs)
+    assert local.returncode == 0, local.stderr
+    dask = _run([*TUNE, "--scheduler", cluster.address], inputs)
+    assert dask.returncode == 0, dask.stderr
+    assert dask.stdout == local.stdout
+    assert [r["die"] for r in json.loads(dask.stdout)["dies"]] == [0, 1, 2]
+
+
 def _without_wall_time(path: Path) -> dict:
     report = json.loads(path.read_text())
     report.pop("learning_wall_time_s", None)

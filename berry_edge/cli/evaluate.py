@@ -20,7 +20,7 @@ from berry_edge.cli.util import (
     stop_exit_code,
     worker_count,
 )
-from berry_edge.errors import BerryError
+from berry_edge.errors import BerryError, ClusterError
 from berry_edge.experiments.evaluate import MAX_MAPS, Case, check_count, evaluate
 from berry_edge.hw.chip import REFERENCE_CHIP, Chip
 from berry_edge.interrupts import Stopped
@@ -215,7 +215,8 @@ def register_tune(sub: argparse._SubParsersAction) -> None:
 
 
 def _tune(args: argparse.Namespace) -> int:
-    from berry_edge.experiments.tune import Target, tune_vdd
+    from berry_edge.experiments.backends import KEPT
+    from berry_edge.experiments.tune import Target, tune_dies
 
     if args.target is not None and args.within_points is not None:
         raise BerryError("give --target or --within-points, not both")
@@ -229,17 +230,22 @@ def _tune(args: argparse.Namespace) -> int:
     if args.dies is not None:
         check_count("--dies", args.dies, MAX_MAPS)
     dies = range(args.dies) if args.dies is not None else [args.die or 0]
-    high, reports = chip.parse_vdd(args.high, "--high"), []
+    high, found = chip.parse_vdd(args.high, "--high"), {}
     try:
-        for die in dies:
-            reports.append(tune_vdd(case, die, target, high=high, confidence=args.confidence,
-                                    batch=args.batch, max_missions=args.max_missions,
-                                    workers=args.workers, scheduler=args.scheduler))
+        for i, report in tune_dies(case, dies, target, high=high, confidence=args.confidence,
+                                   batch=args.batch, max_missions=args.max_missions,
+                                   workers=args.workers, scheduler=args.scheduler):
+            found[i] = report
     except Stopped:
-        searched = f" ({len(reports)} of {len(dies)} dies searched)" if len(dies) > 1 else ""
-        print(f"berry-edge: interrupted; tune-vdd writes no file, so nothing is kept{searched}"
-              f"\nstart again with: {command_line(args.argv)}", file=sys.stderr)
+        print(f"berry-edge: interrupted; {nothing_kept(len(found), len(dies))}\nstart again "
+              f"with: {command_line(args.argv)}", file=sys.stderr)
         return stop_exit_code()
+    except ClusterError as exc:  # a lost cluster's "tasks ... are kept" is not true here
+        if not str(exc).endswith(KEPT):
+            raise
+        raise ClusterError(f"{str(exc).removesuffix(KEPT)}; "
+                           f"{nothing_kept(len(found), len(dies))}") from None
+    reports = [found[i] for i in range(len(dies))]
     if args.json:
         emit({"dies": reports} if len(reports) > 1 else reports[0], True, "")
         return 0
@@ -248,6 +254,12 @@ def _tune(args: argparse.Namespace) -> int:
     if len(reports) > 1:
         print(format_dies_summary(reports))
     return 0
+
+
+def nothing_kept(searched: int, dies: int) -> str:
+    """What a tune-vdd stopped before its end keeps: nothing, whatever it had searched."""
+    count = f" ({searched} of {dies} dies searched)" if dies > 1 else ""
+    return f"tune-vdd writes no file, so nothing is kept{count}"
 
 
 def format_dies_summary(reports: list[dict]) -> str:

@@ -246,9 +246,13 @@ def on_worker(fn: Callable, files: dict[str, tuple[str, dict[str, bytes]]], *arg
         return fn(*args)
 
 
+KEPT = "; the tasks finished so far are kept"
+"""How a ClusterError of a lost cluster ends: true of the commands that store each task's
+result (sweep, reproduce, learn --dies); one that stores nothing replaces it."""
+
+
 def _lost(client: Any, address: str) -> ClusterError:
-    return ClusterError(f"lost the Dask scheduler {address} (status {client.status}); the "
-                        "tasks finished so far are kept")
+    return ClusterError(f"lost the Dask scheduler {address} (status {client.status}){KEPT}")
 
 
 def run_dask(fn: Callable, tasks: Sequence[Task], scheduler: Any
@@ -351,7 +355,7 @@ def _watch(client: Any, address: str, workerless: float | None) -> float | None:
     now = time.monotonic()
     if workerless is not None and now - workerless >= WORKERLESS_S:
         raise ClusterError(f"no Dask worker left on the scheduler {address} for "
-                           f"{WORKERLESS_S:g} s; the tasks finished so far are kept")
+                           f"{WORKERLESS_S:g} s{KEPT}")
     return workerless or now
 
 

@@ -23,14 +23,15 @@ about log2(grid size) decided voltages instead of one per grid point.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack
 from dataclasses import dataclass, field, replace
+from functools import partial
 from typing import Any
 
 from berry_edge.blas import available_cores
 from berry_edge.errors import BerryError
-from berry_edge.experiments.backends import process_pool, run_tasks
+from berry_edge.experiments.backends import process_pool, run_dask, run_tasks
 from berry_edge.experiments.evaluate import (
     MAX_EPISODES,
     Case,
@@ -150,22 +151,56 @@ class Search:
             batches = min(self.max_batches, batches * 2)
 
 
-def tune_vdd(case: Case, die: int, target: Target = Target(), *, high: float = 1.0,
-             confidence: float = 0.95, batch: int = 50, max_missions: int = 400,
-             workers: int | None = None, scheduler: Any = None) -> dict[str, Any]:
-    """The lowest grid voltage at which `case` (a policy on a chip, with its decoding and
-    protection; its vdd is ignored) meets `target` on die `die`. Returns the report."""
-    if die < 0:
-        raise BerryError(f"--die must be >= 0, got {die}")
+def check_search(case: Case, dies: Sequence[int], *, high: float, confidence: float,
+                 batch: int, max_missions: int) -> Chip:
+    """The chip of a search of `case` on `dies` with these settings, or the BerryError of
+    its first bad input."""
+    for die in dies:
+        if die < 0:
+            raise BerryError(f"--die must be >= 0, got {die}")
     check_count("--max-missions", max_missions, MAX_EPISODES)
     if batch < 1 or max_missions < batch:
         raise BerryError(f"need 1 <= batch <= max missions, got {batch} and {max_missions}")
     if not 0 < confidence < 1:
         raise BerryError(f"--confidence must be in (0, 1), got {confidence}")
     chip = Chip.load(case.chip)
-    low = chip.vdd_range_rel[0]
     chip.check_vdd(high)
     validate_case(replace(case, vdd_rel=high))
+    return chip
+
+
+def tune_dies(case: Case, dies: Sequence[int], target: Target = Target(), *,
+              high: float = 1.0, confidence: float = 0.95, batch: int = 50,
+              max_missions: int = 400, workers: int | None = None, scheduler: Any = None
+              ) -> Iterator[tuple[int, dict[str, Any]]]:
+    """(position in `dies`, report of `tune_vdd`) for each die, as its search finishes.
+
+    Locally, and for one die on a Dask cluster, the dies are searched one after another,
+    each flying its batches as parallel tasks. On a cluster with several dies, each die's
+    whole search is one task instead: a search is sequential and flies at most a few
+    batches at a time, so its batches would keep few workers busy, while the dies are
+    independent. The reports are the same either way (a mission depends only on its case,
+    die and seed), and a die's report exists only once its search has finished."""
+    settings = {"high": high, "confidence": confidence, "batch": batch,
+                "max_missions": max_missions}
+    if scheduler is None or len(dies) < 2:
+        for i, die in enumerate(dies):
+            yield i, tune_vdd(case, die, target, **settings, workers=workers,
+                              scheduler=scheduler)
+        return
+    check_search(case, dies, **settings)  # bad input: one line here, not from a worker
+    search = partial(tune_vdd, target=target, **settings, workers=1)
+    yield from run_dask(search, [(case, die) for die in dies], scheduler)
+
+
+def tune_vdd(case: Case, die: int, target: Target = Target(), *, high: float = 1.0,
+             confidence: float = 0.95, batch: int = 50, max_missions: int = 400,
+             workers: int | None = None, scheduler: Any = None) -> dict[str, Any]:
+    """The lowest grid voltage at which `case` (a policy on a chip, with its decoding and
+    protection; its vdd is ignored) meets `target` on die `die`. Returns the report."""
+    chip = check_search(case, [die], high=high, confidence=confidence, batch=batch,
+                        max_missions=max_missions)
+    low = chip.vdd_range_rel[0]
     workers = workers or available_cores()
     with ExitStack() as stack:
         pool = (stack.enter_context(process_pool(workers))
