@@ -184,7 +184,8 @@ says "undecided"). A bisection over a 0.01 Vmin grid from the chip's lowest prof
 voltage to --high finds the voltage in about six decided steps, because a die's faulty cells
 at a lower voltage include those at a higher one. Prints the voltage, its success rate with
 the interval, the processing energy savings (protection overheads included), the mission
-energy and the missions per battery there.
+energy and the missions per battery there. With --scheduler and --dies K, each die's search
+is one task on the Dask cluster (docs/cluster.md); the reports are the same as here.
 """
 
 
