@@ -58,6 +58,20 @@ def _tasks(plan: Plan, budget: Budget, out: Path) -> list[Task]:
     return tasks + [(case, k) for case in plan.cases.values() for k in range(budget.maps)]
 
 
+def plan_tables(tables: Sequence[str], budget: Budget, policies: Policies
+                ) -> tuple[dict[str, Budget], dict[str, Plan]]:
+    """Each table's own budget (derived from `budget`) and its plan with `policies`."""
+    budgets = {name: TABLES[name].budget(budget) for name in tables}
+    return budgets, {name: TABLES[name].plan(budgets[name], policies) for name in tables}
+
+
+def planned_tasks(budgets: dict[str, Budget], plans: dict[str, Plan], out: Path
+                  ) -> dict[str, Task]:
+    """Every task of the plans by key, each once (tables that share a case share its
+    tasks): per table its learning runs, then its evaluation tasks."""
+    return {key_of(t): t for name in plans for t in _tasks(plans[name], budgets[name], out)}
+
+
 def _validate(plans: dict[str, Plan]) -> None:
     """Every bad-input check of every planned run, before anything is written."""
     cases = {replace(c, ber=0.0 if c.ber is not None else None)
@@ -94,11 +108,9 @@ def reproduce(tables: Sequence[str], budget: Budget, out: Path, workers: int = 1
         raise BerryError(f"--workers must be >= 1, got {workers}")
     policies = policies or Policies()
     out = check_output_location(out)
-    budgets = {name: TABLES[name].budget(budget) for name in tables}
-    plans = {name: TABLES[name].plan(budgets[name], policies) for name in tables}
+    budgets, plans = plan_tables(tables, budget, policies)
     _validate(plans)
-    tasks = {key_of(t): t for name in tables
-             for t in _tasks(plans[name], budgets[name], out)}
+    tasks = planned_tasks(budgets, plans, out)
     client = connect_dask(scheduler) if scheduler is not None else None
     try:
         claim_reproduce_dir(out, budget, force)
