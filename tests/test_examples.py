@@ -51,3 +51,24 @@ def test_the_wilson_interval_is_not_walds():
     """191/200 (the issue's PPO figure): Wilson 91.7-97.6 %, where Wald would give 92.6-98.4."""
     low, high = wilson(191, 200, z_for(0.95))
     assert (round(100 * low, 1), round(100 * high, 1)) == (91.7, 97.6)
+
+
+@pytest.mark.parametrize("algo, budget", [
+    ("ppo", ["--steps", "64", "--ppo-n-steps", "16", "--eval-every", "32"]),
+    ("dqn", ["--steps", "240", "--learning-starts", "100", "--eval-every", "120"])])
+def test_sb3_stock_trains_a_model_that_imports(tmp_path, capsys, algo, budget):
+    """The stock models of the SB3 table: trained a few steps, kept, reported, and their
+    zip is one `berry-edge policy import` takes (the Dict observation, ReLU heads)."""
+    pytest.importorskip("stable_baselines3")
+    from berry_edge.experiments.policy_import import import_policy
+
+    load_example("sb3_stock").main([algo, *budget, "--selection-missions", "2",
+                                    "--report-missions", "4", "--world", "sparse",
+                                    "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert out.count("% on the selection maps") == 2
+    assert re.search(r"success on the 4 report missions: [\d.]+ % \(\d/4, 95 % Wilson "
+                     r"interval [\d.]+-[\d.]+\)", out), out
+    imported = import_policy(tmp_path / f"{algo}.zip", algo)
+    assert imported.network.outputs == ("logits" if algo == "ppo" else "q_values")
+    assert "concat" in [s["type"] for s in imported.network.arch["layers"]]   # the goal
