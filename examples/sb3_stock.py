@@ -50,8 +50,9 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from torch import nn
 
 import berry_edge
-from berry_edge.experiments.tune import wilson, z_for
-from berry_edge.rl.rollout import REPORT_SEED_BASE, SELECTION_SEED_BASE, training_seed
+from berry_edge.constants import REPORT_SEED_BASE, SELECTION_SEED_BASE
+from berry_edge.rl.rollout import training_seed
+from berry_edge.stats import wilson
 
 REPORT_MISSIONS = 200
 """`--maps 100 --episodes 2`: mission seeds REPORT_SEED_BASE + i, i < 200."""
@@ -179,7 +180,7 @@ def main(argv: list[str] | None = None) -> None:
     ends = fly(model, make_env(args.world),
                range(REPORT_SEED_BASE, REPORT_SEED_BASE + args.report_missions))
     successes = sum(bool(i["success"]) for i in ends)
-    low, high = wilson(successes, len(ends), z_for(0.95))
+    low, high = wilson(successes, len(ends))
     minutes = (time.perf_counter() - started) / 60
     print(f"{args.algo.upper()}: SB3 {stable_baselines3.__version__}, torch {torch.__version__}, "
           f"{model.num_timesteps} steps, seed {args.seed}, {minutes:.1f} min")
