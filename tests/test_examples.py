@@ -57,3 +57,31 @@ def test_sb3_stock_trains_a_model_that_imports(tmp_path, capsys, algo, budget):
     imported = import_policy(tmp_path / f"{algo}.zip", algo)
     assert imported.network.outputs == ("logits" if algo == "ppo" else "q_values")
     assert "concat" in [s["type"] for s in imported.network.arch["layers"]]   # the goal
+
+
+def test_sb3_table_pairs_policies_on_the_same_missions(tmp_path, capsys):
+    """One fault map x one mission per case: every case of the robustness grid and chip 2,
+    each cell the Wilson interval of its missions in missions.csv, the paired column the
+    difference of the two policies' outcomes on the same missions."""
+    import csv
+
+    example = load_script("examples/sb3_table.py")
+    example.main(["--policies", "c3f2-berry", "c3f2-classical", "--vdd", "0.70", "--maps", "1",
+                  "--episodes", "1", "--workers", "1", "--work", str(tmp_path / "work"),
+                  "--out", str(tmp_path / "out")])
+    table = (tmp_path / "out" / "table.md").read_text()
+    assert table == capsys.readouterr().out.rstrip("\n") + "\n"
+    rows = list(csv.DictReader((tmp_path / "out" / "missions.csv").open()))
+    cases = {(r["case"], r["faults"]) for r in rows}
+    assert len(cases) == 2 * 9 + 1 and len(rows) == 2 * len(cases)
+    assert {r["seed"] for r in rows} == {"2000000000"}
+    outcome = {(r["policy"], r["case"], r["faults"]): int(r["success"]) for r in rows}
+    line = next(li for li in table.splitlines() if li.startswith("| chip2 at 0.7 Vmin |"))
+    berry, classical = (outcome[(p, "chip2 at 0.7 Vmin", "weights + activations")]
+                        for p in ("c3f2-berry", "c3f2-classical"))
+    low, high = wilson(berry, 1)
+    assert line.split(" | ")[1] == f"{100 * berry:.1f} [{100 * low:.1f}, {100 * high:.1f}]"
+    assert line.split(" | ")[3].rstrip(" |") == f"{100 * (berry - classical):+.1f} +- 0.0"
+    assert "| weights only | " in table and "Robust BER" in table
+    assert ("same 1 report missions per row (1 fault maps x 1 missions, seeds 2000000000 + i)"
+            in table)
