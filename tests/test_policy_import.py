@@ -242,3 +242,23 @@ def test_an_imported_dqn_is_evaluated_on_a_die_and_learns_on_it(models, tmp_path
                  "--no-progress", "--out", str(run)]) == 0
     learned = load_checkpoint(run / "ondevice.npz").network
     assert learned.arch["layers"] == load_checkpoint(dqn).network.arch["layers"]
+    rows = (run / "table.txt").read_text().splitlines()[2:5]
+    assert [r.split("  ")[0] for r in rows] == ["on_device from dqn", "offline dqn", "baseline"]
+
+
+def test_the_learn_table_names_an_imported_warm_start():
+    """table.txt keeps the paper's mode names for a warm start from the shipped BERRY
+    policy and names any other by its file stem; report.json's `mode` stays the paper's."""
+    from berry_edge.experiments.ondevice import format_table, row_label
+
+    modes = ("on_device_berry", "offline_berry", "baseline")
+    assert [row_label(m, "c3f2-berry") for m in modes] == list(modes)
+    assert [row_label(m, "/x/policies/c3f2-berry.npz") for m in modes] == list(modes)
+    assert [row_label(m, "results/sb3/dqn.npz") for m in modes] == [
+        "on_device from dqn", "offline dqn", "baseline"]
+    row = dict.fromkeys(("learning_steps", "vdd_rel", "learning_compute_J",
+                         "learning_flight_J", "processing_energy_savings_x",
+                         "success_rate_percent", "flight_energy_J", "missions"), 1)
+    table = format_table([{**row, "mode": "offline_berry", "label": "offline dqn"},
+                          {**row, "mode": "baseline"}])
+    assert [li.split("  ")[0] for li in table.splitlines()[2:4]] == ["offline dqn", "baseline"]

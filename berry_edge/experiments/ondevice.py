@@ -33,6 +33,8 @@ from berry_edge.rl.ondevice import check_learning_inputs, learn_on_device, learn
 from berry_edge.rl.plots import plot_on_device
 from berry_edge.runio import write_text_atomic
 
+PAPER_WARM_START = "c3f2-berry"
+"""The warm start the paper's mode names (on_device_berry, offline_berry) describe."""
 REPORT_FILE = "report.json"
 TABLE_FILE = "table.txt"
 LEARNING_NOTE = ("learning compute J: the processor's energy for the learning steps at vdd (the "
@@ -45,6 +47,18 @@ def check_inputs(cfg: LearnConfig) -> Chip:
     validate_case(Case(policy=cfg.baseline, chip=cfg.chip, vdd_rel=cfg.vdd_rel,
                        world=cfg.world, uav=cfg.uav))
     return chip
+
+
+def row_label(mode: str, warm_start: str) -> str:
+    """A row's name in table.txt: its mode, the paper's names, for a warm start from the
+    shipped BERRY policy; from any other policy (an imported SB3 DQN, a checkpoint) the two
+    rows that fly it name it by its file stem ("on_device from dqn", "offline dqn"), since
+    "berry" would say it was trained error-aware when it may not have been."""
+    stem = Path(warm_start).stem
+    if stem == PAPER_WARM_START:
+        return mode
+    return {"on_device_berry": f"on_device from {stem}", "offline_berry": f"offline {stem}"
+            }.get(mode, mode)
 
 
 def learn(cfg: LearnConfig, out_dir: Path, resume: bool = False,
@@ -91,6 +105,7 @@ def on_device_table(cfg: LearnConfig, chip: Chip, policy_path: Path,
         s = summarize(case, [per_map])
         rows.append({
             "mode": mode,
+            "label": row_label(mode, cfg.init_from),
             "learning_steps": int(counters["env_step"]) if mode == "on_device_berry" else 0,
             "vdd_rel": "nominal_1V" if mode == "baseline" else round(cfg.vdd_rel, 4),
             "learning_energy_J": (round(counters["flight_J"] + counters["processing_J"], 1)
@@ -145,7 +160,11 @@ def format_table(rows: list[dict[str, Any]]) -> str:
             "processing_energy_savings_x", "success_rate_percent", "flight_energy_J", "missions"]
     heads = ["mode", "steps", "vdd (Vmin)", "learning compute J", "learning flight J",
              "savings x", "success %", "flight J", "missions"]
-    cells = [[("" if r[c] is None else str(r[c])) for c in cols] for r in rows]
+    def cell(row: dict[str, Any], col: str) -> str:
+        value = row.get("label", row["mode"]) if col == "mode" else row[col]
+        return "" if value is None else str(value)
+
+    cells = [[cell(r, c) for c in cols] for r in rows]
     widths = [max(len(h), *(len(row[i]) for row in cells)) for i, h in enumerate(heads)]
     line = "  ".join(h.ljust(w) for h, w in zip(heads, widths, strict=True))
     out = [line, "-" * len(line)]
