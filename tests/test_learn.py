@@ -40,7 +40,7 @@ def uninterrupted(tiny_policy, tmp_path_factory):
     result = subprocess.run(learn_cmd(tiny_policy, out), capture_output=True, text=True,
                             timeout=300)
     assert result.returncode == 0, result.stderr
-    assert "on_device_berry" in result.stdout and "baseline" in result.stdout
+    assert "on_device from tiny" in result.stdout and "baseline" in result.stdout
     return out
 
 
