@@ -1,17 +1,21 @@
 """One BERRY update (C3F2 or C5F4, batch 32) on the emulated accelerator vs a PyTorch CPU baseline.
 
     python benchmarks/bench_update.py [--updates 20] [--p 0.01] [--policy c3f2|c5f4]
+        [--clean-pass float|int8]
 
 The update (paper Algorithm 1 with Double DQN, 1-step for brevity): berry-edge runs the
 library's `berry_edge.rl.update.dqn_update` as training does: a clean pass (Q on s with
 backward, Q on s' for the argmax, target on s') and a perturbed pass with fresh random bit
 errors at rate p on the int8 codes of the Q and target weights (the same three forwards; the
 two passes run on two threads when there are two cores), gradients averaged, norm clipped at
-10, Adam step, re-quantize and write the Q codes back. The PyTorch twin takes the perturbed
-pass's argmax from the clean pass (one forward fewer, in its favour). berry-edge runs every
-weight read through the emulated weight SRAM; PyTorch runs the same algorithm with fake
-quantization (per-tensor weights, per-sample activations) and XOR bit flips on uint8 views
-of the codes. PyTorch is the optional `bench` extra.
+10, Adam step, re-quantize and write the Q codes back. The clean pass runs on the float
+networks (`--clean-pass float`, the paper's recipe and training's default) or through the
+int8 accelerator (`int8`, the quantization-aware variant). The PyTorch twin takes the
+perturbed pass's argmax from the clean pass (one forward fewer, in its favour). berry-edge
+runs every int8 weight read through the emulated weight SRAM; PyTorch runs the same
+algorithm with fake quantization (per-tensor weights, per-sample activations) where
+berry-edge is int8, and XOR bit flips on uint8 views of the codes. PyTorch is the optional
+`bench` extra.
 
 OpenBLAS is pinned to one thread (OPENBLAS_NUM_THREADS=1 unless set): on this 2-core machine,
 once numba is imported, 2-thread OpenBLAS calls stall for milliseconds each and the update
@@ -49,19 +53,19 @@ def make_batch(rng: np.random.Generator, batch: int = 32) -> dict[str, np.ndarra
             "done": (rng.random(batch) < 0.1).astype(np.float32)}
 
 
-def berry_update(acc, opt: Adam, b: dict, p: float, seed: int) -> float:
-    """One update through the library's `dqn_update`, as training runs it (numba is imported
-    only in the parent process)."""
+def berry_update(acc, opt: Adam, b: dict, p: float, seed: int, clean) -> float:
+    """One update through the library's `dqn_update`, as training runs it, its clean pass on
+    `clean` (numba is imported only in the parent process)."""
     from berry_edge.rl.update import BerryPass, dqn_update
 
     batch = {"obs": b["s"], "next_obs": b["s2"], "action": b["a"], "ret": b["r"],
              "discount": (GAMMA * (1 - b["done"])).astype(np.float32)}
     return dqn_update(acc, opt, batch, update=seed, delta=1.0, max_grad_norm=10.0,
                       weight_clip_std=None, berry=BerryPass(p, activations=False),
-                      seed=0).loss
+                      seed=0, clean=clean).loss
 
 
-def torch_update_fn(arch: dict, params: dict[str, np.ndarray], p: float):
+def torch_update_fn(arch: dict, params: dict[str, np.ndarray], p: float, float_clean: bool):
     import torch
     import torch.nn.functional as tf
 
@@ -92,14 +96,18 @@ def torch_update_fn(arch: dict, params: dict[str, np.ndarray], p: float):
         return x + (torch.clamp(torch.round(x.detach() / s), -127, 127) * s - x).detach()
 
     def forward(w: dict, obs: dict, errors: bool) -> torch.Tensor:
+        quantized = errors or not float_clean  # the paper's clean pass is float
         x = obs["depth"]
         for i, spec in enumerate(arch["layers"]):
             kind = spec["type"]
+            if kind in ("conv2d", "linear"):
+                xq, wq = ((fq_act(x), fq_weight(w[f"{i}.W"], errors)) if quantized
+                          else (x, w[f"{i}.W"]))
             if kind == "conv2d":
-                x = tf.conv2d(fq_act(x), fq_weight(w[f"{i}.W"], errors), w[f"{i}.b"],
-                              stride=spec["stride"], padding=spec["padding"])
+                x = tf.conv2d(xq, wq, w[f"{i}.b"], stride=spec["stride"],
+                              padding=spec["padding"])
             elif kind == "linear":
-                x = tf.linear(fq_act(x), fq_weight(w[f"{i}.W"], errors), w[f"{i}.b"])
+                x = tf.linear(xq, wq, w[f"{i}.b"])
             elif kind == "relu":
                 x = torch.relu(x)
             elif kind == "maxpool2d":
@@ -134,7 +142,8 @@ def torch_update_fn(arch: dict, params: dict[str, np.ndarray], p: float):
     return update
 
 
-def torch_rate(updates: int, p: float, threads: int, policy: str) -> tuple[str, float]:
+def torch_rate(updates: int, p: float, threads: int, policy: str, float_clean: bool
+               ) -> tuple[str, float]:
     """PyTorch updates/s on the same batches, in a fresh process without numba."""
     import torch
 
@@ -142,7 +151,7 @@ def torch_rate(updates: int, p: float, threads: int, policy: str) -> tuple[str, 
     rng = np.random.default_rng(0)
     batches = [make_batch(rng) for _ in range(4)]
     arch = ARCHITECTURES[policy]()
-    update = torch_update_fn(arch, Network(arch, seed=0).params(), p)
+    update = torch_update_fn(arch, Network(arch, seed=0).params(), p, float_clean)
     update(batches[0])
     t = time.perf_counter()
     for i in range(updates):
@@ -153,12 +162,18 @@ def torch_rate(updates: int, p: float, threads: int, policy: str) -> tuple[str, 
 
 def main() -> None:
     from berry_edge.accelerator import Accelerator
+    from berry_edge.rl.float_pass import FloatPasses
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--updates", type=int, default=20)
     parser.add_argument("--p", type=float, default=0.01)
     parser.add_argument("--policy", choices=sorted(ARCHITECTURES), default="c3f2")
+    parser.add_argument("--clean-pass", choices=("float", "int8"), default="float",
+                        help="where the clean pass runs: on the float networks (the paper's "
+                        "recipe, how training runs it) or through the int8 accelerator (the "
+                        "quantization-aware variant)")
     args = parser.parse_args()
+    float_clean = args.clean_pass == "float"
     try:
         import torch  # noqa: F401
     except ImportError:
@@ -168,7 +183,8 @@ def main() -> None:
         rates = []
         for threads in (1, 2):
             with multiprocessing.get_context("spawn").Pool(1) as pool:
-                name, rate = pool.apply(torch_rate, (args.updates, args.p, threads, args.policy))
+                name, rate = pool.apply(torch_rate, (args.updates, args.p, threads, args.policy,
+                                                     float_clean))
             print(f"{name}: {rate:.1f} updates/s")
             rates.append(rate)
         theirs = max(rates)
@@ -177,10 +193,11 @@ def main() -> None:
     acc = Accelerator()
     acc.load(Network(ARCHITECTURES[args.policy](), seed=0))
     opt = Adam()
-    berry_update(acc, opt, batches[0], args.p, seed=0)  # warm-up (numba cache)
+    clean = FloatPasses(acc) if float_clean else acc
+    berry_update(acc, opt, batches[0], args.p, seed=0, clean=clean)  # warm-up (numba cache)
     t = time.perf_counter()
     for i in range(args.updates):
-        berry_update(acc, opt, batches[i % 4], args.p, seed=i + 1)
+        berry_update(acc, opt, batches[i % 4], args.p, seed=i + 1, clean=clean)
     ours = args.updates / (time.perf_counter() - t)
     from berry_edge.hw.cpu import target_features
     from berry_edge.nn.gemm import kernel_name
@@ -188,7 +205,8 @@ def main() -> None:
     isa = [f for f in ("avx2", "avx512f", "avx512bw", "avx512vnni") if f in target_features()]
     print(f"numba target: {os.environ.get('NUMBA_CPU_NAME', 'host')} ({', '.join(isa)}); "
           f"float GEMM {kernel_name()}")
-    print(f"berry-edge: {ours:.1f} updates/s ({args.policy.upper()}, batch 32, p={args.p})")
+    print(f"berry-edge: {ours:.1f} updates/s ({args.policy.upper()}, batch 32, p={args.p}, "
+          f"{args.clean_pass} clean pass)")
     if theirs:
         print(f"ratio berry-edge / best PyTorch: {ours / theirs:.2f}")
 
