@@ -26,6 +26,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from berry_edge.accelerator import DeviceSpec
 from berry_edge.experiments.evaluate import Case, evaluate, mission_seeds
 from berry_edge.nav.env import UavNavEnv
 from berry_edge.nn.summary import load_policy
@@ -102,7 +103,7 @@ def main() -> None:
           f"over {len(seeds)} missions")
     cases = {"error-free": base, "random p = 1 %": Case(policy=args.policy, ber=0.01,
                                                        episodes=args.episodes),
-             "chip2 0.70 Vmin": Case(policy=args.policy, chip="chip2", vdd_rel=0.70,
+             "chip2 0.70 Vmin": Case(policy=args.policy, device=DeviceSpec("chip2", 0.70),
                                      episodes=args.episodes)}
     for label, case in cases.items():
         for workers in (1, 2):

@@ -17,6 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from berry_edge.accelerator import DeviceSpec
 from berry_edge.experiments.evaluate import Case, run_task
 from berry_edge.experiments.ondevice import learn
 from berry_edge.experiments.reproduce import TABLES, Budget, Policies
@@ -26,7 +27,7 @@ from berry_edge.rl.config import LearnConfig
 
 def task_seconds(episodes: int, maps: int) -> float:
     """Wall time of one evaluation task (BERRY on chip 1 at 0.77 Vmin), mean over maps."""
-    case = Case(policy="c3f2-berry", chip="chip1", vdd_rel=0.7714, episodes=episodes)
+    case = Case(policy="c3f2-berry", device=DeviceSpec("chip1", 0.7714), episodes=episodes)
     run_task(case, 1000)  # warm-up: numba, policy file, world
     started = time.perf_counter()
     for k in range(maps):
@@ -35,7 +36,7 @@ def task_seconds(episodes: int, maps: int) -> float:
 
 
 def learn_seconds(steps: int) -> float:
-    cfg = LearnConfig(chip="chip2", vdd_rel=0.7714, steps=steps, uav="tello",
+    cfg = LearnConfig(device=DeviceSpec("chip2", 0.7714), steps=steps, uav="tello",
                       eval_episodes=100)
     with tempfile.TemporaryDirectory() as tmp:
         started = time.perf_counter()

@@ -58,9 +58,10 @@ def profile_update(policy: str, n: int) -> cProfile.Profile:
 
 
 def profile_evaluate(maps: int) -> cProfile.Profile:
+    from berry_edge.accelerator import DeviceSpec
     from berry_edge.experiments.evaluate import Case, run_task
 
-    case = Case(policy="c3f2-berry", chip="chip2", vdd_rel=0.70, episodes=2)
+    case = Case(policy="c3f2-berry", device=DeviceSpec("chip2", 0.70), episodes=2)
     run_task(case, 0)
     profile = cProfile.Profile()
     start = time.process_time()

@@ -83,10 +83,11 @@ def test_a_run_too_short_to_learn_is_said_after_train(tmp_path, tiny_policy):
 
 
 def test_flight_figures_are_empty_when_no_mission_succeeded():
+    from berry_edge.accelerator import DeviceSpec
     from berry_edge.experiments.evaluate import Case, summarize
     from berry_edge.experiments.sweep import chips_markdown
 
-    case = Case(policy="c3f2-berry", chip="chip2", vdd_rel=0.64, episodes=2)
+    case = Case(policy="c3f2-berry", device=DeviceSpec("chip2", 0.64), episodes=2)
     failed = [{"success": 0, "collided": 1, "flight_energy_J": 3.0, "flight_time_s": 1.0,
                "flight_distance_m": 0.4, "ber": 0.1}] * 2
     s = summarize(case, [failed])

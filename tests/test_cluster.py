@@ -241,12 +241,14 @@ def test_a_worker_without_berry_edge_is_refused_in_one_line(cluster, inputs, tmp
 
 def test_tasks_carry_the_files_they_name_by_path_not_bundled_names(inputs, tmp_path,
                                                                     monkeypatch):
+    from berry_edge.accelerator import DeviceSpec
     from berry_edge.experiments import backends
     from berry_edge.experiments.evaluate import Case
     from berry_edge.resources import resolve, shipped_files
 
     monkeypatch.chdir(inputs)
-    case = Case(policy="mine.npz", chip="chip2", vdd_rel=0.7, world=str(inputs / "world.yaml"))
+    case = Case(policy="mine.npz", device=DeviceSpec("chip2", 0.7),
+                world=str(inputs / "world.yaml"))
     files = backends.shipment([(case, 0), (case, 1)])
     assert sorted(files) == sorted(["mine.npz", str(inputs / "world.yaml")])
     monkeypatch.setattr(backends, "SHIPPED_DIR", tmp_path / "worker")

@@ -32,6 +32,7 @@ import pytest
 from conftest import EASY_WORLD
 
 from berry_edge import cli
+from berry_edge.accelerator import DeviceSpec
 from berry_edge.nn.checkpoint import load_checkpoint
 from berry_edge.rl.config import LearnConfig, TrainConfig
 
@@ -42,7 +43,7 @@ KILLS_PER_CHAIN = 10
 
 
 def learn_config(policy: str) -> LearnConfig:
-    return LearnConfig(chip="chip2", vdd_rel=0.66, init_from=policy, baseline=policy,
+    return LearnConfig(device=DeviceSpec("chip2", 0.66), init_from=policy, baseline=policy,
                        world=EASY_WORLD, steps=240, eval_episodes=2, learning_starts=64,
                        checkpoint_every_episodes=1, target_update=25)
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from conftest import EASY_WORLD, TINY_ARCH
 
+from berry_edge.accelerator import DeviceSpec
 from berry_edge.cli import main
 from berry_edge.errors import BerryError
 from berry_edge.experiments.evaluate import RANDOM_MAP_SEED, Case, evaluate, mission_seeds
@@ -28,7 +29,8 @@ def other_policy(tmp_path_factory):
 
 
 def test_same_case_same_rows_on_any_number_of_workers(tiny_policy):
-    case = Case(policy=tiny_policy, chip="chip2", vdd_rel=0.66, world=EASY_WORLD, episodes=3)
+    case = Case(policy=tiny_policy, device=DeviceSpec("chip2", 0.66), world=EASY_WORLD,
+                episodes=3)
     one, s1 = evaluate(case, maps=3, workers=1)
     two, s2 = evaluate(case, maps=3, workers=2)
     assert one == two and s1 == s2
@@ -124,12 +126,12 @@ def test_corrupt_policy_file(tmp_path):
 def test_unsigned_activation_decoding_is_a_no_op_without_activation_faults(tiny_policy):
     base = Case(policy=tiny_policy, ber=0.05, world=EASY_WORLD, episodes=3)
     for case in (base, replace(base, ber=0.0)):
-        weights_only = replace(case, activation_faults=False)
+        weights_only = case.with_device(activation_faults=False)
         same, _ = evaluate(weights_only, maps=2, workers=1)
-        assert same == evaluate(replace(weights_only, unsigned_activations=True), maps=2,
+        assert same == evaluate(weights_only.with_device(unsigned_activations=True), maps=2,
                                 workers=1)[0]
     signed_rows, _ = evaluate(base, maps=2, workers=1)
-    unsigned_rows, _ = evaluate(replace(base, unsigned_activations=True), maps=2, workers=1)
+    unsigned_rows, _ = evaluate(base.with_device(unsigned_activations=True), maps=2, workers=1)
     assert [r["seed"] for r in signed_rows] == [r["seed"] for r in unsigned_rows]
     assert signed_rows != unsigned_rows  # at 5 % the activation sign bits matter
 
@@ -140,8 +142,9 @@ def test_kept_environments_and_device_fly_the_same_missions(tiny_policy):
     from berry_edge.experiments import evaluate as ev
 
     base = Case(policy=tiny_policy, world=EASY_WORLD, episodes=3)
-    cases = [replace(base, ber=0.02), replace(base, ber=0.02, unsigned_activations=True),
-             replace(base, chip="chip2", vdd_rel=0.70), replace(base, ber=0.0)]
+    cases = [replace(base, ber=0.02),
+             replace(base.with_device(unsigned_activations=True), ber=0.02),
+             base.with_device(chip="chip2", vdd_rel=0.70), replace(base, ber=0.0)]
     cold = []
     for case in cases:
         for m in (0, 1):

@@ -5,6 +5,7 @@ import json
 import pytest
 from conftest import EASY_WORLD
 
+from berry_edge.accelerator import DeviceSpec
 from berry_edge.experiments.evaluate import Case, evaluate
 from berry_edge.experiments.sweep import (
     ROBUSTNESS_BERS,
@@ -29,7 +30,7 @@ def test_grids_cover_the_paper_cases():
     assert len(cases) == 2 * 2 * len(ROBUSTNESS_BERS)
     assert {c.ber for c in cases} >= {0.0, 0.001, 0.01, 0.05, 0.1}
     chips = chip_cases(["a"], base)
-    assert {(c.chip, round(c.vdd_rel, 2)) for c in chips} == {
+    assert {(c.device.chip, round(c.device.vdd_rel, 2)) for c in chips} == {
         ("chip1", 0.75), ("chip1", 0.72), ("chip2", 0.75), ("chip2", 0.72)}
 
 
@@ -77,16 +78,15 @@ def test_unreachable_scheduler_is_one_line(tiny_policy, capsys):
 
 
 def test_task_ids_of_earlier_sweeps_are_kept():
-    from dataclasses import replace
 
     # ids computed by the code before `unsigned_activations` existed (commit 30efce3)
     case = Case(policy="a", ber=0.01)
     assert task_id(case, 3) == "6b5ec83f5a2165870cfb"
-    chip_case = Case(policy="c3f2-berry", chip="chip2", vdd_rel=0.7, episodes=2)
+    chip_case = Case(policy="c3f2-berry", device=DeviceSpec("chip2", 0.7), episodes=2)
     assert task_id(chip_case, 0) == "4bed4bdef9f267e205fa"
-    assert task_id(replace(case, unsigned_activations=True), 3) != task_id(case, 3)
-    unsigned = robustness_cases(["a"], replace(case, unsigned_activations=True))
-    assert {c.activation_faults for c in unsigned} == {True}
+    assert task_id(case.with_device(unsigned_activations=True), 3) != task_id(case, 3)
+    unsigned = robustness_cases(["a"], case.with_device(unsigned_activations=True))
+    assert {c.device.activation_faults for c in unsigned} == {True}
 
 
 def test_tables_say_when_activations_were_decoded_unsigned():

@@ -12,7 +12,7 @@ import pytest
 import yaml
 from conftest import EASY_WORLD, TINY_ARCH
 
-from berry_edge.accelerator import Accelerator
+from berry_edge.accelerator import Accelerator, DeviceSpec
 from berry_edge.errors import BerryError
 from berry_edge.experiments.ondevice import learn
 from berry_edge.hw.chip import Chip
@@ -269,8 +269,8 @@ def test_resume_refuses_another_config_or_a_run_without_checkpoint(uninterrupted
 def test_divergence_stops_and_keeps_the_last_good_checkpoint(tiny_policy, tmp_path):
     from berry_edge.rl.ondevice import Diverged
 
-    cfg = LearnConfig(chip="chip2", vdd_rel=0.66, init_from=tiny_policy, baseline=tiny_policy,
-                      world=EASY_WORLD, steps=1500, eval_episodes=2, lr=1e37,
+    cfg = LearnConfig(device=DeviceSpec("chip2", 0.66), init_from=tiny_policy,
+                      baseline=tiny_policy, world=EASY_WORLD, steps=1500, eval_episodes=2, lr=1e37,
                       learning_starts=600, checkpoint_every_episodes=5)
     with pytest.raises(Diverged, match="the last good checkpoint is"):
         learn(cfg, tmp_path, progress=False)
@@ -284,7 +284,8 @@ def test_unsigned_activation_decoding_reaches_learning_and_the_table(uninterrupt
     import dataclasses
 
     cfg = LearnConfig.from_dict(json.loads((uninterrupted / "config.json").read_text()))
-    cfg = dataclasses.replace(cfg, unsigned_activations=True)
+    cfg = dataclasses.replace(cfg, device=dataclasses.replace(cfg.device,
+                                                              unsigned_activations=True))
     (tmp_path / "unsigned").mkdir()
     report = learn(cfg, tmp_path / "unsigned", progress=False)
     saved = json.loads((tmp_path / "unsigned" / "config.json").read_text())

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from conftest import EASY_WORLD, TINY_ARCH
 
-from berry_edge.accelerator import Accelerator
+from berry_edge.accelerator import Accelerator, DeviceSpec
 from berry_edge.errors import BerryError
 from berry_edge.experiments.ondevice import learn
 from berry_edge.experiments.ondevice_dies import learn_dies
@@ -23,7 +23,6 @@ from berry_edge.nn.checkpoint import load_checkpoint, save_checkpoint
 from berry_edge.nn.network import Network
 from berry_edge.rl.config import LearnConfig
 from berry_edge.rl.guard import PolicyGuard, Window, z_score
-from berry_edge.rl.ondevice import learning_protection
 
 
 def _acc() -> Accelerator:
@@ -104,16 +103,16 @@ def test_guard_state_round_trips():
     assert all(np.array_equal(again.best[k], v) for k, v in guard.best.items())
 
 
-def _cfg(tiny_policy, **kw) -> LearnConfig:
-    return LearnConfig(chip="chip2", vdd_rel=0.66, init_from=tiny_policy, baseline=tiny_policy,
-                       world=EASY_WORLD, steps=1200, eval_episodes=6, learning_starts=300,
-                       **kw)
+def _cfg(tiny_policy, device=None, **kw) -> LearnConfig:
+    return LearnConfig(device=DeviceSpec("chip2", 0.66, **(device or {})), init_from=tiny_policy,
+                       baseline=tiny_policy, world=EASY_WORLD, steps=1200, eval_episodes=6,
+                       learning_starts=300, **kw)
 
 
 @pytest.mark.slow
 def test_guard_and_write_verify_reach_learning_and_the_report(tiny_policy, tmp_path):
-    cfg = _cfg(tiny_policy, guard_window=4, write_verify=True, remap_activations=True)
-    assert learning_protection(cfg) == Protection(write_verify=True, activation_remap=True)
+    cfg = _cfg(tiny_policy, {"write_verify": True, "remap_activations": True}, guard_window=4)
+    assert cfg.device.protection == Protection(write_verify=True, activation_remap=True)
     report = learn(cfg, tmp_path, progress=False)
     guard = report["guard"]
     assert report["write_verify"] is True and report["remap_activations"] is True
@@ -223,7 +222,7 @@ def test_rolling_back_takes_its_own_confidence(rollback_confidence, rolled_back)
     ({"steer_masters": float("nan"), "write_verify": True}, r"must be in \[0, 1\]")])
 def test_steering_needs_write_verify_and_a_rate_in_0_1(kw, message):
     with pytest.raises(BerryError, match=message):
-        LearnConfig(**kw).validate()
+        LearnConfig(device=DeviceSpec("chip2", 0.70, **kw)).validate()
 
 
 def test_steering_leaves_the_ids_of_stored_learning_tasks_alone():
@@ -234,8 +233,9 @@ def test_steering_leaves_the_ids_of_stored_learning_tasks_alone():
     del fields["steer_masters"]
     before = "learn-" + hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()
     assert learn_id(cfg) == before[:26]
-    steered = replace(cfg, write_verify=True, steer_masters=1.0)
-    assert learn_id(steered) != learn_id(replace(cfg, write_verify=True))
+    verified = replace(cfg, device=replace(cfg.device, write_verify=True))
+    steered = replace(verified, device=replace(verified.device, steer_masters=1.0))
+    assert learn_id(steered) != learn_id(verified)
 
 
 @pytest.mark.parametrize("rate", [0.5, 1.0])
@@ -248,7 +248,8 @@ def test_steered_weights_restore_to_the_same_masters_and_cells(rate):
         acc = Accelerator(Chip.load("chip2"), 0.64, die=1, steer_masters=rate,
                           protection=Protection(write_verify=True))
         acc.load(Network(TINY_ARCH, seed=4))
-        return DQNAgent(acc, LearnConfig(write_verify=True, steer_masters=rate), seed=0)
+        device = DeviceSpec("chip2", 0.64, die=1, write_verify=True, steer_masters=rate)
+        return DQNAgent(acc, LearnConfig(device=device), seed=0)
 
     agent = steered_agent()
     agent.acc.write_back("q")  # a second steered write-back, as after an update

@@ -17,15 +17,17 @@ from pathlib import Path
 
 import pytest
 
+from berry_edge.accelerator import DeviceSpec
 from berry_edge.experiments.evaluate import Case, evaluate
 
 PINNED = Path(__file__).parent / "data" / "pinned_evaluations.csv"
 CASES = {
     "ber1": Case(policy="c3f2-berry", ber=0.01, episodes=2),
-    "ber1w": Case(policy="c3f2-classical", ber=0.01, episodes=2, activation_faults=False),
-    "chip2": Case(policy="c3f2-classical", chip="chip2", vdd_rel=0.70, episodes=2),
-    "chip1u": Case(policy="c3f2-berry", chip="chip1", vdd_rel=0.70, episodes=2,
-                   unsigned_activations=True),
+    "ber1w": Case(policy="c3f2-classical", device=DeviceSpec(activation_faults=False), ber=0.01,
+                  episodes=2),
+    "chip2": Case(policy="c3f2-classical", device=DeviceSpec("chip2", 0.70), episodes=2),
+    "chip1u": Case(policy="c3f2-berry",
+                   device=DeviceSpec("chip1", 0.70, unsigned_activations=True), episodes=2),
 }
 
 

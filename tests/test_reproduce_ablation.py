@@ -49,9 +49,9 @@ def test_the_plan_flies_each_policy_and_reading_of_p_once(tiny_policy):
     # chip 1 at the voltage of each p > 0
     grid = robustness_bers()
     assert len(plan.cases) == 9 * len(grid) + len(grid) - 1 and not plan.missing
-    on_chip = [c for c in plan.cases.values() if c.chip is not None]
-    assert [c.chip for c in on_chip] == ["chip1"] * (len(grid) - 1)
-    assert [Chip.load("chip1").ber(c.vdd_rel) for c in on_chip] == pytest.approx(grid[1:],
+    on_chip = [c for c in plan.cases.values() if c.device.chip is not None]
+    assert [c.device.chip for c in on_chip] == ["chip1"] * (len(grid) - 1)
+    assert [Chip.load("chip1").ber(c.device.vdd_rel) for c in on_chip] == pytest.approx(grid[1:],
                                                                                 rel=0.01)
     stuck = [c for k, c in plan.cases.items() if " stuck " in k]
     assert len(stuck) == 2 * len(robustness_bers())
@@ -128,9 +128,9 @@ def test_on_device_plan_is_the_papers_learner_with_the_guarded_one_beside(tiny_p
     assert len(paper) == 2 * 2 * 2 and {c.guard_window for c in paper} == {0}
     guarded = [plan.learns[guarded_key(d)] for d in range(2)]
     assert {c.guard_window for c in guarded} == {25}
-    assert all(c.steps == 60 and c.vdd_rel == 0.70 for c in guarded)
+    assert all(c.steps == 60 and c.device.vdd_rel == 0.70 for c in guarded)
     unguarded = plan.learns[learn_key(6000, "0.70", 1)]
-    assert guarded[1].die == unguarded.die == 1
+    assert guarded[1].device.die == unguarded.device.die == 1
 
 
 def test_a_table_may_cap_its_maps_below_the_budget():

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from conftest import EASY_WORLD, TINY_ARCH
 
-from berry_edge.accelerator import Accelerator
+from berry_edge.accelerator import Accelerator, DeviceSpec
 from berry_edge.cli import main
 from berry_edge.experiments.evaluate import Case, evaluate
 from berry_edge.hw.biterrors import FreshBitErrors, Site
@@ -240,7 +240,8 @@ def test_train_with_unsigned_decoding_builds_that_accelerator(monkeypatch, tmp_p
             made.append(self)
 
     monkeypatch.setattr(train_module, "Accelerator", Spy)
-    cfg = TrainConfig(mode="berry", perturb_activations=True, unsigned_activations=True,
+    cfg = TrainConfig(mode="berry", perturb_activations=True,
+                      device=DeviceSpec(unsigned_activations=True),
                       init_from=tiny_policy, world=EASY_WORLD, steps=160, learning_starts=96,
                       batch_size=8, eval_every=10**6, eval_episodes=2, seed=3)
     summary = train(cfg, tmp_path / "run", progress=False)
@@ -254,9 +255,9 @@ def test_train_with_unsigned_decoding_builds_that_accelerator(monkeypatch, tmp_p
 def test_unsigned_decoding_without_activation_errors_is_refused():
     from berry_edge.errors import BerryError
 
-    for cfg in (TrainConfig(unsigned_activations=True),
+    for cfg in (TrainConfig(device=DeviceSpec(unsigned_activations=True)),
                 TrainConfig(mode="berry", perturb_activations=False,
-                            unsigned_activations=True)):
+                            device=DeviceSpec(unsigned_activations=True))):
         with pytest.raises(BerryError, match="perturb-activations"):
             cfg.validate()
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 from conftest import EASY_WORLD
 
+from berry_edge.accelerator import DeviceSpec
 from berry_edge.errors import BerryError
 from berry_edge.experiments.evaluate import Case
 from berry_edge.experiments.tune import Target, tune_vdd, wilson, z_for
@@ -27,7 +28,7 @@ def test_targets():
 
 
 def test_search_brackets_the_lowest_voltage_that_meets_the_target(tiny_policy):
-    case = Case(policy=tiny_policy, chip="chip1", world=EASY_WORLD)
+    case = Case(policy=tiny_policy, device=DeviceSpec("chip1"), world=EASY_WORLD)
     report = tune_vdd(case, die=1, batch=8, max_missions=16, workers=1)
     probes = {p["vdd_rel"]: p for p in report["probes"]}
     low = report["lowest_vdd_rel"]
@@ -43,7 +44,7 @@ def test_search_brackets_the_lowest_voltage_that_meets_the_target(tiny_policy):
 
 
 def test_bad_input(tiny_policy):
-    case = Case(policy=tiny_policy, chip="chip1", world=EASY_WORLD)
+    case = Case(policy=tiny_policy, device=DeviceSpec("chip1"), world=EASY_WORLD)
     with pytest.raises(BerryError, match="die"):
         tune_vdd(case, die=-1)
     with pytest.raises(BerryError, match="confidence"):

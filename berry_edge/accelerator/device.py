@@ -19,30 +19,32 @@ The last layer's dequantized outputs are the Q-values. What each layer kind does
 keeps for the backward pass, is one table: `berry_edge.accelerator.steps.STEPS` (a GEMM's
 ReLU and max-pool run fused in its output stage: `steps.forward_layers`).
 
-The three uses and their calls::
+Every use outside the tests builds the device from a `DeviceSpec`
+(`berry_edge.accelerator.spec`) with `Accelerator.from_spec(spec, network)`, which also
+loads the network. The three uses and their calls::
 
-    acc = Accelerator(chip=None)                    # (a) offline BERRY: fault-free SRAM
-    acc.load(qnet, target)                          # writes both networks' codes
+    acc = Accelerator.from_spec(DeviceSpec(), qnet)  # (a) offline BERRY: fault-free SRAM
     q, cache = acc.forward(obs, "q")                # clean pass
     qp, cache_p = acc.forward(obs, "q", errors=FreshBitErrors(p, seed, pass_key=update))
     grads = acc.backward(cache, dq)                 # grads of the float master weights
     ...optimizer step on qnet.params()...; acc.write_back("q")
 
-    acc = Accelerator(Chip.load("chip2"), vdd=0.70, die=0)   # (b) on-device learning
-    acc.load(qnet)         # target = copy; every read/write-back goes through the fault map
+    acc = Accelerator.from_spec(DeviceSpec("chip2", 0.70, die=0), qnet)  # (b) on-device
+    # learning: target = copy; every read/write-back goes through the fault map
     q, cache = acc.forward(obs); grads = acc.backward(cache, dq); step; acc.write_back()
     acc.sync_target()      # hard target copy: master weights copied, target codes rewritten
 
     for die in range(k):                            # (c) many fault maps: one die each
-        acc = Accelerator(chip, vdd, die=die); acc.load(qnet); acc.q_values(obs)
+        acc = Accelerator.from_spec(spec.on_die(die), qnet, inference=True)
+        acc.q_values(obs)
 
-Unsigned activation decoding (`unsigned_activations=True`, off by default as in the paper):
-activations that are non-negative by design (ReLU outputs, what max-pool and flatten make of
-them, and the observation inputs named in `nonnegative_inputs`, e.g. a depth image) have
-codes 0..127, so their bit 7 is always 0. The decoder then reads them as 7-bit magnitudes
-and ignores bit 7, so neither a stuck cell nor a random flip of that bit can turn a feature
-into a large negative value. Which elements are decoded this way is fixed by the
-architecture (`unsigned_decode_masks`), not by the data; the 7-bit codes keep the signed
+Unsigned activation decoding (off by default as in the paper): activations that are
+non-negative by design (ReLU outputs, what max-pool and flatten make of them, and the
+observation inputs named in `nonnegative_inputs`, e.g. a depth image) have codes 0..127, so
+their bit 7 is always 0. The decoder then reads them as 7-bit magnitudes and ignores bit 7,
+so neither a stuck cell nor a random flip of that bit can turn a feature into a large
+negative value. Which elements are decoded this way is fixed by the architecture
+(`unsigned_decode_masks`), not by the data; the 7-bit codes keep the signed
 path's resolution.
 
 `errors` takes any `berry_edge.hw.biterrors.Corruptor`: it is called once per buffer read
@@ -59,6 +61,7 @@ from typing import Any
 
 import numpy as np
 
+from berry_edge.accelerator.spec import DeviceSpec
 from berry_edge.accelerator.steps import (
     LayerCache,
     PassContext,
@@ -79,6 +82,7 @@ from berry_edge.hw.writeverify import (
     steer_masters,
     write_verify,
 )
+from berry_edge.nav.env import nonnegative_observations
 from berry_edge.nn.network import Network, Obs
 from berry_edge.runio import arrays_under
 
@@ -158,6 +162,21 @@ class Accelerator:
         self.weight_sram: SRAM | None = None
         self.act_sram: SRAM | None = None
         self._weight_reads: dict[tuple[str, int], tuple[int, np.ndarray]] = {}
+
+    @classmethod
+    def from_spec(cls, spec: DeviceSpec, qnet: Network, target: Network | None = None, *,
+                  inference: bool = False) -> Accelerator:
+        """The device `spec` describes with `qnet` (and `target`) loaded (`load`). It runs
+        the UAV's policies, so the observation inputs that are >= 0 by design
+        (`nav.env.nonnegative_observations`) are those the unsigned decoding reads as
+        magnitudes."""
+        acc = cls(spec.load_chip(), spec.vdd_rel, spec.die,
+                  activation_faults=spec.activation_faults,
+                  unsigned_activations=spec.unsigned_activations,
+                  nonnegative_inputs=nonnegative_observations(), protection=spec.protection,
+                  steer_masters=spec.steer_masters)
+        acc.load(qnet, target, inference=inference)
+        return acc
 
     # -- memory ----------------------------------------------------------------------------
     @property

@@ -9,19 +9,22 @@ import sys
 from pathlib import Path
 
 from berry_edge.blas import available_cores
+from berry_edge.cli.device import add_device_arguments, device_from_args
 from berry_edge.cli.util import (
-    add_protection_arguments,
-    add_unsigned_argument,
-    add_vdd_argument,
     command_line,
     emit,
     output_path,
-    protection_from,
     stop_exit_code,
     worker_count,
 )
 from berry_edge.errors import BerryError
-from berry_edge.experiments.evaluate import MAX_MAPS, Case, check_count, evaluate
+from berry_edge.experiments.evaluate import (
+    CASE_DEVICE_FIELDS,
+    MAX_MAPS,
+    Case,
+    check_count,
+    evaluate,
+)
 from berry_edge.hw.chip import REFERENCE_CHIP, Chip
 from berry_edge.interrupts import Stopped
 from berry_edge.runio import write_csv, write_text_atomic
@@ -33,13 +36,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     register_tune(sub)
 
 
+SWEEP_DEVICE_FIELDS = ("unsigned_activations",)
+"""The device options of a sweep (its grid sets the chips, voltages and protection)."""
+TUNE_DEVICE_FIELDS = tuple(f for f in CASE_DEVICE_FIELDS
+                           if f not in ("vdd_rel", "activation_faults"))
+"""The device options of tune-vdd (it searches the vdd; its dies are its own option)."""
+
+
 def _add_deployment_arguments(p: argparse.ArgumentParser) -> None:
-    """Where the missions are flown and on what: shared by evaluate and sweep."""
+    """Where the missions are flown and how many at once: shared by evaluate, sweep and
+    tune-vdd."""
     p.add_argument("--world", default="medium",
                    help="world name (sim/worlds) or YAML (default %(default)s)")
     p.add_argument("--uav", default="crazyflie",
                    help="airframe name or YAML (default %(default)s)")
-    add_unsigned_argument(p)
     p.add_argument("--workers", type=worker_count, default=available_cores(),
                    help="processes, >= 1 (default: all cores)")
     p.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786) instead of "
@@ -55,15 +65,11 @@ def register_evaluate(sub: argparse._SubParsersAction) -> None:
                     "missions per map. Maps and missions depend only on their index, so two "
                     "policies are compared on the same ones.")
     p.add_argument("--policy", required=True, help="bundled policy name or FILE.npz")
-    p.add_argument("--chip", help="bundled chip name or profile YAML")
-    add_vdd_argument(p, default=None, extra="with --chip: ")
     p.add_argument("--ber", type=float, help="random bit-error rate p in [0, 1] instead of a chip")
     p.add_argument("--maps", type=int, default=10, help="fault maps (dies) K (default 10)")
     p.add_argument("--episodes", type=int, default=10, help="missions per map E (default 10)")
-    p.add_argument("--weights-only", action="store_true",
-                   help="fault the weights only (default: weights and activations)")
+    add_device_arguments(p, CASE_DEVICE_FIELDS)
     _add_deployment_arguments(p)
-    add_protection_arguments(p)
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--out", type=output_path, metavar="FILE.csv", help="write the per-episode rows")
     p.set_defaults(func=_evaluate)
@@ -72,18 +78,15 @@ def register_evaluate(sub: argparse._SubParsersAction) -> None:
 def _evaluate(args: argparse.Namespace) -> int:
     if (args.chip is None) == (args.ber is None):
         raise BerryError("give either --chip CHIP --vdd V, or --ber P")
-    vdd = None
-    if args.chip is not None:
-        if args.vdd is None:
-            raise BerryError("--chip needs --vdd")
-        vdd = Chip.load(args.chip).parse_vdd(args.vdd)
-    elif args.vdd is not None:
+    if args.chip is not None and args.vdd_rel is None:
+        raise BerryError("--chip needs --vdd")
+    if args.chip is None and args.vdd_rel is not None:
         raise BerryError("--vdd goes with --chip (with --ber the voltage follows from p)")
+    device = device_from_args(args, CASE_DEVICE_FIELDS)
     if args.out is not None and args.out.exists():
         raise BerryError(f"{args.out} already exists: not overwriting it")
-    case = Case(policy=args.policy, chip=args.chip, vdd_rel=vdd, ber=args.ber, world=args.world,
-                uav=args.uav, episodes=args.episodes, activation_faults=not args.weights_only,
-                unsigned_activations=args.unsigned_activations, protection=protection_from(args))
+    case = Case(policy=args.policy, device=device, ber=args.ber, world=args.world,
+                uav=args.uav, episodes=args.episodes)
     try:
         rows, summary = evaluate(case, args.maps, workers=args.workers,
                                  scheduler=args.scheduler, progress=not args.json)
@@ -134,6 +137,7 @@ def register_sweep(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--policies", nargs="+", required=True, help="policy names or files")
     p.add_argument("--maps", type=int, default=100, help="fault maps per point (default 100)")
     p.add_argument("--episodes", type=int, default=2, help="missions per map (default 2)")
+    add_device_arguments(p, SWEEP_DEVICE_FIELDS)
     _add_deployment_arguments(p)
     p.add_argument("--out", type=output_path, required=True,
                    help="sweep directory (resumed if it exists)")
@@ -153,8 +157,8 @@ def _sweep(args: argparse.Namespace) -> int:
         tasks_done,
     )
 
-    base = Case(policy=args.policies[0], world=args.world, uav=args.uav,
-                episodes=args.episodes, unsigned_activations=args.unsigned_activations)
+    base = Case(policy=args.policies[0], device=device_from_args(args, SWEEP_DEVICE_FIELDS),
+                world=args.world, uav=args.uav, episodes=args.episodes)
     cases = GRIDS[args.grid](args.policies, base)
     check_sweep(cases, args.maps)
     claim_sweep_dir(args.out, args.grid, args.force)
@@ -192,8 +196,8 @@ def register_tune(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("tune-vdd", help="the lowest voltage at which a policy meets a target "
                        "on a die", description=TUNE_HELP,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--chip", required=True, help="bundled chip name or profile YAML")
     p.add_argument("--policy", required=True, help="bundled policy name or FILE.npz")
+    add_device_arguments(p, TUNE_DEVICE_FIELDS, required=("chip",))
     dies = p.add_mutually_exclusive_group()
     dies.add_argument("--die", type=int, help="the die (default 0)")  # None: argparse sees
     # a --die 0 given with --dies only if its default is not 0
@@ -209,7 +213,6 @@ def register_tune(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--batch", type=int, default=50, help="missions per batch (default 50)")
     p.add_argument("--high", default="1.0", help="top of the search grid in Vmin (default 1.0)")
     _add_deployment_arguments(p)
-    add_protection_arguments(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_tune)
 
@@ -223,9 +226,8 @@ def _tune(args: argparse.Namespace) -> int:
               if args.within_points is not None
               else Target(fraction=0.85 if args.target is None else args.target))
     chip = Chip.load(args.chip)
-    case = Case(policy=args.policy, chip=args.chip, world=args.world, uav=args.uav,
-                unsigned_activations=args.unsigned_activations,
-                protection=protection_from(args))
+    case = Case(policy=args.policy, device=device_from_args(args, TUNE_DEVICE_FIELDS),
+                world=args.world, uav=args.uav)
     if args.dies is not None:
         check_count("--dies", args.dies, MAX_MAPS)
     dies = range(args.dies) if args.dies is not None else [args.die or 0]

@@ -6,10 +6,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from berry_edge.cli.device import add_device_arguments, device_argv, device_from_args
 from berry_edge.cli.train import apply_overrides
 from berry_edge.cli.util import (
-    add_unsigned_argument,
-    add_vdd_argument,
     command_line,
     output_text,
     stop_exit_code,
@@ -30,7 +29,6 @@ from berry_edge.experiments.ondevice_dies import (
     format_dies_table,
     learn_dies,
 )
-from berry_edge.hw.chip import Chip
 from berry_edge.interrupts import Stopped
 from berry_edge.rl.config import LearnConfig
 from berry_edge.rl.ondevice import (
@@ -72,25 +70,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("learn", help="on-device learning on a faulty chip (the main job)",
                        description=LEARN_HELP,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--chip", default=d.chip, help=f"chip name or profile YAML (default {d.chip})")
-    add_vdd_argument(p)
-    p.add_argument("--die", type=int, default=d.die, help="the die / fault map (default 0)")
+    add_device_arguments(p, LearnConfig.DEVICE_FIELDS, d.device)
     p.add_argument("--dies", type=int, default=d.dies,
                    help="learn on this many dies from --die on, side by side (default 1)")
     p.add_argument("--guard-window", type=int, default=d.guard_window,
                    help="missions per window of the self-judging learner: weights frozen per "
                         "window, the best kept by a one-sided test on the UAV's own "
                         f"missions, rollback when worse (default {d.guard_window}; 0: off)")
-    p.add_argument("--write-verify", action="store_true",
-                   help="stuck-aware write-verify of every weight write-back (learning and "
-                        "every row of the table)")
-    p.add_argument("--steer-masters", type=float, default=d.steer_masters, metavar="RATE",
-                   help="with --write-verify: move the master weights the cells cannot store "
-                        "this fraction of the way to what the cells hold at every write-back "
-                        "(1: onto it; default 0: off)")
-    p.add_argument("--remap-activations", action="store_true",
-                   help="stuck-aware activation buffer: each activation stored as the nearest "
-                        "code the faulty cells hold (learning and the rows at --vdd)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override any other learning config field, e.g. --set lr=3e-5")
     p.add_argument("--steps", type=int, default=d.steps,
@@ -117,7 +103,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"keep the resume checkpoint ({STATE_FILE}) of a finished run; "
                         "--no-keep-checkpoint deletes it once report.json and table.txt are "
                         "written (default: keep)")
-    add_unsigned_argument(p)
     p.add_argument("--workers", type=worker_count, default=None,
                    help="processes for the dies of --dies and for the final evaluation, also "
                         "with --resume (default: all cores)")
@@ -136,18 +121,17 @@ def _learn(args: argparse.Namespace) -> int:
         for flag, value in (("--steps", args.steps), ("--episodes", args.episodes)):
             if value < 1:
                 raise BerryError(f"{flag} must be >= 1, got {value}")
-        vdd = Chip.load(args.chip).parse_vdd(args.vdd)
-        cfg = LearnConfig(chip=args.chip, vdd_rel=vdd, die=args.die, steps=args.steps,
-                          eval_episodes=args.episodes, init_from=args.init_from,
-                          baseline=args.baseline, world=args.world, uav=args.uav, seed=args.seed,
-                          unsigned_activations=args.unsigned_activations, dies=args.dies,
-                          guard_window=args.guard_window, write_verify=args.write_verify,
-                          steer_masters=args.steer_masters,
-                          remap_activations=args.remap_activations)
-        cfg = apply_overrides(cfg, args.set).validate()
+        device = device_from_args(args, LearnConfig.DEVICE_FIELDS, LearnConfig().device)
+        cfg = LearnConfig(device=device, steps=args.steps, eval_episodes=args.episodes,
+                          init_from=args.init_from, baseline=args.baseline, world=args.world,
+                          uav=args.uav, seed=args.seed, dies=args.dies,
+                          guard_window=args.guard_window)
+        cfg = apply_overrides(cfg, args.set)
         check_inputs(cfg)
-        dies = f"dies{args.die}-{args.die + cfg.dies - 1}" if cfg.dies > 1 else f"die{args.die}"
-        out = Path(args.out or f"runs/learn-{Path(args.chip).stem}-{vdd:.2f}-{dies}")
+        die = cfg.device.die
+        dies = f"dies{die}-{die + cfg.dies - 1}" if cfg.dies > 1 else f"die{die}"
+        out = Path(args.out or f"runs/learn-{Path(cfg.device.chip).stem}-"
+                               f"{cfg.device.vdd_rel:.2f}-{dies}")
         out = prepare_run_dir(out, args.force, command_line(["learn", "--resume", str(out)]))
         if not warn_if_no_updates(cfg.steps, cfg.learning_starts, "learn"):
             warn_if_no_window_closes(cfg)
@@ -166,10 +150,9 @@ def _learn(args: argparse.Namespace) -> int:
     except Diverged as exc:
         print(f"berry-edge: training diverged: {exc}", file=sys.stderr)
         return 3
-    decoding = ", unsigned activation decoding" if cfg.unsigned_activations else ""
-    print(f"on-device learning: {report['chip']} die {report['die']} at {cfg.vdd_rel:g} Vmin, "
-          f"{report['uav']}{decoding}, {report['eval_missions']} missions per row (same die and "
-          "missions)")
+    print(f"on-device learning: {report['chip']} die {report['die']} at "
+          f"{cfg.device.vdd_rel:g} Vmin, {report['uav']}{device_options(cfg)}, "
+          f"{report['eval_missions']} missions per row (same die and missions)")
     print(format_table(report["rows"]))
     print(f"\nrun directory: {out} (report.json, table.txt, metrics.csv, learning.png)")
     if dropped:
@@ -177,10 +160,18 @@ def _learn(args: argparse.Namespace) -> int:
     return 0
 
 
+def device_options(cfg: LearnConfig) -> str:
+    """The device options a finished run had beyond the chip, vdd and die (", " and their
+    flags, as --unsigned-activations), or nothing."""
+    options = [f for f in LearnConfig.DEVICE_FIELDS if f not in ("chip", "vdd_rel", "die")]
+    given = device_argv(cfg.device, options, LearnConfig().device)
+    return f", {' '.join(given)}" if given else ""
+
+
 def drop_checkpoints(out: Path, cfg: LearnConfig) -> list[Path]:
     """Deletes the resume checkpoint of a finished run (each die's with --dies), only where
     the run's report.json is written, and returns the files deleted."""
-    dirs = ([die_dir(out, c.die) for c in die_configs(cfg)] if cfg.dies > 1 else [out])
+    dirs = ([die_dir(out, c.device.die) for c in die_configs(cfg)] if cfg.dies > 1 else [out])
     dropped = []
     for run_dir in dirs:
         state = run_dir / STATE_FILE
@@ -241,10 +232,10 @@ def _learn_dies(cfg: LearnConfig, out: Path, args: argparse.Namespace) -> int:
         exc.resume = resume_command(out, args.scheduler)
         raise
     dropped = drop_checkpoints(out, cfg) if not args.keep_checkpoint else []
-    decoding = ", unsigned activation decoding" if cfg.unsigned_activations else ""
-    print(f"on-device learning on {cfg.dies} dies of {report['chip']} at {cfg.vdd_rel:g} Vmin, "
-          f"{report['uav']}{decoding}, {report['eval_missions']} missions per die and policy "
-          "(each die's rows on its own missions)")
+    print(f"on-device learning on {cfg.dies} dies of {report['chip']} at "
+          f"{cfg.device.vdd_rel:g} Vmin, {report['uav']}{device_options(cfg)}, "
+          f"{report['eval_missions']} missions per die and policy (each die's rows on its own "
+          "missions)")
     print(format_dies_table(report))
     print(f"\nrun directory: {out} (report.json, table.txt, learning.png; die-D/: each die's "
           "run)")

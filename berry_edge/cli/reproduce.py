@@ -9,7 +9,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from berry_edge.blas import available_cores
-from berry_edge.cli.util import add_unsigned_argument, command_line, output_path
+from berry_edge.cli.device import add_device_arguments, device_argv, device_from_args
+from berry_edge.cli.util import command_line, output_path
 from berry_edge.experiments.reproduce import TABLES, Budget, Interrupted, Policies, reproduce
 from berry_edge.experiments.reproduce.policies import parse_policy_files
 from berry_edge.experiments.reproduce.runner import TASKS_DIR
@@ -59,7 +60,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--policy", action="append", default=[], metavar="NAME=FILE",
                    help="use FILE for the policy NAME (e.g. a freshly trained "
                         "c3f2-berry-sparse) instead of policies/NAME.npz (repeatable)")
-    add_unsigned_argument(p)
+    add_device_arguments(p, Budget.DEVICE_FIELDS)
     p.add_argument("--workers", type=int, default=available_cores(),
                    help="processes (default: all cores)")
     p.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786) for the "
@@ -73,7 +74,7 @@ def _reproduce(args: argparse.Namespace) -> int:
     budget = Budget.smoke() if args.quick else Budget()
     given = {k: v for k, v in (("maps", args.maps), ("episodes", args.episodes),
                                ("dies", args.dies)) if v is not None}
-    budget = replace(budget, unsigned_activations=args.unsigned_activations, **given)
+    budget = replace(budget, device=device_from_args(args, Budget.DEVICE_FIELDS), **given)
     command = _command(args)
     budget.validate()  # bad input: its one line, not after the banner
     print(budget.label)
@@ -117,7 +118,8 @@ def _command(args: argparse.Namespace) -> str:
                         ("--dies", args.dies)):
         if value is not None:
             words += [flag, str(value)]
-    words += ["--quick"] * args.quick + ["--unsigned-activations"] * args.unsigned_activations
+    words += ["--quick"] * args.quick
+    words += device_argv(device_from_args(args, Budget.DEVICE_FIELDS), Budget.DEVICE_FIELDS)
     for item in args.policy:
         words += ["--policy", item]
     words += ["--out", str(args.out)]

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import zipfile
 from pathlib import Path
@@ -11,8 +10,8 @@ from typing import Any
 
 import numpy as np
 
+from berry_edge.cli.device import add_device_arguments, device_from_args
 from berry_edge.cli.util import (
-    add_unsigned_argument,
     command_line,
     output_text,
     stop_exit_code,
@@ -20,7 +19,7 @@ from berry_edge.cli.util import (
 )
 from berry_edge.errors import BerryError
 from berry_edge.interrupts import Stopped
-from berry_edge.rl.config import TrainConfig
+from berry_edge.rl.config import DQNConfig, TrainConfig
 from berry_edge.rl.train import (
     STATE_FILE,
     Interrupted,
@@ -63,7 +62,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="how best.npz is picked: error-free success on the selection maps, "
                         "or its mean with the success under random bit-error maps at --ber "
                         "(default auto: robust in berry mode, error-free in classical)")
-    add_unsigned_argument(p)
+    add_device_arguments(p, TrainConfig.DEVICE_FIELDS, defaults.device)
     p.add_argument("--warmup-updates", type=int, default=defaults.berry_warmup_updates,
                    metavar="N", help="berry mode: N classical updates before BERRY starts, "
                                      "in the same run (default 0: Algorithm 1 as written)")
@@ -107,11 +106,11 @@ def _train(args: argparse.Namespace) -> int:
                           perturb_activations=args.perturb_activations,
                           shared_activation_errors=not args.per_sample_activation_errors,
                           selection=args.selection,
-                          unsigned_activations=args.unsigned_activations,
+                          device=device_from_args(args, TrainConfig.DEVICE_FIELDS),
                           berry_warmup_updates=args.warmup_updates, policy=args.policy,
                           init_from=args.init_from, world=args.world, uav=args.uav,
                           steps=args.steps, seed=args.seed, weight_clip_std=clip or None)
-        cfg = apply_overrides(cfg, args.set).validate()
+        cfg = apply_overrides(cfg, args.set)
         initial_network(cfg)  # a bad --policy or --from: one line before --out is made
         out = prepare_run_dir(args.out, args.force,
                               command_line(["train", "--resume", args.out]))
@@ -153,9 +152,10 @@ def interrupted_message(argv: list[str], out: Path, cfg: TrainConfig) -> str:
             f"resume with: {command_line(['train', '--resume', str(out)])}")
 
 
-def apply_overrides(cfg: TrainConfig, items: list[str]) -> TrainConfig:
-    """KEY=VALUE strings -> a config with those fields replaced, typed by the field."""
-    fields = {f.name: str(f.type) for f in dataclasses.fields(cfg)}
+def apply_overrides(cfg: DQNConfig, items: list[str]) -> DQNConfig:
+    """KEY=VALUE strings -> a config with those fields replaced, typed by the field: any
+    field config.json records (`flat_fields`: the device's among them), validated."""
+    fields = {f.name: str(f.type) for f in cfg.flat_fields()}
     parsers = {"bool": lambda t: t.lower() in ("1", "true", "yes"), "int": int, "float": float,
                "str": str}
     changes = {}
@@ -171,4 +171,4 @@ def apply_overrides(cfg: TrainConfig, items: list[str]) -> TrainConfig:
             changes[key] = parsers[kind](text)
         except ValueError:
             raise BerryError(f"--set {item!r}: cannot read {text!r} as {kind}") from None
-    return dataclasses.replace(cfg, **changes)
+    return type(cfg).from_dict({**cfg.to_dict(), **changes})

@@ -50,20 +50,14 @@ def emit(report: Mapping[str, Any], as_json: bool, title: str) -> None:
         print_table(report, title=title)
 
 
-def add_vdd_argument(parser: Any, default: str | None = "0.70", extra: str = "") -> None:
-    """The shared --vdd option: multiples of Vmin, volts with a V suffix, or 'nominal'."""
+def add_vdd_argument(parser: Any, default: str | None = "0.70") -> None:
+    """--vdd outside a device's options (chip and policy show, flight), with the device's
+    help (`DeviceSpec.vdd_rel`): multiples of Vmin, volts with a V suffix, or 'nominal'."""
+    from berry_edge.accelerator.spec import DEVICE_FIELDS
+
     shown = f" (default: {default})" if default else ""
     parser.add_argument("--vdd", default=default,
-                        help=f"{extra}supply in multiples of Vmin (0.70), in volts with a V "
-                             f"suffix (0.49V), or 'nominal' = 1.00 V{shown}")
-
-
-def add_unsigned_argument(parser: Any) -> None:
-    """--unsigned-activations, shared by evaluate, sweep, learn and train."""
-    parser.add_argument("--unsigned-activations", action="store_true",
-                        help="decode activations that are >= 0 by design (ReLU outputs, the "
-                             "depth image) as 7-bit magnitudes, ignoring bit 7 (default: "
-                             "signed int8, as in the paper)")
+                        help=DEVICE_FIELDS["vdd_rel"].metadata["help"] + shown)
 
 
 def add_group(sub: Any, name: str, help: str) -> Any:
@@ -71,43 +65,6 @@ def add_group(sub: Any, name: str, help: str) -> Any:
     parser = sub.add_parser(name, help=help)
     return parser.add_subparsers(dest=f"{name}_command", required=True,
                                  parser_class=type(parser))
-
-
-ECC_TARGETS = ("weights", "all")
-
-
-def add_protection_arguments(parser: Any) -> None:
-    """--ecc, --uncorrectable and --write-verify: the chip SRAM's protection."""
-    parser.add_argument("--ecc", choices=ECC_TARGETS,
-                        help="SECDED (72, 64) ECC on the weight SRAM, or on the weight and "
-                             "activation SRAM (check bits in cells of the same die; default: "
-                             "none, as in the paper)")
-    from berry_edge.hw.ecc import UNCORRECTABLE
-
-    parser.add_argument("--uncorrectable", choices=UNCORRECTABLE, default="raw",
-                        help="what an ECC read returns for a detected uncorrectable word: the "
-                             "raw data bits or zeros (default raw)")
-    parser.add_argument("--write-verify", action="store_true",
-                        help="stuck-aware write-verify of the weights: read back every write "
-                             "and store the nearest code the faulty cells hold")
-    parser.add_argument("--remap-activations", action="store_true",
-                        help="stuck-aware activation buffer: a march test at load finds its "
-                             "stuck cells; each activation is stored as the nearest code they "
-                             "hold (not with --ecc all)")
-
-
-def protection_from(args: Any) -> Any:
-    """The `Protection` the protection arguments ask for (bad combinations: one line)."""
-    from berry_edge.errors import BerryError
-    from berry_edge.hw.protection import Protection
-
-    ecc = args.ecc or ""
-    try:
-        return Protection(weight_ecc=ecc in ECC_TARGETS, activation_ecc=ecc == "all",
-                          uncorrectable=args.uncorrectable, write_verify=args.write_verify,
-                          activation_remap=args.remap_activations)
-    except ValueError as exc:
-        raise BerryError(str(exc)) from None
 
 
 def command_line(argv: list[str], *extra: str) -> str:

@@ -24,22 +24,22 @@ from __future__ import annotations
 import math
 import threading
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
-from berry_edge.accelerator import Accelerator
+from berry_edge.accelerator import FAULT_FREE, Accelerator, DeviceSpec
 from berry_edge.blas import one_blas_thread
 from berry_edge.errors import BerryError
 from berry_edge.experiments.backends import run_tasks
 from berry_edge.filecache import settled_version
 from berry_edge.hw.biterrors import PersistentBitErrors, StuckAtBitErrors
 from berry_edge.hw.chip import REFERENCE_CHIP, Chip
-from berry_edge.hw.protection import NO_PROTECTION, Protection, protection_label
+from berry_edge.hw.protection import protection_label
 from berry_edge.hw.systolic import DEFAULT_ARRAY, ArrayConfig, network_cost
-from berry_edge.nav.env import UavNavEnv, nonnegative_observations
+from berry_edge.nav.env import UavNavEnv
 from berry_edge.nav.flight import Airframe, Compute
 from berry_edge.nn.network import Network
 from berry_edge.nn.summary import load_policy
@@ -52,35 +52,53 @@ MISSIONS_AT_ONCE = 32
 """Missions a task flies side by side, with batched inference (`fly_missions`)."""
 
 
+CASE_DEVICE_FIELDS = ("chip", "vdd_rel", "activation_faults", "unsigned_activations", "ecc",
+                      "uncorrectable", "write_verify", "remap_activations")
+"""The device options of an evaluation (its die is the map index; a deployment learns
+nothing, so it does not steer)."""
+
+
 @dataclass(frozen=True)
 class Case:
-    """What one evaluation deploys: a policy on a chip at a vdd, or at random BER p."""
+    """What one evaluation deploys: a policy on a device (a chip at a vdd), or on the
+    error-free device at random BER p. Map k of a case is die k of its device (the
+    device's own `die` is not used). A random-BER case's device has no chip; its
+    `activation_faults` says whether the flips reach the activations too, and SRAM
+    protection acts on a chip only."""
 
     policy: str
-    chip: str | None = None
-    vdd_rel: float | None = None
+    device: DeviceSpec = FAULT_FREE
     ber: float | None = None
     world: str = "medium"
     uav: str = "crazyflie"
     episodes: int = 10
-    activation_faults: bool = True
-    unsigned_activations: bool = False
-    """Decode activations that are >= 0 by design as 7-bit magnitudes (`Accelerator`)."""
     seed_offset: int = 0
     """Shifts the mission seeds (0: the report maps)."""
-    protection: Protection = NO_PROTECTION
-    """ECC, write-verify and the activation remap of the chip's SRAM
-    (`berry_edge.hw.protection`); chip cases only."""
     ber_means: str = "bit_error_rate"
     """What a random case's `ber` is: the bit error rate (bits flipped at p, the paper's
     BErr_p) or 'faulty_cell_fraction' (cells stuck at random values w.p. p)."""
+
+    def with_device(self, **changes: Any) -> Case:
+        """The same case on its device with `changes` (DeviceSpec fields)."""
+        return replace(self, device=replace(self.device, **changes))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The case as task files, task ids and summaries record it: flat, its device's
+        options by name and its protection as one nested record (the layout from before
+        the device had its own type, which the stored task ids are digests of)."""
+        d = self.device
+        return {"policy": self.policy, "chip": d.chip, "vdd_rel": d.vdd_rel, "ber": self.ber,
+                "world": self.world, "uav": self.uav, "episodes": self.episodes,
+                "activation_faults": d.activation_faults,
+                "unsigned_activations": d.unsigned_activations, "seed_offset": self.seed_offset,
+                "protection": asdict(d.protection), "ber_means": self.ber_means}
 
 
 def case_vdd(case: Case) -> float:
     """The supply of a case in multiples of V_min (for --ber: where chip 1's bit error rate
     reaches the case's)."""
-    if case.chip is not None:
-        return float(case.vdd_rel)
+    if case.device.chip is not None:
+        return float(case.device.vdd_rel)
     ref = Chip.load(REFERENCE_CHIP)
     if not case.ber:
         return ref.nominal_rel
@@ -120,16 +138,14 @@ def warm_envs(case: Case, vdd: float, count: int, compute: Compute) -> list[UavN
     return envs[:count]
 
 
-def warm_error_free_accelerator(net: Network, unsigned_activations: bool) -> Accelerator:
-    """An error-free accelerator with `net` deployed, kept by this thread for its next task
-    of the same network and decoding (the random-error maps' bit flips are applied to its
-    reads, never written into it, so every map of a case deploys the same device)."""
+def warm_error_free_accelerator(net: Network, device: DeviceSpec) -> Accelerator:
+    """The error-free `device` (no chip) with `net` deployed, kept by this thread for its
+    next task of the same network and device (the random-error maps' bit flips are applied
+    to its reads, never written into it, so every map of a case deploys the same device)."""
     kept = getattr(_kept, "accelerator", None)
-    if kept is None or kept[0] is not net or kept[1] != unsigned_activations:
-        acc = Accelerator(None, unsigned_activations=unsigned_activations,
-                          nonnegative_inputs=nonnegative_observations())
-        acc.load(net, inference=True)
-        kept = _kept.accelerator = (net, unsigned_activations, acc)
+    if kept is None or kept[0] is not net or kept[1] != device:
+        kept = _kept.accelerator = (net, device,
+                                    Accelerator.from_spec(device, net, inference=True))
     return kept[2]
 
 
@@ -153,21 +169,17 @@ def run_task(case: Case, map_index: int) -> list[dict[str, Any]]:
     def make_env():
         return next(envs)
 
-    if case.chip is not None:
-        chip = Chip.load(case.chip)
-        acc = Accelerator(chip, vdd, die=map_index, activation_faults=case.activation_faults,
-                          protection=case.protection,
-                          unsigned_activations=case.unsigned_activations,
-                          nonnegative_inputs=nonnegative_observations())
-        acc.load(net, inference=True)
-        ber = chip.ber(vdd)
+    if case.device.chip is not None:
+        acc = Accelerator.from_spec(case.device.on_die(map_index), net, inference=True)
+        ber = acc.chip.ber(vdd)
         q_function = acc.q_values
     else:
-        acc = warm_error_free_accelerator(net, case.unsigned_activations)
+        acc = warm_error_free_accelerator(net, case.device)
         ber = float(case.ber or 0.0)
         kind = (StuckAtBitErrors if case.ber_means == "faulty_cell_fraction"
                 else PersistentBitErrors)
-        flips = kind(ber, RANDOM_MAP_SEED, map_index, activations=case.activation_faults)
+        flips = kind(ber, RANDOM_MAP_SEED, map_index,
+                     activations=case.device.activation_faults)
 
         def q_function(obs):
             if not ber:
@@ -175,7 +187,7 @@ def run_task(case: Case, map_index: int) -> list[dict[str, Any]]:
             return acc.forward(obs, "q", flips)[0]
 
     infos = fly_missions(q_function, make_env, seeds, parallel=MISSIONS_AT_ONCE)
-    return [{"policy": case.policy, "chip": case.chip or "random", "die": map_index,
+    return [{"policy": case.policy, "chip": case.device.chip or "random", "die": map_index,
              "vdd_rel": round(vdd, 6), "ber": ber, "world": case.world, "uav": case.uav,
              "seed": i["seed"], "success": int(i["success"]), "collided": int(i["collided"]),
              "steps": i["steps"], "flight_distance_m": i["flight_distance_m"],
@@ -206,17 +218,19 @@ def mission_bar(tasks: Sequence[tuple[Case, int]], progress: bool, desc: str | N
 def validate_case(case: Case) -> Case:
     """Loads everything once in the parent so bad input fails fast with one clear line."""
     check_policy_fits(case.policy, case.world, case.uav)
-    if (case.chip is None) == (case.ber is None):
+    if (case.device.chip is None) == (case.ber is None):
         raise BerryError("give either --chip with --vdd, or --ber")
+    if case.device.steer_masters:
+        raise BerryError("steer_masters acts on a learner's write-backs: an evaluation "
+                         "deploys without it")
     if case.ber is not None and not 0.0 <= case.ber <= 1.0:
         raise BerryError(f"--ber must be in [0, 1], got {case.ber}")
     if case.ber_means not in ("bit_error_rate", "faulty_cell_fraction"):
         raise BerryError(f"ber_means must be bit_error_rate or faulty_cell_fraction, got "
                          f"{case.ber_means!r}")
-    if case.chip is not None:
-        chip = Chip.load(case.chip)
-        chip.check_vdd(case.vdd_rel)
-    elif case.protection.any:
+    if case.device.chip is not None:
+        Chip.load(case.device.chip).check_vdd(case.device.vdd_rel)
+    elif case.device.protection.any:
         raise BerryError("SRAM protection (ECC, write-verify, remap) acts on a chip's SRAM: "
                          "give --chip with --vdd")
     check_count("--episodes", case.episodes, MAX_EPISODES)
@@ -252,15 +266,16 @@ def summarize(case: Case, rows_per_map: Sequence[Sequence[dict[str, Any]]]) -> d
     airframe = Airframe.load(case.uav)
     energy = mean_of_successes("flight_energy_J")
     sr = float(np.mean(per_map))
-    ref = Chip.load(case.chip or REFERENCE_CHIP)
+    ref = Chip.load(case.device.chip or REFERENCE_CHIP)
     savings = ref.energy_savings(vdd)
-    if case.protection.any:
+    protection = case.device.protection
+    if protection.any:
         cost = network_cost(load_policy(case.policy).gemm_shapes(1))
         base = cost.energy_j(ref.nominal_volts, ref.nominal_volts)
-        savings *= base / (base + case.protection.energy_overhead_j(cost))
+        savings *= base / (base + protection.energy_overhead_j(cost))
     return {
-        **{k: v for k, v in asdict(case).items() if k not in ("seed_offset", "protection")},
-        "protection": protection_label(case.protection),
+        **{k: v for k, v in case.to_dict().items() if k not in ("seed_offset", "protection")},
+        "protection": protection_label(protection),
         "vdd_rel": vdd, "vdd_volts": vdd * ref.vmin_volts, "maps": len(rows_per_map),
         "episodes_total": len(rows),
         "success_rate": sr,

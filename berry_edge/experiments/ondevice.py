@@ -22,13 +22,13 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from berry_edge.accelerator import DeviceSpec
 from berry_edge.errors import BerryError
 from berry_edge.experiments.evaluate import Case, run_all, summarize, validate_case
 from berry_edge.hw.chip import Chip
 from berry_edge.hw.energy import learning_compute_energy_J
-from berry_edge.hw.protection import Protection
 from berry_edge.rl.config import LearnConfig
-from berry_edge.rl.ondevice import check_learning_inputs, learn_on_device, learning_protection
+from berry_edge.rl.ondevice import check_learning_inputs, learn_on_device
 from berry_edge.rl.plots import plot_on_device
 from berry_edge.runio import write_text_atomic
 
@@ -41,9 +41,15 @@ LEARNING_NOTE = ("learning compute J: the processor's energy for the learning st
 def check_inputs(cfg: LearnConfig) -> Chip:
     """Every bad-input check of the job, before anything is written."""
     chip = check_learning_inputs(cfg)
-    validate_case(Case(policy=cfg.baseline, chip=cfg.chip, vdd_rel=cfg.vdd_rel,
-                       world=cfg.world, uav=cfg.uav))
+    validate_case(Case(policy=cfg.baseline, device=deployed(cfg.device), world=cfg.world,
+                       uav=cfg.uav))
     return chip
+
+
+def deployed(device: DeviceSpec) -> DeviceSpec:
+    """The device the table's rows at vdd fly on: the learner's, but a deployment writes its
+    codes and learns nothing, so it does not steer."""
+    return replace(device, steer_masters=0.0)
 
 
 def learn(cfg: LearnConfig, out_dir: Path, resume: bool = False,
@@ -74,16 +80,14 @@ def on_device_table(cfg: LearnConfig, chip: Chip, policy_path: Path,
     classical policy at nominal, all on the same die and the same missions (with
     protection, both policies at vdd run with it), plus the paired
     difference of the first two."""
-    base = Case(policy=str(policy_path), chip=cfg.chip, vdd_rel=cfg.vdd_rel, world=cfg.world,
-                uav=cfg.uav, episodes=cfg.eval_episodes,
-                activation_faults=cfg.activation_faults,
-                unsigned_activations=cfg.unsigned_activations,
-                protection=learning_protection(cfg))
+    device = deployed(cfg.device)
+    base = Case(policy=str(policy_path), device=device, world=cfg.world, uav=cfg.uav,
+                episodes=cfg.eval_episodes)
+    nominal = replace(device.unprotected(), vdd_rel=chip.nominal_rel)
     cases = {"on_device_berry": base,
              "offline_berry": replace(base, policy=cfg.init_from),
-             "baseline": replace(base, policy=cfg.baseline, vdd_rel=chip.nominal_rel,
-                                 protection=Protection())}
-    results = run_all([(c, cfg.die) for c in cases.values()], workers, progress=progress,
+             "baseline": replace(base, policy=cfg.baseline, device=nominal)}
+    results = run_all([(c, device.die) for c in cases.values()], workers, progress=progress,
                       desc=f"evaluate {len(cases)} policies x {cfg.eval_episodes} missions")
     rows = []
     for (mode, case), per_map in zip(cases.items(), results, strict=True):
@@ -91,10 +95,11 @@ def on_device_table(cfg: LearnConfig, chip: Chip, policy_path: Path,
         rows.append({
             "mode": mode,
             "learning_steps": int(counters["env_step"]) if mode == "on_device_berry" else 0,
-            "vdd_rel": "nominal_1V" if mode == "baseline" else round(cfg.vdd_rel, 4),
+            "vdd_rel": "nominal_1V" if mode == "baseline" else round(device.vdd_rel, 4),
             "learning_energy_J": (round(counters["flight_J"] + counters["processing_J"], 1)
                                   if mode == "on_device_berry" else None),
-            **learning_energies(counters, chip.to_volts(cfg.vdd_rel), mode == "on_device_berry"),
+            **learning_energies(counters, chip.to_volts(device.vdd_rel),
+                                mode == "on_device_berry"),
             "processing_energy_savings_x": round(s["energy_savings_vs_nominal"], 2),
             "success_rate_percent": round(100 * s["success_rate"], 1),
             "flight_energy_J": (round(s["flight_energy_J"], 2)
@@ -102,12 +107,10 @@ def on_device_table(cfg: LearnConfig, chip: Chip, policy_path: Path,
             "missions": round(s["missions"], 2),
             "ber": s["ber"],
         })
-    return {"chip": chip.name, "die": cfg.die, "vdd_rel": cfg.vdd_rel, "uav": cfg.uav,
-            "world": cfg.world, "eval_missions": cfg.eval_episodes,
-            "unsigned_activations": cfg.unsigned_activations,
+    return {**cfg.device_record(), "chip": chip.name, "uav": cfg.uav, "world": cfg.world,
+            "eval_missions": cfg.eval_episodes,
             "learning_flight_energy_J": counters["flight_J"],
             "learning_processing_energy_J": counters["processing_J"],
-            "write_verify": cfg.write_verify, "remap_activations": cfg.remap_activations,
             "on_device_vs_offline": paired_difference(results[0], results[1]),
             "rows": rows}
 

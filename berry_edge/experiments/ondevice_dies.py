@@ -44,7 +44,8 @@ def die_dir(out_dir: Path, die: int) -> Path:
 
 def die_configs(cfg: LearnConfig) -> list[LearnConfig]:
     """The single-die config of each die of the job."""
-    return [replace(cfg, die=cfg.die + k, dies=1) for k in range(cfg.dies)]
+    return [replace(cfg, device=cfg.device.on_die(cfg.device.die + k), dies=1)
+            for k in range(cfg.dies)]
 
 
 def learn_one_die(cfg: LearnConfig, out_dir: str) -> dict[str, Any]:
@@ -106,7 +107,8 @@ def learn_dies(cfg: LearnConfig, out_dir: Path, resume: bool = False,
     reports: list[Any] = [None] * len(configs)
     try:
         with tqdm(total=len(configs), disable=not progress, unit="die",
-                  desc=f"learn {cfg.chip} {cfg.vdd_rel:g} Vmin, {cfg.dies} dies") as bar:
+                  desc=f"learn {cfg.device.chip} {cfg.device.vdd_rel:g} Vmin, "
+                       f"{cfg.dies} dies") as bar:
             for i, report in _run_dies(configs, out_dir, workers, scheduler):
                 reports[i] = report
                 bar.update()
@@ -116,7 +118,7 @@ def learn_dies(cfg: LearnConfig, out_dir: Path, resume: bool = False,
     (out_dir / REPORT_FILE).write_text(json.dumps(report, indent=2) + "\n")
     (out_dir / TABLE_FILE).write_text(format_dies_table(report) + "\n")
     mean = report["mean"]
-    plot_on_device_dies(out_dir, [die_dir(out_dir, c.die) for c in configs],
+    plot_on_device_dies(out_dir, [die_dir(out_dir, c.device.die) for c in configs],
                         cfg.steps, {
                             "offline, report missions (mean)":
                                 mean["offline_berry"]["mean"] / 100,
@@ -130,7 +132,7 @@ def _run_dies(configs: list[LearnConfig], out_dir: Path, workers: int | None,
     """(die index, report) as the dies finish: locally on a process pool, or on the cluster
     for the dies without a report yet (a finished die is read back, never sent)."""
     if scheduler is None:
-        tasks = [(c, str(die_dir(out_dir, c.die))) for c in configs]
+        tasks = [(c, str(die_dir(out_dir, c.device.die))) for c in configs]
         pool = (process_pool(min(workers or available_cores(), len(tasks)))
                 if len(tasks) > 1 else None)
         try:
@@ -141,12 +143,12 @@ def _run_dies(configs: list[LearnConfig], out_dir: Path, workers: int | None,
         return
     todo = []
     for i, c in enumerate(configs):
-        report_file = die_dir(out_dir, c.die) / REPORT_FILE
+        report_file = die_dir(out_dir, c.device.die) / REPORT_FILE
         if report_file.is_file():
             yield i, json.loads(report_file.read_text())
         else:
             todo.append(i)
-    dirs = [die_dir(out_dir, configs[i].die) for i in todo]
+    dirs = [die_dir(out_dir, configs[i].device.die) for i in todo]
     tasks = [(configs[i], d.name, resumable_files(d)) for i, d in zip(todo, dirs, strict=True)]
     for k, files in run_dask(learn_remote, tasks, scheduler):
         write_run_files(dirs[k], files)
@@ -183,10 +185,9 @@ def dies_table(cfg: LearnConfig, reports: list[dict[str, Any]]) -> dict[str, Any
         mean[key] = {"mean": round(float(values.mean()), 1), "std": round(std, 1),
                      "ci95": round(1.96 * std / math.sqrt(len(values)), 1),
                      "min": float(values.min()), "max": float(values.max())}
-    return {"chip": reports[0]["chip"], "vdd_rel": cfg.vdd_rel, "uav": cfg.uav,
+    device = {k: v for k, v in cfg.device_record().items() if k != "die"}  # dies: the rows
+    return {**device, "chip": reports[0]["chip"], "uav": cfg.uav,
             "world": cfg.world, "eval_missions": cfg.eval_episodes,
-            "unsigned_activations": cfg.unsigned_activations, "write_verify": cfg.write_verify,
-            "remap_activations": cfg.remap_activations,
             "guard_window": cfg.guard_window, "lr": cfg.lr, "steps": cfg.steps,
             "dies": dies, "mean": mean,
             "dies_worse": sum(d["verdict"] == "worse" for d in dies),

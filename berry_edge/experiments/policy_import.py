@@ -49,16 +49,12 @@ from typing import Any
 import numpy as np
 
 from berry_edge.accelerator.device import Accelerator, QuantConfig
+from berry_edge.accelerator.spec import FAULT_FREE
 from berry_edge.errors import BerryError
 from berry_edge.experiments.evaluate import on_board
 from berry_edge.experiments.ondevice import paired_difference
 from berry_edge.experiments.tune import wilson, z_for
-from berry_edge.nav.env import (
-    UavNavEnv,
-    decode_depth,
-    encode_depth,
-    nonnegative_observations,
-)
+from berry_edge.nav.env import UavNavEnv, decode_depth, encode_depth
 from berry_edge.nn.checkpoint import save_checkpoint
 from berry_edge.nn.network import OUTPUT_KINDS, Network, Obs
 from berry_edge.nn.policies import N_ACTIONS, OBS_SHAPE
@@ -424,8 +420,7 @@ def int8_vs_float(imported: Imported, missions: int = REPORT_MISSIONS, world: st
     if missions < 1:
         raise BerryError(f"--missions must be at least 1, got {missions}")
     net = imported.network
-    acc = Accelerator(None, nonnegative_inputs=nonnegative_observations())
-    acc.load(net, inference=True)
+    acc = Accelerator.from_spec(FAULT_FREE, net, inference=True)
     compute = on_board(net)
     seeds = [REPORT_SEED_BASE + i for i in range(missions)]
     flown = {kind: fly_missions(q, lambda: UavNavEnv(world, uav, compute=compute), seeds)

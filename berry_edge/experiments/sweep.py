@@ -18,6 +18,7 @@ from typing import Any
 
 from tqdm import tqdm
 
+from berry_edge.accelerator.spec import FAULT_FREE, DeviceSpec
 from berry_edge.errors import BerryError
 from berry_edge.experiments.backends import run_tasks
 from berry_edge.experiments.evaluate import (
@@ -29,7 +30,7 @@ from berry_edge.experiments.evaluate import (
     validate_case,
 )
 from berry_edge.hw.chip import Chip
-from berry_edge.hw.protection import NO_PROTECTION, Protection
+from berry_edge.hw.protection import NO_PROTECTION
 from berry_edge.rl.config import command_of
 from berry_edge.runio import atomic_path, claim_dir, guess_maker, write_csv
 
@@ -43,6 +44,8 @@ ROBUST_FRACTION = 0.85
 """A policy keeps its ground at p while its success rate is >= 85 % of its error-free rate."""
 
 
+ADDED_CASE_FIELDS = {"unsigned_activations": False, "ber_means": "bit_error_rate"}
+"""Case fields added after the first sweeps: left out of task ids at these defaults."""
 ADDED_PROTECTION_FIELDS = ("activation_remap",)
 """Protection options added after the first protection sweep: left out of task ids at
 their defaults."""
@@ -54,13 +57,12 @@ def tasks_done(out_dir: Path) -> int:
 
 
 def task_id(case: Case, map_index: int) -> str:
-    fields = asdict(case)
+    fields = case.to_dict()
     # fields added later are left out at their defaults: sweeps made before keep their ids
-    if not case.unsigned_activations:
-        del fields["unsigned_activations"]
-    if case.ber_means == "bit_error_rate":
-        del fields["ber_means"]
-    if not case.protection.any:
+    for name, default in ADDED_CASE_FIELDS.items():
+        if fields[name] == default:
+            del fields[name]
+    if not case.device.protection.any:
         del fields["protection"]
     else:  # likewise protection options added later
         defaults = asdict(NO_PROTECTION)
@@ -74,8 +76,9 @@ def task_id(case: Case, map_index: int) -> str:
 def robustness_cases(policies: Sequence[str], base: Case) -> list[Case]:
     """Weights + activations, then weights only (left out with unsigned activation decoding,
     which changes nothing while the activations are fault-free)."""
-    faulted = (True,) if base.unsigned_activations else (True, False)
-    return [replace(base, policy=pol, chip=None, vdd_rel=None, ber=p, activation_faults=act)
+    faulted = (True,) if base.device.unsigned_activations else (True, False)
+    return [replace(base.with_device(chip=None, vdd_rel=None, activation_faults=act),
+                    policy=pol, ber=p)
             for act in faulted for pol in policies for p in ROBUSTNESS_BERS]
 
 
@@ -83,38 +86,46 @@ def chip_cases(policies: Sequence[str], base: Case) -> list[Case]:
     """Both chips at the two voltages of the profiled-chip table."""
     ref = Chip.load("chip1")
     volts = [round(ref.curve.vdd_at(p), 4) for p in PROFILED_BERS["chip1"]]
-    return [replace(base, policy=pol, chip=chip, vdd_rel=v, ber=None)
+    return [replace(base.with_device(chip=chip, vdd_rel=v), policy=pol, ber=None)
             for pol in policies for chip in ("chip1", "chip2") for v in volts]
 
 
 def voltage_cases(policies: Sequence[str], base: Case) -> list[Case]:
-    return [replace(base, policy=pol, chip=chip, vdd_rel=v, ber=None)
+    return [replace(base.with_device(chip=chip, vdd_rel=v), policy=pol, ber=None)
             for pol in policies for chip in ("chip1", "chip2") for v in VOLTAGE_GRID]
 
 
 PROTECTION_GRID = (0.77, 0.73, 0.70, 0.68, 0.66, 0.64)
 """Where protection matters: from the paper's 0.77 Vmin down past where BERRY breaks."""
-SCHEMES: dict[str, tuple[bool, Protection]] = {
-    "none": (False, NO_PROTECTION),
-    "unsigned": (True, NO_PROTECTION),
-    "ecc-weights": (False, Protection(weight_ecc=True)),
-    "ecc-all": (False, Protection(weight_ecc=True, activation_ecc=True)),
-    "ecc-all-zero": (False, Protection(weight_ecc=True, activation_ecc=True,
-                                       uncorrectable="zero")),
-    "write-verify": (False, Protection(write_verify=True)),
-    "unsigned+ecc-all": (True, Protection(weight_ecc=True, activation_ecc=True)),
-    "unsigned+write-verify+ecc-activations": (True, Protection(activation_ecc=True,
-                                                               write_verify=True)),
-    "unsigned+write-verify+remap-activations": (True, Protection(write_verify=True,
-                                                                 activation_remap=True)),
+UNSIGNED = {"unsigned_activations": True}
+SCHEMES: dict[str, dict[str, Any]] = {
+    "none": {},
+    "unsigned": UNSIGNED,
+    "ecc-weights": {"ecc": "weights"},
+    "ecc-all": {"ecc": "all"},
+    "ecc-all-zero": {"ecc": "all", "uncorrectable": "zero"},
+    "write-verify": {"write_verify": True},
+    "unsigned+ecc-all": {**UNSIGNED, "ecc": "all"},
+    "unsigned+write-verify+ecc-activations": {**UNSIGNED, "ecc": "activations",
+                                              "write_verify": True},
+    "unsigned+write-verify+remap-activations": {**UNSIGNED, "write_verify": True,
+                                                "remap_activations": True},
 }
-"""The protection schemes compared: (unsigned activation decoding, SRAM protection)."""
+"""The protection schemes compared: the device options each sets (the unsigned activation
+decoding and the SRAM protection), the others at their defaults."""
+SCHEME_FIELDS = tuple(dict.fromkeys(name for scheme in SCHEMES.values() for name in scheme))
+"""The device options the schemes set."""
+
+
+def with_scheme(device: DeviceSpec, name: str) -> DeviceSpec:
+    """`device` with the decoding and protection of scheme `name` alone."""
+    plain = {f: getattr(FAULT_FREE, f) for f in SCHEME_FIELDS}
+    return replace(device, **{**plain, **SCHEMES[name]})
 
 
 def scheme_of(case: Case) -> str:
     """The name of a case's scheme in SCHEMES."""
-    key = (case.unsigned_activations, case.protection)
-    return next(name for name, scheme in SCHEMES.items() if scheme == key)
+    return next(name for name in SCHEMES if with_scheme(case.device, name) == case.device)
 
 
 def protection_cases(policies: Sequence[str], base: Case) -> list[Case]:
@@ -124,13 +135,16 @@ def protection_cases(policies: Sequence[str], base: Case) -> list[Case]:
     cases = []
     for pol in policies:
         for chip in ("chip1", "chip2"):
-            cases.append(replace(base, policy=pol, chip=chip, ber=None,
-                                 vdd_rel=Chip.load(chip).nominal_rel,
-                                 unsigned_activations=False, protection=NO_PROTECTION))
-            cases += [replace(base, policy=pol, chip=chip, vdd_rel=v, ber=None,
-                              unsigned_activations=unsigned, protection=prot)
-                      for unsigned, prot in SCHEMES.values() for v in PROTECTION_GRID]
+            cases.append(scheme_case(base, pol, chip, Chip.load(chip).nominal_rel, "none"))
+            cases += [scheme_case(base, pol, chip, v, name)
+                      for name in SCHEMES for v in PROTECTION_GRID]
     return cases
+
+
+def scheme_case(base: Case, policy: str, chip: str, vdd_rel: float, scheme: str) -> Case:
+    """`base` with `policy` on `chip` at `vdd_rel` under protection scheme `scheme`."""
+    device = replace(base.device, chip=chip, vdd_rel=vdd_rel)
+    return replace(base, policy=policy, ber=None, device=with_scheme(device, scheme))
 
 
 GRIDS = {"robustness": robustness_cases, "chips": chip_cases, "voltage": voltage_cases,
@@ -188,7 +202,7 @@ def run_sweep(cases: Sequence[Case], maps: int, out_dir: Path, workers: int | No
         for i, rows in run_tasks(run_task, todo, workers, scheduler):
             case, k = todo[i]
             _write_json(tasks_dir / f"{task_id(case, k)}.json",
-                        {"case": asdict(case), "map": k, "rows": rows})
+                        {"case": case.to_dict(), "map": k, "rows": rows})
             bar.update()
     summaries = []
     for case in cases:

@@ -123,7 +123,7 @@ class Search:
         """Makes sure `batches` batches have been flown at `vdd` (two at a time)."""
         probe = self.probes.setdefault(vdd, Probe(vdd))
         done = probe.missions // self.batch
-        tasks = [(replace(self.case, vdd_rel=vdd, episodes=self.batch,
+        tasks = [(replace(self.case.with_device(vdd_rel=vdd), episodes=self.batch,
                           seed_offset=b * SEED_STRIDE), self.die) for b in range(done, batches)]
         for _, rows in sorted(self.run(tasks)):
             probe.rows += rows
@@ -162,10 +162,10 @@ def tune_vdd(case: Case, die: int, target: Target = Target(), *, high: float = 1
         raise BerryError(f"need 1 <= batch <= max missions, got {batch} and {max_missions}")
     if not 0 < confidence < 1:
         raise BerryError(f"--confidence must be in (0, 1), got {confidence}")
-    chip = Chip.load(case.chip)
+    chip = Chip.load(case.device.chip)
     low = chip.vdd_range_rel[0]
     chip.check_vdd(high)
-    validate_case(replace(case, vdd_rel=high))
+    validate_case(case.with_device(vdd_rel=high))
     workers = workers or available_cores()
     with ExitStack() as stack:
         pool = (stack.enter_context(process_pool(workers))
@@ -216,7 +216,8 @@ def _report(case: Case, chip: Chip, die: int, target: Target, confidence: float,
         "missions_flown": reference.missions + sum(p["missions"] for p in probes),
     }
     if best is not None:
-        summary = summarize(replace(case, vdd_rel=best.vdd_rel, episodes=search.batch),
+        summary = summarize(replace(case.with_device(vdd_rel=best.vdd_rel),
+                                    episodes=search.batch),
                             [best.rows])
         report |= {"success_rate": best.rate, "success_ci": wilson(best.successes,
                                                                    best.missions, z),

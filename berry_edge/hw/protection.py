@@ -15,7 +15,7 @@ Three mechanisms, each off by default (the paper's device has none):
   byte's stuck mask and values.
 
 Beside them, the unsigned decoding of non-negative activations is a decoder setting of the
-accelerator (`Accelerator(unsigned_activations=True)`), free in this energy model.
+accelerator (an option of its `DeviceSpec`), free in this energy model.
 
 `Protection.energy_overhead_j(cost)` is the extra energy of one forward pass at the nominal
 supply, from the systolic counts; processing-energy savings with protection are

@@ -1,9 +1,14 @@
 """Every hyperparameter of a run, in typed configs written resolved into the run directory.
 
 `DQNConfig` holds what offline training and on-device learning share; `TrainConfig`
-(`berry-edge train`) and `LearnConfig` (`berry-edge learn`) add their own. Defaults follow
-the feasibility study's measured recipe (docs/training-notes.md): Double DQN with 3-step
-returns, batch 32, one update per 4 env steps.
+(`berry-edge train`) and `LearnConfig` (`berry-edge learn`) add their own, among them the
+device the run takes place on (`device`, a `DeviceSpec`). Defaults follow the feasibility
+study's measured recipe (docs/training-notes.md): Double DQN with 3-step returns, batch 32,
+one update per 4 env steps.
+
+A config is recorded flat (`to_dict`, the run's config.json): the device's fields a run
+takes (`DEVICE_FIELDS`) stand under their own names where `device` is, as they did before
+the device had its own type, so every config.json written since reads back (`from_dict`).
 """
 
 from __future__ import annotations
@@ -12,10 +17,10 @@ import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Self
+from typing import Any, ClassVar, Self
 
+from berry_edge.accelerator.spec import DEVICE_FIELDS, FAULT_FREE, DeviceSpec
 from berry_edge.errors import BerryError
-from berry_edge.hw.writeverify import check_steering
 from berry_edge.runio import write_text_atomic
 
 
@@ -54,6 +59,8 @@ class DQNConfig:
     (None: off). The feasibility study found it does most of the work against bit errors."""
 
     _positive = ("n_step", "batch_size", "buffer_size", "train_frequency", "target_update")
+    DEVICE_FIELDS: ClassVar[tuple[str, ...]] = ()
+    """The fields of the run's `device` it takes and records (none: a config without one)."""
 
     def validate(self) -> Self:
         for f in dataclasses.fields(self):
@@ -65,6 +72,12 @@ class DQNConfig:
         for name in ("epsilon_start", "epsilon_end", "exploration_fraction"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise BerryError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        device = getattr(self, "device", None)
+        others = [name for name in (device.changed() if device else ())
+                  if name not in self.DEVICE_FIELDS]
+        if others:  # config.json would not record it, so a resumed run would lose it
+            raise BerryError(f"{DEVICE_FIELDS[others[0]].metadata['flag']} is not an option "
+                             f"of this run (it takes {', '.join(self.DEVICE_FIELDS)})")
         return self
 
     def epsilon_at(self, env_step: int, total_steps: int) -> float:
@@ -72,19 +85,42 @@ class DQNConfig:
         frac = min(1.0, env_step / span)
         return self.epsilon_start + frac * (self.epsilon_end - self.epsilon_start)
 
+    @classmethod
+    def flat_fields(cls) -> list[dataclasses.Field]:
+        """The fields as the config is recorded: its own, with the `DEVICE_FIELDS` of its
+        device in place of `device`."""
+        out = []
+        for f in dataclasses.fields(cls):
+            out += [DEVICE_FIELDS[n] for n in cls.DEVICE_FIELDS] if f.name == "device" else [f]
+        return out
+
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        """The config as config.json records it: flat, in `flat_fields` order."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            out |= self.device_record() if f.name == "device" else {f.name: getattr(self, f.name)}
+        return out
+
+    def device_record(self) -> dict[str, Any]:
+        """The device's fields the run takes (`DEVICE_FIELDS`), by name."""
+        return {n: getattr(self.device, n) for n in self.DEVICE_FIELDS}
 
     def save(self, path: Path) -> None:
         write_text_atomic(path, json.dumps(self.to_dict(), indent=2) + "\n")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Self:
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - names)
+        """A config from its record (`to_dict`), validated; a field it lacks keeps its
+        default (the device's too)."""
+        unknown = sorted(set(data) - {f.name for f in cls.flat_fields()})
         if unknown:
             raise BerryError(f"unknown config key '{unknown[0]}'")
-        return cls(**data).validate()
+        own = {k: v for k, v in data.items() if k not in cls.DEVICE_FIELDS}
+        if cls.DEVICE_FIELDS:
+            default = next(f.default for f in dataclasses.fields(cls) if f.name == "device")
+            own["device"] = dataclasses.replace(
+                default, **{k: data[k] for k in cls.DEVICE_FIELDS if k in data})
+        return cls(**own).validate()
 
 
 @dataclass
@@ -115,9 +151,10 @@ class TrainConfig(DQNConfig):
     classical mode. The paper states no rule; robust selection is this project's, so that a
     BERRY policy is picked for what BERRY trains for. A berry run also keeps the
     error-free pick as best-error-free.npz."""
-    unsigned_activations: bool = False
-    """Train with the unsigned decoding of activations that are >= 0 by design (bit 7
-    ignored; a no-op without activation errors)."""
+    device: DeviceSpec = FAULT_FREE
+    """The error-free device the run trains on. Its one option is the decoding: train with
+    the unsigned decoding of activations that are >= 0 by design (bit 7 ignored; a no-op
+    without activation errors)."""
     berry_warmup_updates: int = 0
     """Berry mode: classical updates (no perturbed pass, no weight clipping) before BERRY
     starts, in the same run, keeping the replay buffer and Adam's state. 0 (the default) is
@@ -147,6 +184,7 @@ class TrainConfig(DQNConfig):
 
     _positive = (*DQNConfig._positive, "steps", "num_envs", "eval_every", "eval_episodes",
                  "checkpoint_every")
+    DEVICE_FIELDS = ("unsigned_activations",)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Self:
@@ -178,7 +216,8 @@ class TrainConfig(DQNConfig):
         if self.selection == "robust" and (self.mode != "berry" or not self.ber):
             raise BerryError("selection 'robust' needs --mode berry and a --ber > 0 (the "
                              "rate of the selection's bit-error maps)")
-        if self.unsigned_activations and not (self.mode == "berry" and self.perturb_activations):
+        if self.device.unsigned_activations and not (self.mode == "berry"
+                                                      and self.perturb_activations):
             raise BerryError("--unsigned-activations changes training only with --mode berry "
                              "--perturb-activations (no activation bit is wrong otherwise)")
         return super().validate()
@@ -189,20 +228,23 @@ LEGACY_TRAIN_FIELDS = {"quantization_aware": True, "shared_activation_errors": F
 """How a training recorded before 2026-12-22 ran, in the fields added then."""
 
 
+LEARN_DEVICE = DeviceSpec(chip="chip2", vdd_rel=0.70)
+"""The main job's device: die 0 of chip 2 at 0.70 V_min."""
+
+
 @dataclass
 class LearnConfig(DQNConfig):
-    """`berry-edge learn`: one UAV learning on die `die` of `chip` at `vdd_rel`.
+    """`berry-edge learn`: one UAV learning on its device, die `die` of `chip` at `vdd_rel`.
 
     The DQN defaults are a fine-tuning recipe (the warm start already flies): small constant
     exploration, a lower learning rate, a short replay warm-up.
     """
 
-    chip: str = "chip2"
-    """Chip name or profile path."""
-    vdd_rel: float = 0.70
-    """Supply in multiples of V_min."""
-    die: int = 0
-    """The die (fault map) the UAV carries."""
+    device: DeviceSpec = LEARN_DEVICE
+    """The die the UAV carries, at its supply in multiples of V_min, with the decoding and
+    the protection it learns with; every row of the final table has its decoding, the rows
+    at vdd its protection too. The activation SRAM faults too by default, as in the paper.
+    Steering (`steer_masters`) acts on the learner's write-backs only."""
     init_from: str = "c3f2-berry"
     """Warm start: the shipped offline BERRY policy (or any policy name / checkpoint)."""
     baseline: str = "c3f2-classical"
@@ -219,11 +261,6 @@ class LearnConfig(DQNConfig):
     """Missions flown by each policy in the final table (the same for every row)."""
     checkpoint_every_episodes: int = 10
     """Episodes between checkpoints (a checkpoint is always taken between episodes)."""
-    activation_faults: bool = True
-    """Fault the activation SRAM too (the paper does)."""
-    unsigned_activations: bool = False
-    """Decode activations that are >= 0 by design as 7-bit magnitudes, ignoring bit 7 (the
-    paper: signed int8). Applies to learning and to every row of the final table."""
     dies: int = 1
     """Dies learning side by side (die, die + 1, ...), each its own UAV and run; the table
     is their mean with the spread (`berry_edge.experiments.ondevice_dies`)."""
@@ -239,18 +276,6 @@ class LearnConfig(DQNConfig):
     """One-sided confidence at which the guard rolls back from a window's weights as worse
     (stronger than adopting: learning often dips before it recovers, and 25 missions
     resolve only about +-19 points)."""
-    write_verify: bool = False
-    """Stuck-aware write-verify of every weight write-back while learning and in every row
-    of the table (`berry_edge.hw.writeverify`)."""
-    steer_masters: float = 0.0
-    """With write-verify: at each write-back, the master weights the cells could not store
-    move this fraction of the way to the values the cells hold (1: onto them; 0: off), so
-    learning starts each step from the weights the die computes with
-    (`berry_edge.hw.writeverify.steer_masters`)."""
-    remap_activations: bool = False
-    """Stuck-aware activation buffer (a march test at load; each activation stored as the
-    nearest code its cells hold) while learning and in the rows at vdd
-    (`berry_edge.hw.protection`)."""
     lr: float = 1e-4
     buffer_size: int = 20_000
     learning_starts: int = 1_000
@@ -260,17 +285,18 @@ class LearnConfig(DQNConfig):
     weight_clip_std: float | None = 3.0
 
     _positive = (*DQNConfig._positive, "steps", "eval_episodes", "checkpoint_every_episodes")
+    DEVICE_FIELDS = ("chip", "vdd_rel", "die", "activation_faults", "unsigned_activations",
+                     "write_verify", "steer_masters", "remap_activations")
 
     def validate(self) -> Self:
-        if self.die < 0:
-            raise BerryError(f"--die must be >= 0, got {self.die}")
+        if self.device.chip is None or self.device.vdd_rel is None:
+            raise BerryError("on-device learning needs a --chip and a --vdd")
         if self.seed < 0:
             raise BerryError(f"--seed must be >= 0, got {self.seed}")
         if self.dies < 1:
             raise BerryError(f"--dies must be >= 1, got {self.dies}")
         if self.guard_window < 0:
             raise BerryError(f"guard_window must be >= 0, got {self.guard_window}")
-        check_steering(self.steer_masters, self.write_verify)
         for name in ("guard_confidence", "guard_rollback_confidence"):
             if not 0.5 <= getattr(self, name) < 1.0:
                 raise BerryError(f"{name} must be in [0.5, 1), got {getattr(self, name)}")
@@ -285,5 +311,5 @@ def command_of(config: dict[str, Any]) -> str | None:
     """The one command whose config has every key of `config` (a run directory's
     config.json), or None if none or both do (as for `{}`)."""
     fits = [name for name, kind in COMMANDS.items()
-            if set(config) <= {f.name for f in dataclasses.fields(kind)}]
+            if set(config) <= {f.name for f in kind.flat_fields()}]
     return fits[0] if len(fits) == 1 else None

@@ -38,10 +38,9 @@ from berry_edge import runio
 from berry_edge.accelerator import Accelerator
 from berry_edge.errors import BerryError
 from berry_edge.hw.chip import Chip
-from berry_edge.hw.protection import Protection
 from berry_edge.interrupts import handle_signals, requested
 from berry_edge.nav.actions import LEG_LENGTH_M
-from berry_edge.nav.env import UavNavEnv, nonnegative_observations
+from berry_edge.nav.env import UavNavEnv
 from berry_edge.nav.world import World
 from berry_edge.nn.checkpoint import save_checkpoint
 from berry_edge.nn.summary import load_policy
@@ -79,11 +78,12 @@ class Diverged(Exception):
 def check_learning_inputs(cfg: LearnConfig) -> Chip:
     """Every bad-input check of the learning, before anything is written."""
     cfg.validate()
-    chip = Chip.load(cfg.chip)
-    chip.check_vdd(cfg.vdd_rel)
-    ber = chip.ber(cfg.vdd_rel)
+    vdd = cfg.device.vdd_rel
+    chip = Chip.load(cfg.device.chip)
+    chip.check_vdd(vdd)
+    ber = chip.ber(vdd)
     if ber >= MAX_BER:
-        raise BerryError(f"at {cfg.vdd_rel:g} Vmin chip {chip.name}'s BER is {ber:.0%}: "
+        raise BerryError(f"at {vdd:g} Vmin chip {chip.name}'s BER is {ber:.0%}: "
                          f"random data reads as noise (give a vdd where the BER is below "
                          f"{MAX_BER:.0%})")
     net = check_policy_fits(cfg.init_from, cfg.world, cfg.uav)
@@ -119,11 +119,6 @@ def check_resumable(cfg: LearnConfig, out_dir: Path, state_file: str | None = ST
     """A run continues only with the config it was started with and, given a `state_file`,
     from a checkpoint (`berry_edge.runio.check_resumable`)."""
     runio.check_resumable(out_dir, "learn", cfg, state_file, "learning run", command_of)
-
-
-def learning_protection(cfg: LearnConfig) -> Protection:
-    """The SRAM protection a learning run asks for (none by default, as in the paper)."""
-    return Protection(write_verify=cfg.write_verify, activation_remap=cfg.remap_activations)
 
 
 def update_energy_j(acc: Accelerator, batch: int, vdd_volts: float) -> tuple[float, float]:
@@ -178,14 +173,11 @@ def setup_learning(cfg: LearnConfig, out_dir: Path, resume: bool = False) -> OnD
         check_resumable(cfg, out_dir)
         remove_stale_temporaries(out_dir)
     chip = check_learning_inputs(cfg)
-    acc = Accelerator(chip, cfg.vdd_rel, die=cfg.die, activation_faults=cfg.activation_faults,
-                      unsigned_activations=cfg.unsigned_activations,
-                      nonnegative_inputs=nonnegative_observations(),
-                      protection=learning_protection(cfg), steer_masters=cfg.steer_masters)
-    acc.load(load_policy(cfg.init_from).astype(np.float32))
+    acc = Accelerator.from_spec(cfg.device, load_policy(cfg.init_from).astype(np.float32))
     agent = DQNAgent(acc, cfg, cfg.seed)
-    env = UavNavEnv(cfg.world, cfg.uav, vdd=cfg.vdd_rel)
-    inference_J, update_J = update_energy_j(acc, cfg.batch_size, chip.to_volts(cfg.vdd_rel))
+    env = UavNavEnv(cfg.world, cfg.uav, vdd=cfg.device.vdd_rel)
+    inference_J, update_J = update_energy_j(acc, cfg.batch_size,
+                                            chip.to_volts(cfg.device.vdd_rel))
     counters = {"env_step": 0, "episode": 0, "flight_J": 0.0, "processing_J": 0.0}
     guard = (PolicyGuard(cfg.guard_window, cfg.guard_confidence,
                          cfg.guard_rollback_confidence) if cfg.guard_window else None)
@@ -278,7 +270,7 @@ def learning_loop(run: OnDeviceRun, progress: bool = True) -> None:
 def learning_bar(cfg: LearnConfig, chip: str, initial: int, progress: bool) -> tqdm:
     """The progress bar of a learning run: its env steps (cfg.steps), from `initial` on."""
     return tqdm(total=cfg.steps, initial=initial, disable=not progress, unit="step",
-                desc=f"learn {chip} {cfg.vdd_rel:g} Vmin die {cfg.die}")
+                desc=f"learn {chip} {cfg.device.vdd_rel:g} Vmin die {cfg.device.die}")
 
 
 def guard_postfix(guard: PolicyGuard, agent: Any, env_step: int, updating: bool = False

@@ -27,11 +27,11 @@ import numpy as np
 from tqdm import tqdm
 
 from berry_edge import runio
-from berry_edge.accelerator import Accelerator, QuantConfig
+from berry_edge.accelerator import Accelerator
 from berry_edge.errors import BerryError
 from berry_edge.hw.biterrors import PersistentBitErrors
 from berry_edge.interrupts import handle_signals, requested
-from berry_edge.nav.env import UavNavEnv, nonnegative_observations
+from berry_edge.nav.env import UavNavEnv
 from berry_edge.nn.checkpoint import save_checkpoint
 from berry_edge.nn.network import Network
 from berry_edge.nn.policies import ARCHITECTURES
@@ -163,10 +163,7 @@ def train(cfg: TrainConfig, out_dir: Path, progress: bool = True,
         remove_stale_temporaries(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     net = initial_network(cfg).astype(np.float32)
-    acc = Accelerator(chip=None, quant_config=QuantConfig(),
-                      unsigned_activations=cfg.unsigned_activations,
-                      nonnegative_inputs=nonnegative_observations())
-    acc.load(net)
+    acc = Accelerator.from_spec(cfg.device, net)
     berry = (BerryPass(cfg.ber, cfg.perturb_activations, cfg.shared_activation_errors)
              if cfg.mode == "berry" else None)
     agent = DQNAgent(acc, cfg, cfg.seed, cfg.num_envs, berry=berry,

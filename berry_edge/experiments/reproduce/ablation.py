@@ -119,8 +119,9 @@ def plan_ablation(budget: Budget, policies: Policies) -> Plan:
                     base, policy=policies.find(name), ber=p, ber_means=config.ber_means)
     if "c3f2-berry" not in plan.missing:
         for p in robustness_bers()[1:]:
-            plan.cases[chip_key(p)] = replace(base, policy=policies.find("c3f2-berry"),
-                                              chip=REFERENCE_CHIP, vdd_rel=voltage_of(p))
+            plan.cases[chip_key(p)] = replace(
+                base.with_device(chip=REFERENCE_CHIP, vdd_rel=voltage_of(p)),
+                policy=policies.find("c3f2-berry"))
     return plan
 
 

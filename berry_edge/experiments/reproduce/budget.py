@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import ClassVar
 
+from berry_edge.accelerator.spec import FAULT_FREE, DeviceSpec
 from berry_edge.errors import BerryError
 
 PAPER_MAPS = 500
@@ -28,7 +30,10 @@ class Budget:
     """Missions flown per row and die after learning (LearnConfig.eval_episodes)."""
     learning_starts: int = 1000
     quick: bool = False
-    unsigned_activations: bool = False
+    device: DeviceSpec = FAULT_FREE
+    """The device options every case and learning run starts from (`DEVICE_FIELDS`; the
+    tables set the chip, the vdd and the die)."""
+    DEVICE_FIELDS: ClassVar[tuple[str, ...]] = ("unsigned_activations",)
 
     @classmethod
     def smoke(cls, **changes: object) -> Budget:
@@ -52,7 +57,7 @@ class Budget:
         text = (f"{self.maps} maps x {self.episodes} missions per case; on-device: "
                 f"{self.dies} dies, {steps} learning steps, {self.learn_episodes} missions "
                 "per row and die")
-        if self.unsigned_activations:
+        if self.device.unsigned_activations:
             text += "; unsigned activation decoding"
         if self.quick:
             return f"SMOKE RUN (--quick, not the paper's budget): {text}"

@@ -18,7 +18,7 @@ import hashlib
 import json
 import os
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -130,7 +130,7 @@ def _record(task: Task, result: Any) -> dict[str, Any]:
     spec, index = task
     if isinstance(spec, LearnTask):
         return {"config": spec.cfg.to_dict(), "die": index, "result": result}
-    return {"case": asdict(spec), "map": index, "rows": result}
+    return {"case": spec.to_dict(), "map": index, "rows": result}
 
 
 def load_result(store: Path, task: Task) -> Any:

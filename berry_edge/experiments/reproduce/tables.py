@@ -170,8 +170,7 @@ class Table:
 
 
 def _planner(needed: list[str], budget: Budget, policies: Policies) -> tuple[Case, Plan]:
-    base = Case(policy="", episodes=budget.episodes,
-                unsigned_activations=budget.unsigned_activations)
+    base = Case(policy="", device=budget.device, episodes=budget.episodes)
     return base, Plan(missing={n: TRAIN_COMMANDS[n] for n in policies.missing(needed)})
 
 
@@ -263,7 +262,7 @@ def plan_chips(budget: Budget, policies: Policies) -> Plan:
     base, plan = _planner(["c3f2-berry"], budget, policies)
     if not plan.missing:
         for case in chip_cases([policies.find("c3f2-berry")], base):
-            plan.cases[f"{case.chip}@{case.vdd_rel:g}"] = case
+            plan.cases[f"{case.device.chip}@{case.device.vdd_rel:g}"] = case
     return plan
 
 
@@ -317,11 +316,12 @@ def grid_cases(base: Case, classical: str, berry: str, chip: str = REFERENCE_CHI
                world: str = "medium", uav: str = "crazyflie", prefix: str = ""
                ) -> dict[str, Case]:
     """The classical policy at nominal, BERRY at nominal and at the paper's 13 voltages."""
-    case = replace(base, chip=chip, ber=None, world=world, uav=uav)
+    case = replace(base.with_device(chip=chip), ber=None, world=world, uav=uav)
     top = Chip.load(chip).nominal_rel
-    return {f"{prefix}classical@nominal": replace(case, policy=classical, vdd_rel=top),
-            f"{prefix}berry@nominal": replace(case, policy=berry, vdd_rel=top),
-            **{f"{prefix}berry@{v:g}": replace(case, policy=berry, vdd_rel=v)
+    return {f"{prefix}classical@nominal": replace(case.with_device(vdd_rel=top),
+                                                  policy=classical),
+            f"{prefix}berry@nominal": replace(case.with_device(vdd_rel=top), policy=berry),
+            **{f"{prefix}berry@{v:g}": replace(case.with_device(vdd_rel=v), policy=berry)
                for v in SWEEP_VDD}}
 
 
@@ -549,13 +549,13 @@ def plan_uavs_models(budget: Budget, policies: Policies) -> Plan:
     for (uav, model), (classical, berry) in UAV_MODELS.items():
         if classical in plan.missing or berry in plan.missing:
             continue
-        case = replace(base, chip=REFERENCE_CHIP, ber=None, uav=UAV_FILES[uav])
+        case = replace(base.with_device(chip=REFERENCE_CHIP), ber=None, uav=UAV_FILES[uav])
         plan.cases[f"{uav} {model} classical@nominal"] = replace(
-            case, policy=policies.find(classical), vdd_rel=nominal())
+            case.with_device(vdd_rel=nominal()), policy=policies.find(classical))
         plan.cases[f"{uav} {model} berry@{OPERATING_VDD:g}"] = replace(
-            case, policy=policies.find(berry), vdd_rel=OPERATING_VDD)
+            case.with_device(vdd_rel=OPERATING_VDD), policy=policies.find(berry))
         plan.cases[f"{uav} {model} berry@nominal"] = replace(  # the voltage alone
-            case, policy=policies.find(berry), vdd_rel=nominal())
+            case.with_device(vdd_rel=nominal()), policy=policies.find(berry))
     return plan
 
 
@@ -642,12 +642,12 @@ def plan_on_device(budget: Budget, policies: Policies) -> Plan:
         return plan
 
     def config(vdd: float, die: int, steps: int, guard_window: int) -> LearnConfig:
-        return LearnConfig(chip="chip2", vdd_rel=vdd, die=die, steps=steps, uav="tello",
-                           world="medium", eval_episodes=budget.learn_episodes,
+        return LearnConfig(device=replace(budget.device, chip="chip2", vdd_rel=vdd, die=die),
+                           steps=steps, uav="tello", world="medium",
+                           eval_episodes=budget.learn_episodes,
                            learning_starts=budget.learning_starts,
                            init_from=policies.find("c3f2-berry"),
                            baseline=policies.find("c3f2-classical"),
-                           unsigned_activations=budget.unsigned_activations,
                            guard_window=guard_window)
 
     for paper_steps, steps in zip(PAPER_LEARN_STEPS, budget.learn_steps, strict=True):
