@@ -1,10 +1,11 @@
-"""Run directories (created fresh, never overwritten without --force, checked writable) and
-atomic writes (a reader never sees half a file; a crash leaves the old one in place)."""
+"""Run directories (created fresh, never overwritten without --force, checked writable), the
+lifecycle of a learn or train run's directory (`RunDir`: its config record, checkpoint,
+metrics, resume check and interruption) and atomic writes (a reader never sees half a file;
+a crash leaves the old one in place)."""
 
 from __future__ import annotations
 
 import csv
-import dataclasses
 import hashlib
 import json
 import os
@@ -12,8 +13,9 @@ import shutil
 import tempfile
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 from berry_edge.errors import BerryError
 
@@ -209,42 +211,6 @@ def made_by(out_dir: Path) -> str | None:
     return command
 
 
-def recorded_config(out_dir: Path, command: str, what: str,
-                    guess_command: Callable[[Mapping[str, Any]], str | None] | None = None
-                    ) -> dict[str, Any]:
-    """The config a run directory of `command` was started with, as its config.json holds
-    it once verified: a directory another command made is refused in one line naming that
-    command (from run.json, else `guess_command` of config.json's keys), and a config.json
-    that differs from the config run.json recorded (edited, emptied) in one line naming the
-    first differing field. A directory without run.json (made before it existed) is taken
-    as its config.json says. `what` names the directory in errors ("learning run")."""
-    try:
-        config = _read_json(out_dir / CONFIG_FILE)
-        if not isinstance(config, dict):
-            raise ValueError(f"{CONFIG_FILE} holds no JSON object")
-    except (OSError, ValueError) as exc:
-        raise BerryError(f"{out_dir}: not a {what} directory ({exc})") from None
-    maker = made_by(out_dir)
-    if maker is None and guess_command is not None:
-        maker = guess_command(config)
-    if maker is not None and maker != command:
-        raise BerryError(f"{out_dir} was made by `berry-edge {maker}`, not `berry-edge "
-                         f"{command}`: continue it with: berry-edge {maker} --resume {out_dir}")
-    if (out_dir / RUN_FILE).is_file():
-        record = _read_json(out_dir / RUN_FILE)
-        started = record.get("config")
-        if not isinstance(started, dict) or config_digest(started) != record.get(
-                "config_sha256"):
-            raise BerryError(f"{out_dir / RUN_FILE}: damaged (its config does not match its "
-                             "digest)")
-        if config_digest(config) != record["config_sha256"]:
-            field = first_difference(started, config)
-            raise BerryError(f"{out_dir / CONFIG_FILE} was edited after the run started: "
-                             f"{field}; resume needs the config the run was started with "
-                             f"(kept in {out_dir / RUN_FILE})")
-    return config
-
-
 def first_difference(started: Mapping[str, Any], now: Mapping[str, Any]) -> str:
     """The first field (in the started config's order) where `now` differs from `started`,
     said as "die is 5, the run was started with 0" (or "... is missing", "... was added"),
@@ -263,23 +229,152 @@ def first_difference(started: Mapping[str, Any], now: Mapping[str, Any]) -> str:
     return said[0] + (f" (and {more} more field{'s' * (more > 1)})" if more else "")
 
 
-def check_resumable(out_dir: Path, command: str, config: Any, state_file: str | None,
-                    what: str,
-                    guess_command: Callable[[Mapping[str, Any]], str | None] | None = None
-                    ) -> None:
-    """A run continues only in a directory of `command` whose config.json is the one it
-    recorded (`recorded_config`), with the config it was started with (`config`, a config
-    dataclass with `from_dict`, against the recorded one: one line naming the first differing
-    field) and, given a `state_file`, from its checkpoint."""
-    saved = type(config).from_dict(recorded_config(out_dir, command, what, guess_command))
-    if saved != config:
-        field = next(f.name for f in dataclasses.fields(config)
-                     if getattr(config, f.name) != getattr(saved, f.name))
-        raise BerryError(f"{out_dir} was started with {field}={getattr(saved, field)!r}, not "
-                         f"{getattr(config, field)!r}: resume it with the config in its "
-                         f"{CONFIG_FILE}")
-    if state_file is not None and not (out_dir / state_file).is_file():
-        raise BerryError(f"{out_dir} has no checkpoint yet: start it again with --force")
+STATE_FILE = "state.npz"
+"""A run's resumable checkpoint, written atomically between steps and on Ctrl-C / SIGTERM."""
+METRICS_FILE = "metrics.csv"
+"""A run's rows, one per episode; a resumed run keeps those its checkpoint covers."""
+
+
+class Interrupted(Exception):
+    """Ctrl-C or SIGTERM stopped a run after it saved its checkpoint: `run_dir` resumes
+    from it (the CLI says how, and exits with 128 + the signal)."""
+
+    def __init__(self, run_dir: Path) -> None:
+        super().__init__(str(run_dir))
+        self.run_dir = run_dir
+
+
+@dataclass(frozen=True)
+class RunKind:
+    """A kind of run directory: the `command` that makes it, how its errors name it
+    (`what`: "learning" says "learning run" and "learning checkpoint"), its config type
+    (`to_dict` / `from_dict`, the config.json it records) and, for a directory made
+    before run.json existed, which command a config.json's keys belong to
+    (`guess_command`)."""
+
+    command: str
+    what: str
+    config: Any
+    guess_command: Callable[[Mapping[str, Any]], str | None] | None = None
+
+
+@dataclass(frozen=True)
+class RunDir:
+    """The directory of one run of `kind` and its lifecycle: `start` records a new run's
+    config (config.json, run.json) and its metrics header; `resume` reopens an interrupted
+    one, only with the config it was started with and only from a checkpoint; between
+    steps the run saves its checkpoint (`save_checkpoint`), and a stop requested then is
+    `interrupted`. The directory itself is made by `prepare_run_dir` (never overwritten
+    without --force)."""
+
+    path: Path
+    kind: RunKind
+
+    @property
+    def state_file(self) -> Path:
+        return self.path / STATE_FILE
+
+    def start(self, config: Any, tables: Mapping[str, Sequence[str]]) -> None:
+        """A new run: its config recorded (`record_run`) and the CSV files it appends rows
+        to (`tables`: their names and fields) with their header."""
+        record_run(self.path, self.kind.command, config.to_dict())
+        for name, fields in tables.items():
+            with (self.path / name).open("w", newline="") as fh:
+                csv.DictWriter(fh, fields).writeheader()
+
+    def append(self, name: str, fields: Sequence[str]) -> tuple[TextIO, csv.DictWriter]:
+        """The CSV file `name` opened to append rows of `fields` (close the file)."""
+        fh = (self.path / name).open("a", newline="")
+        return fh, csv.DictWriter(fh, fields)
+
+    def config(self) -> Any:
+        """The config the run was started with (its verified config.json,
+        `recorded_config`)."""
+        return self.kind.config.from_dict(self.recorded_config())
+
+    def recorded_config(self) -> dict[str, Any]:
+        """The run's config.json once verified: a directory another command made is
+        refused in one line naming that command (from run.json, else the kind's
+        `guess_command` of config.json's keys), and a config.json that differs from the
+        config run.json recorded (edited, emptied) in one line naming the first differing
+        field. A directory without run.json (made before it existed) is taken as its
+        config.json says."""
+        out_dir, command, what = self.path, self.kind.command, f"{self.kind.what} run"
+        try:
+            config = _read_json(out_dir / CONFIG_FILE)
+            if not isinstance(config, dict):
+                raise ValueError(f"{CONFIG_FILE} holds no JSON object")
+        except (OSError, ValueError) as exc:
+            raise BerryError(f"{out_dir}: not a {what} directory ({exc})") from None
+        maker = made_by(out_dir)
+        if maker is None and self.kind.guess_command is not None:
+            maker = self.kind.guess_command(config)
+        if maker is not None and maker != command:
+            raise BerryError(f"{out_dir} was made by `berry-edge {maker}`, not `berry-edge "
+                             f"{command}`: continue it with: berry-edge {maker} --resume "
+                             f"{out_dir}")
+        if (out_dir / RUN_FILE).is_file():
+            record = _read_json(out_dir / RUN_FILE)
+            started = record.get("config")
+            if not isinstance(started, dict) or config_digest(started) != record.get(
+                    "config_sha256"):
+                raise BerryError(f"{out_dir / RUN_FILE}: damaged (its config does not match "
+                                 "its digest)")
+            if config_digest(config) != record["config_sha256"]:
+                field = first_difference(started, config)
+                raise BerryError(f"{out_dir / CONFIG_FILE} was edited after the run started: "
+                                 f"{field}; resume needs the config the run was started with "
+                                 f"(kept in {out_dir / RUN_FILE})")
+        return config
+
+    def check_resumable(self, config: Any, checkpoint: bool = True) -> None:
+        """The run continues only with the config it was started with (`config` against
+        the recorded one, as config.json records both: one line naming the first field
+        that differs) and, with `checkpoint`, from its checkpoint."""
+        saved, given = self.config().to_dict(), config.to_dict()
+        field = next((k for k, v in given.items() if saved.get(k) != v), None)
+        if field is not None:
+            raise BerryError(f"{self.path} was started with {field}={saved.get(field)!r}, not "
+                             f"{given[field]!r}: resume it with the config in its "
+                             f"{CONFIG_FILE}")
+        if checkpoint and not self.state_file.is_file():
+            raise BerryError(f"{self.path} has no checkpoint yet: start it again with --force")
+
+    def resume(self, config: Any) -> dict[str, Any]:
+        """Reopens an interrupted run (`check_resumable`), clears what a killed process
+        left half-written, and returns its checkpoint's arrays."""
+        self.check_resumable(config)
+        remove_stale_temporaries(self.path)
+        return load_arrays(self.state_file, f"{self.kind.what} checkpoint")
+
+    def restored(self, restore: Callable[[], Any]) -> Any:
+        """`restore()` (reading the checkpoint into the run), its failure on a checkpoint
+        of another run said in one line."""
+        try:
+            return restore()
+        except (KeyError, ValueError, TypeError, BerryError) as exc:
+            raise BerryError(f"{self.state_file}: not a checkpoint of this run "
+                             f"({exc})") from None
+
+    def keep_rows(self, name: str, rows: int) -> None:
+        """Cuts the CSV file `name` back to the rows the checkpoint covers."""
+        keep_first_rows(self.path / name, rows)
+
+    def save_checkpoint(self, arrays: dict[str, Any]) -> None:
+        """The resumable checkpoint, written atomically (`save_arrays`)."""
+        save_arrays(self.state_file, arrays)
+
+    def last_checkpoint(self) -> dict[str, Any] | None:
+        """The checkpoint's arrays, or None if there is no readable one (what an interrupted
+        command reports)."""
+        try:
+            return load_arrays(self.state_file, f"{self.kind.what} checkpoint")
+        except BerryError:
+            return None
+
+    def interrupted(self) -> Interrupted:
+        """What a run raises when a stop was requested and its checkpoint is saved."""
+        return Interrupted(self.path)
 
 
 def claim_dir(path: str | Path, command: str, settings: Mapping[str, Any], force: bool,

@@ -60,8 +60,8 @@ def sandbox(tmp_path_factory):
                    "berry_edge.experiments.tune.run_tasks",
                    "berry_edge.experiments.reproduce.runner.run_tasks",
                    "berry_edge.experiments.ecc_range.ecc_range",
-                   "berry_edge.rl.ondevice.learning_loop",
-                   "berry_edge.rl.train.Lockstep"):
+                   "berry_edge.experiments.learning.learning_loop",
+                   "berry_edge.experiments.train.Lockstep"):
         mp.setattr(target, _would_run)
     yield root, files
     mp.undo()

@@ -86,7 +86,7 @@ def _run_cli(argv: list[str], err_path: str, file_size_limit: int | None = None)
 
 
 def _start_train(cfg: dict, out: str, err_path: str) -> None:
-    from berry_edge.rl.train import train
+    from berry_edge.experiments.train import train
     from berry_edge.runio import prepare_run_dir
 
     _quiet(err_path)
@@ -96,7 +96,7 @@ def _start_train(cfg: dict, out: str, err_path: str) -> None:
 @pytest.fixture(scope="module")
 def forks():
     ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(["berry_edge.experiments.ondevice", "berry_edge.rl.train",
+    ctx.set_forkserver_preload(["berry_edge.experiments.ondevice", "berry_edge.experiments.train",
                                 "berry_edge.cli", "conftest", "test_crash_consistency"])
     return ctx
 

@@ -137,7 +137,7 @@ def test_train_interrupted_says_what_it_saved_and_resumes_to_the_same_numbers(
         monkeypatch, tmp_path, tiny_policy):
     import csv
 
-    import berry_edge.rl.train as train_module
+    import berry_edge.runio as runio
     from berry_edge.nn.checkpoint import load_checkpoint
 
     argv = ["train", "--from", tiny_policy, "--world", EASY_WORLD, "--steps", "400", "--set",
@@ -145,7 +145,7 @@ def test_train_interrupted_says_what_it_saved_and_resumes_to_the_same_numbers(
             "--set", "eval_every=30", "--set", "eval_episodes=2", "--set", "buffer_size=500",
             "--no-progress", "--out"]
     assert in_process([*argv, str(tmp_path / "whole")])[0] == 0
-    real, saves = train_module.save_arrays, []
+    real, saves = runio.save_arrays, []
 
     def save_then_interrupt(*args, **kwargs):
         real(*args, **kwargs)
@@ -155,7 +155,7 @@ def test_train_interrupted_says_what_it_saved_and_resumes_to_the_same_numbers(
 
     out = tmp_path / "run"
     with monkeypatch.context() as m:
-        m.setattr(train_module, "save_arrays", save_then_interrupt)
+        m.setattr(runio, "save_arrays", save_then_interrupt)
         code, err = in_process([*argv, str(out)])
     assert code == 143, err
     assert f"{out / 'state.npz'} holds update 30 at step" in err

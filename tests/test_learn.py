@@ -267,7 +267,7 @@ def test_resume_refuses_another_config_or_a_run_without_checkpoint(uninterrupted
 
 
 def test_divergence_stops_and_keeps_the_last_good_checkpoint(tiny_policy, tmp_path):
-    from berry_edge.rl.ondevice import Diverged
+    from berry_edge.experiments.learning import Diverged
 
     cfg = LearnConfig(device=DeviceSpec("chip2", 0.66), init_from=tiny_policy,
                       baseline=tiny_policy, world=EASY_WORLD, steps=1500, eval_episodes=2, lr=1e37,

@@ -5,9 +5,9 @@ from typing import ClassVar
 
 import berry_edge.experiments.evaluate as evaluate_mod
 from berry_edge.experiments.evaluate import Case, run_all
+from berry_edge.experiments.learning import guard_postfix, learning_bar
 from berry_edge.rl.config import LearnConfig
 from berry_edge.rl.guard import PolicyGuard
-from berry_edge.rl.ondevice import guard_postfix, learning_bar
 
 
 class _Bar:
@@ -64,9 +64,9 @@ def test_the_learning_bar_shows_the_guards_windows_and_updates_owed():
 
 
 def test_the_learning_bar_counts_the_runs_steps(monkeypatch):
-    import berry_edge.rl.ondevice as ondevice_mod
+    import berry_edge.experiments.learning as learning_mod
 
-    monkeypatch.setattr(ondevice_mod, "tqdm", _Bar)
+    monkeypatch.setattr(learning_mod, "tqdm", _Bar)
     bar = learning_bar(LearnConfig(steps=321), "chip2", 20, progress=True)
     assert {k: bar.kwargs[k] for k in ("total", "initial", "unit", "disable")} == {
         "total": 321, "initial": 20, "unit": "step", "disable": False}

@@ -10,6 +10,7 @@ from conftest import EASY_WORLD, TINY_ARCH
 from berry_edge.accelerator import Accelerator, DeviceSpec
 from berry_edge.cli import main
 from berry_edge.experiments.evaluate import Case, evaluate
+from berry_edge.experiments.train import train
 from berry_edge.hw.biterrors import FreshBitErrors, Site
 from berry_edge.hw.quant import quantize
 from berry_edge.nav.env import decode_depth, encode_depth
@@ -18,7 +19,6 @@ from berry_edge.nn.network import Network
 from berry_edge.nn.optim import Adam
 from berry_edge.rl.config import TrainConfig
 from berry_edge.rl.replay import NStep, ReplayBuffer
-from berry_edge.rl.train import train
 from berry_edge.rl.update import BerryPass, dqn_update, td_pass
 
 
@@ -230,7 +230,7 @@ def test_berry_warmup_runs_classical_unclipped_updates_first(monkeypatch):
 
 
 def test_train_with_unsigned_decoding_builds_that_accelerator(monkeypatch, tmp_path, tiny_policy):
-    import berry_edge.rl.train as train_module
+    import berry_edge.experiments.train as train_module
 
     made = []
 
@@ -263,7 +263,7 @@ def test_unsigned_decoding_without_activation_errors_is_refused():
 
 
 def test_berry_run_never_keeps_a_warmup_checkpoint(monkeypatch, tmp_path, tiny_policy):
-    import berry_edge.rl.train as train_module
+    import berry_edge.experiments.train as train_module
 
     rates = iter([0.9, 0.9, 0.5, 0.6, 0.4, 0.4, 0.4, 0.4])
     monkeypatch.setattr(train_module, "selection_success", lambda acc, cfg: (next(rates), 0.0))
@@ -284,7 +284,7 @@ def test_robust_selection_keeps_the_best_mean_and_the_error_free_best_apart(
     """A berry run (selection auto = robust) keeps as best.npz the evaluation with the best
     mean of error-free and faulty success, and as best-error-free.npz the one with the best
     error-free success; each file holds the weights of its evaluation."""
-    import berry_edge.rl.train as train_module
+    import berry_edge.experiments.train as train_module
 
     clean = iter([0.9, 0.5, 0.8, 0.4])
     faulty = iter([0.1, 0.7, 0.6, 0.2])
@@ -405,7 +405,7 @@ def test_td_target_is_double_dqn_not_the_target_networks_max():
 def test_train_refuses_an_actor_critic_warm_start(tmp_path):
     """An imported PPO / A2C actor (outputs: logits) cannot seed DQN training."""
     from berry_edge.errors import BerryError
-    from berry_edge.rl.train import initial_network
+    from berry_edge.experiments.train import initial_network
 
     actor = tmp_path / "actor.npz"
     save_checkpoint(actor, Network({**TINY_ARCH, "outputs": "logits"}))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -16,9 +17,11 @@ from berry_edge.cli.util import (
     worker_count,
 )
 from berry_edge.errors import BerryError, ClusterError
+from berry_edge.experiments.learning import Diverged
 from berry_edge.experiments.ondevice import (
     REPORT_FILE,
     TABLE_FILE,
+    LearnJob,
     check_inputs,
     format_table,
     learn,
@@ -30,16 +33,9 @@ from berry_edge.experiments.ondevice_dies import (
     learn_dies,
 )
 from berry_edge.interrupts import Stopped
-from berry_edge.rl.config import LearnConfig
-from berry_edge.rl.ondevice import (
-    STATE_FILE,
-    Diverged,
-    Interrupted,
-    checkpoint_progress,
-    first_window_steps,
-    load_run_config,
-)
-from berry_edge.runio import prepare_run_dir
+from berry_edge.rl.config import LEARN_RUN, LearnConfig
+from berry_edge.rl.ondevice import first_window_steps
+from berry_edge.runio import STATE_FILE, Interrupted, RunDir, prepare_run_dir
 
 LEARN_HELP = """\
 On-device learning on a faulty chip. The UAV carries die --die of --chip at --vdd and starts
@@ -116,7 +112,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _learn(args: argparse.Namespace) -> int:
     if args.resume:
         out = Path(args.resume)
-        cfg = load_run_config(out)
+        cfg = RunDir(out, LEARN_RUN).config()
     else:
         for flag, value in (("--steps", args.steps), ("--episodes", args.episodes)):
             if value < 1:
@@ -127,21 +123,19 @@ def _learn(args: argparse.Namespace) -> int:
                           uav=args.uav, seed=args.seed, dies=args.dies,
                           guard_window=args.guard_window)
         cfg = apply_overrides(cfg, args.set)
-        check_inputs(cfg)
-        die = cfg.device.die
-        dies = f"dies{die}-{die + cfg.dies - 1}" if cfg.dies > 1 else f"die{die}"
-        out = Path(args.out or f"runs/learn-{Path(cfg.device.chip).stem}-"
-                               f"{cfg.device.vdd_rel:.2f}-{dies}")
-        out = prepare_run_dir(out, args.force, command_line(["learn", "--resume", str(out)]))
-        if not warn_if_no_updates(cfg.steps, cfg.learning_starts, "learn"):
-            warn_if_no_window_closes(cfg)
     if args.scheduler is not None and cfg.dies < 2:
         raise BerryError("--scheduler runs the dies of --dies K (K >= 2) on a Dask cluster; "
                          "one die runs here")
+    job = check_inputs(cfg)  # the one check of the job's inputs, before anything is written
+    if not args.resume:
+        out = Path(args.out or default_out(cfg))
+        out = prepare_run_dir(out, args.force, command_line(["learn", "--resume", str(out)]))
+        if not warn_if_no_updates(cfg.steps, cfg.learning_starts, "learn"):
+            warn_if_no_window_closes(cfg)
     try:
         if cfg.dies > 1:
-            return _learn_dies(cfg, out, args)
-        report = learn(cfg, out, resume=bool(args.resume), progress=not args.no_progress,
+            return _learn_dies(job, out, args)
+        report = learn(job, out, resume=bool(args.resume), progress=not args.no_progress,
                        workers=args.workers)
         dropped = drop_checkpoints(out, cfg) if not args.keep_checkpoint else []
     except (Interrupted, Stopped):
@@ -158,6 +152,13 @@ def _learn(args: argparse.Namespace) -> int:
     if dropped:
         print(f"checkpoint deleted ({STATE_FILE}, --no-keep-checkpoint)")
     return 0
+
+
+def default_out(cfg: LearnConfig) -> str:
+    """The run directory of a run not given --out: runs/learn-CHIP-VDD-dieD (-diesA-B)."""
+    die = cfg.device.die
+    dies = f"dies{die}-{die + cfg.dies - 1}" if cfg.dies > 1 else f"die{die}"
+    return f"runs/learn-{Path(cfg.device.chip).stem}-{cfg.device.vdd_rel:.2f}-{dies}"
 
 
 def device_options(cfg: LearnConfig) -> str:
@@ -211,7 +212,8 @@ def interrupted_message(argv: list[str], out: Path, cfg: LearnConfig,
     if cfg.dies > 1:
         return (f"berry-edge: interrupted; each die's run keeps its last checkpoint in "
                 f"{out / 'die-D' / STATE_FILE}\n{resume}")
-    progress = checkpoint_progress(out)
+    state = RunDir(out, LEARN_RUN).last_checkpoint()
+    progress = json.loads(str(state["progress"])) if state and "progress" in state else None
     if progress is None:
         return ("berry-edge: interrupted before the first checkpoint; nothing to resume\n"
                 f"start again with: {command_line(argv, '--force')}")
@@ -224,9 +226,10 @@ def interrupted_message(argv: list[str], out: Path, cfg: LearnConfig,
             f"{resume}")
 
 
-def _learn_dies(cfg: LearnConfig, out: Path, args: argparse.Namespace) -> int:
+def _learn_dies(job: LearnJob, out: Path, args: argparse.Namespace) -> int:
+    cfg = job.cfg
     try:
-        report = learn_dies(cfg, out, resume=bool(args.resume), workers=args.workers,
+        report = learn_dies(job, out, resume=bool(args.resume), workers=args.workers,
                             progress=not args.no_progress, scheduler=args.scheduler)
     except ClusterError as exc:  # the finished dies are kept: --resume continues the job
         exc.resume = resume_command(out, args.scheduler)

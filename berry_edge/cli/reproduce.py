@@ -11,7 +11,13 @@ from pathlib import Path
 from berry_edge.blas import available_cores
 from berry_edge.cli.device import add_device_arguments, device_argv, device_from_args
 from berry_edge.cli.util import command_line, output_path
-from berry_edge.experiments.reproduce import TABLES, Budget, Interrupted, Policies, reproduce
+from berry_edge.experiments.reproduce import (
+    TABLES,
+    Budget,
+    Policies,
+    ReproduceStopped,
+    reproduce,
+)
 from berry_edge.experiments.reproduce.policies import parse_policy_files
 from berry_edge.experiments.reproduce.runner import TASKS_DIR
 from berry_edge.interrupts import Stopped
@@ -84,7 +90,7 @@ def _reproduce(args: argparse.Namespace) -> int:
                              policies=Policies(parse_policy_files(args.policy)),
                              progress=not args.no_progress, command=command,
                              force=args.force)
-    except Interrupted as exc:
+    except ReproduceStopped as exc:
         print(interrupted_message(exc, args.argv), file=sys.stderr)
         return exc.exit_code
     except Stopped as exc:  # while planning and checking the tables
@@ -102,7 +108,7 @@ def _reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
-def interrupted_message(exc: Interrupted, argv: list[str]) -> str:
+def interrupted_message(exc: ReproduceStopped, argv: list[str]) -> str:
     """What an interrupted `reproduce` kept and the command that continues it."""
     learning = (f"; {exc.learning} learning run{'s' * (exc.learning != 1)} under way "
                 f"keep{'s' * (exc.learning == 1)} {'its' if exc.learning == 1 else 'their'} "

@@ -4,11 +4,8 @@ from __future__ import annotations
 
 import argparse
 import sys
-import zipfile
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from berry_edge.cli.device import add_device_arguments, device_from_args
 from berry_edge.cli.util import (
@@ -18,16 +15,10 @@ from berry_edge.cli.util import (
     warn_if_no_updates,
 )
 from berry_edge.errors import BerryError
+from berry_edge.experiments.train import initial_network, train
 from berry_edge.interrupts import Stopped
-from berry_edge.rl.config import DQNConfig, TrainConfig
-from berry_edge.rl.train import (
-    STATE_FILE,
-    Interrupted,
-    initial_network,
-    load_run_config,
-    train,
-)
-from berry_edge.runio import prepare_run_dir
+from berry_edge.rl.config import TRAIN_RUN, DQNConfig, TrainConfig
+from berry_edge.runio import Interrupted, RunDir, prepare_run_dir
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -95,7 +86,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _train(args: argparse.Namespace) -> int:
     if args.resume:
         out = Path(args.resume)
-        cfg = load_run_config(out)
+        cfg = RunDir(out, TRAIN_RUN).config()
     else:
         if args.out is None:
             raise BerryError("give --out DIR for a new run, or --resume RUN_DIR")
@@ -140,14 +131,13 @@ def summary_line(cfg: TrainConfig, summary: dict[str, Any]) -> str:
 
 def interrupted_message(argv: list[str], out: Path, cfg: TrainConfig) -> str:
     """What an interrupted `train` saved and the command that continues it."""
-    try:
-        with np.load(out / STATE_FILE, allow_pickle=False) as state:
-            updates, _, _, _ = (int(x) for x in state["counters"])
-            step = int(state["loop/counters"][0])
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+    run_dir = RunDir(out, TRAIN_RUN)
+    state = run_dir.last_checkpoint()
+    if state is None or "counters" not in state or "loop/counters" not in state:
         return ("berry-edge: interrupted before the first checkpoint; nothing to resume\n"
                 f"start again with: {command_line(argv, '--force')}")
-    return (f"berry-edge: interrupted; {out / STATE_FILE} holds update {updates} at step "
+    updates, step = int(state["counters"][0]), int(state["loop/counters"][0])
+    return (f"berry-edge: interrupted; {run_dir.state_file} holds update {updates} at step "
             f"{step} of {cfg.steps} (and {out / 'last.npz'} its policy)\n"
             f"resume with: {command_line(['train', '--resume', str(out)])}")
 

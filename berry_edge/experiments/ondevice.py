@@ -1,10 +1,12 @@
 """The main job, `berry-edge learn --chip chip2 --vdd 0.70`: learn on the device, then the
 paper's on-device table.
 
-`learn` composes the on-device learning (`berry_edge.rl.ondevice`: setup, loop, checkpoint
-and resume) with the evaluation of three policies on the same die and the same missions:
-the on-device policy and the offline BERRY policy at vdd, and the classical policy at
-nominal 1 V. It adds report.json, table.txt and learning.png to the run directory.
+`learn` composes the on-device learning (`berry_edge.experiments.learning`: setup, loop,
+checkpoint and resume of the learner, `berry_edge.rl.ondevice`) with the evaluation of three
+policies on the same die and the same missions: the on-device policy and the offline BERRY
+policy at vdd, and the classical policy at nominal 1 V. It adds report.json, table.txt and
+learning.png to the run directory. Its inputs are checked once, before anything is written
+(`check_inputs`, whose `LearnJob` the job then runs).
 
 Learning energy two ways: `learning_compute_J`, the processor's energy for the learning steps
 at vdd with the step time stretched by the lower clock (berry_edge.hw.energy.
@@ -18,18 +20,19 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from berry_edge.accelerator import DeviceSpec
 from berry_edge.errors import BerryError
 from berry_edge.experiments.evaluate import Case, run_all, summarize, validate_case
+from berry_edge.experiments.learning import learn_on_device
 from berry_edge.hw.chip import Chip
 from berry_edge.hw.energy import learning_compute_energy_J
 from berry_edge.rl.config import LearnConfig
-from berry_edge.rl.ondevice import check_learning_inputs, learn_on_device
 from berry_edge.rl.plots import plot_on_device
+from berry_edge.rl.rollout import check_policy_fits
 from berry_edge.runio import write_text_atomic
 
 REPORT_FILE = "report.json"
@@ -38,12 +41,48 @@ LEARNING_NOTE = ("learning compute J: the processor's energy for the learning st
                  "paper's learning energy); learning flight J: flying the learning episodes")
 
 
-def check_inputs(cfg: LearnConfig) -> Chip:
-    """Every bad-input check of the job, before anything is written."""
-    chip = check_learning_inputs(cfg)
+MAX_BER = 0.5
+"""The highest BER a learning run accepts: at 50 % random data reads as noise."""
+
+
+@dataclass(frozen=True, eq=False)
+class LearnJob:
+    """A learning job whose inputs passed every check (`check_inputs`): its config and its
+    chip's profile."""
+
+    cfg: LearnConfig
+    chip: Chip
+
+    def on_die(self, die: int) -> LearnJob:
+        """The single-die job of die `die` (the same chip and checks)."""
+        return LearnJob(self.cfg.on_die(die), self.chip)
+
+
+def check_inputs(cfg: LearnConfig) -> LearnJob:
+    """Every bad-input check of the job, before anything is written, each a one-line
+    BerryError: the config, the chip and the vdd in its range (with a BER below
+    MAX_BER), the warm start (a Q-network the world and airframe fit) and the baseline."""
+    cfg.validate()
+    vdd = cfg.device.vdd_rel
+    chip = Chip.load(cfg.device.chip)
+    chip.check_vdd(vdd)
+    ber = chip.ber(vdd)
+    if ber >= MAX_BER:
+        raise BerryError(f"at {vdd:g} Vmin chip {chip.name}'s BER is {ber:.0%}: random data "
+                         f"reads as noise (give a vdd where the BER is below {MAX_BER:.0%})")
+    net = check_policy_fits(cfg.init_from, cfg.world, cfg.uav)
+    if net.outputs != "q_values":
+        raise BerryError(f"--from {cfg.init_from}: its outputs are an actor-critic policy's "
+                         f"{net.outputs} (imported from PPO / A2C), not Q-values; on-device "
+                         "learning is DQN's TD update and warm-starts from a Q-network only")
     validate_case(Case(policy=cfg.baseline, device=deployed(cfg.device), world=cfg.world,
                        uav=cfg.uav))
-    return chip
+    return LearnJob(cfg, chip)
+
+
+def checked(job: LearnJob | LearnConfig) -> LearnJob:
+    """A job as it is; a config once its inputs are checked (`check_inputs`)."""
+    return job if isinstance(job, LearnJob) else check_inputs(job)
 
 
 def deployed(device: DeviceSpec) -> DeviceSpec:
@@ -52,19 +91,22 @@ def deployed(device: DeviceSpec) -> DeviceSpec:
     return replace(device, steer_masters=0.0)
 
 
-def learn(cfg: LearnConfig, out_dir: Path, resume: bool = False,
+def learn(job: LearnJob | LearnConfig, out_dir: Path, resume: bool = False,
           progress: bool = True, workers: int | None = None) -> dict[str, Any]:
-    """Learns on the device for cfg.steps steps, then evaluates the on-device, offline-BERRY
-    and nominal classical policies on the same die and missions and writes the report.
+    """Learns on the device for cfg.steps steps in the run directory `out_dir` (which
+    exists), then evaluates the on-device, offline-BERRY and nominal classical policies on
+    the same die and missions and writes the report. A config is checked first
+    (`check_inputs`); a job was.
 
     `resume` continues an interrupted run in `out_dir`, which must have been started with
-    `cfg`, hold a checkpoint and not be finished yet (a BerryError otherwise: a finished
-    run's report is never overwritten). `workers`: processes of the final evaluation
-    (default: all cores)."""
+    the job's config, hold a checkpoint and not be finished yet (a BerryError otherwise: a
+    finished run's report is never overwritten). `workers`: processes of the final
+    evaluation (default: all cores)."""
     if resume and (out_dir / REPORT_FILE).is_file():
         raise BerryError(f"{out_dir} has already finished ({REPORT_FILE} is there)")
-    chip = check_inputs(cfg)
-    learned = learn_on_device(cfg, out_dir, resume, progress)
+    job = checked(job)
+    cfg, chip = job.cfg, job.chip
+    learned = learn_on_device(cfg, chip, out_dir, resume, progress)
     report = on_device_table(cfg, chip, learned.path, learned.counters, progress, workers)
     report["learning_wall_time_s"] = round(learned.wall_time_s, 1)
     if learned.guard is not None:

@@ -19,7 +19,6 @@ import json
 import math
 import tempfile
 from collections.abc import Iterator
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -29,11 +28,16 @@ from tqdm import tqdm
 from berry_edge.blas import available_cores
 from berry_edge.errors import BerryError
 from berry_edge.experiments.backends import process_pool, run_dask, run_local
-from berry_edge.experiments.ondevice import REPORT_FILE, TABLE_FILE, check_inputs, learn
-from berry_edge.rl.config import LearnConfig
-from berry_edge.rl.ondevice import CONFIG_FILE, STATE_FILE, Interrupted, check_resumable
+from berry_edge.experiments.ondevice import REPORT_FILE, TABLE_FILE, LearnJob, checked, learn
+from berry_edge.rl.config import LEARN_RUN, LearnConfig
 from berry_edge.rl.plots import plot_on_device_dies
-from berry_edge.runio import record_run, write_bytes_atomic
+from berry_edge.runio import (
+    CONFIG_FILE,
+    STATE_FILE,
+    RunDir,
+    write_bytes_atomic,
+    write_text_atomic,
+)
 
 MODES = ("offline_berry", "on_device_berry", "baseline")
 
@@ -44,19 +48,20 @@ def die_dir(out_dir: Path, die: int) -> Path:
 
 def die_configs(cfg: LearnConfig) -> list[LearnConfig]:
     """The single-die config of each die of the job."""
-    return [replace(cfg, device=cfg.device.on_die(cfg.device.die + k), dies=1)
-            for k in range(cfg.dies)]
+    return [cfg.on_die(cfg.device.die + k) for k in range(cfg.dies)]
 
 
-def learn_one_die(cfg: LearnConfig, out_dir: str) -> dict[str, Any]:
-    """One die's run (a pool task): its report if it finished, else continued from its
-    checkpoint or started afresh. The table's evaluations run inline in this process."""
+def learn_one_die(job: LearnJob | LearnConfig, out_dir: str) -> dict[str, Any]:
+    """One die's run (a pool task of a checked job; a cluster task's config is checked
+    where it runs, with the files shipped there): its report if it finished, else
+    continued from its checkpoint or started afresh. The table's evaluations run inline in
+    this process."""
     out = Path(out_dir)
     if (out / REPORT_FILE).is_file():
         return json.loads((out / REPORT_FILE).read_text())
     resume = (out / CONFIG_FILE).is_file() and (out / STATE_FILE).is_file()
     out.mkdir(parents=True, exist_ok=True)
-    return learn(cfg, out, resume=resume, progress=False, workers=1)
+    return learn(job, out, resume=resume, progress=False, workers=1)
 
 
 def resumable_files(run_dir: Path) -> dict[str, bytes]:
@@ -89,50 +94,54 @@ def write_run_files(run_dir: Path, files: dict[str, bytes]) -> None:
         write_bytes_atomic(run_dir / name, content)
 
 
-def learn_dies(cfg: LearnConfig, out_dir: Path, resume: bool = False,
+def learn_dies(job: LearnJob | LearnConfig, out_dir: Path, resume: bool = False,
                workers: int | None = None, progress: bool = True,
                scheduler: Any = None) -> dict[str, Any]:
     """Learns on dies cfg.die .. cfg.die + cfg.dies - 1 on `workers` processes, or as one
     task per die on the Dask cluster `scheduler` (each die's files written into DIR/die-D
     as it finishes: the same layout and files as locally), and writes the table over them.
-    `resume` continues a job started with `cfg` in `out_dir`."""
+    A config is checked first (`ondevice.check_inputs`); a job was. `resume` continues a
+    job started with its config in `out_dir` (the job's directory holds its config, each
+    die's its checkpoint)."""
+    job = checked(job)
+    cfg, run_dir = job.cfg, RunDir(out_dir, LEARN_RUN)
     if resume:
         if (out_dir / REPORT_FILE).is_file():
             raise BerryError(f"{out_dir} has already finished ({REPORT_FILE} is there)")
-        check_resumable_job(cfg, out_dir)
-    check_inputs(cfg)
-    if not resume:
-        record_run(out_dir, "learn", cfg.to_dict())
-    configs = die_configs(cfg)
-    reports: list[Any] = [None] * len(configs)
+        run_dir.check_resumable(cfg, checkpoint=False)
+    else:
+        run_dir.start(cfg, {})
+    jobs = [job.on_die(c.device.die) for c in die_configs(cfg)]
+    reports: list[Any] = [None] * len(jobs)
     try:
-        with tqdm(total=len(configs), disable=not progress, unit="die",
+        with tqdm(total=len(jobs), disable=not progress, unit="die",
                   desc=f"learn {cfg.device.chip} {cfg.device.vdd_rel:g} Vmin, "
                        f"{cfg.dies} dies") as bar:
-            for i, report in _run_dies(configs, out_dir, workers, scheduler):
+            for i, report in _run_dies(jobs, out_dir, workers, scheduler):
                 reports[i] = report
                 bar.update()
     except KeyboardInterrupt:
-        raise Interrupted(str(out_dir)) from None
+        raise run_dir.interrupted() from None
     report = dies_table(cfg, reports)
-    (out_dir / REPORT_FILE).write_text(json.dumps(report, indent=2) + "\n")
-    (out_dir / TABLE_FILE).write_text(format_dies_table(report) + "\n")
+    write_text_atomic(out_dir / TABLE_FILE, format_dies_table(report) + "\n")
     mean = report["mean"]
-    plot_on_device_dies(out_dir, [die_dir(out_dir, c.device.die) for c in configs],
+    plot_on_device_dies(out_dir, [die_dir(out_dir, j.cfg.device.die) for j in jobs],
                         cfg.steps, {
                             "offline, report missions (mean)":
                                 mean["offline_berry"]["mean"] / 100,
                             "on-device, report missions (mean)":
                                 mean["on_device_berry"]["mean"] / 100})
+    write_text_atomic(out_dir / REPORT_FILE, json.dumps(report, indent=2) + "\n")  # last: done
     return report
 
 
-def _run_dies(configs: list[LearnConfig], out_dir: Path, workers: int | None,
+def _run_dies(jobs: list[LearnJob], out_dir: Path, workers: int | None,
               scheduler: Any) -> Iterator[tuple[int, dict[str, Any]]]:
     """(die index, report) as the dies finish: locally on a process pool, or on the cluster
-    for the dies without a report yet (a finished die is read back, never sent)."""
+    for the dies without a report yet (a finished die is read back, never sent; its
+    config is checked on the worker, which resolves the files shipped to it)."""
     if scheduler is None:
-        tasks = [(c, str(die_dir(out_dir, c.device.die))) for c in configs]
+        tasks = [(j, str(die_dir(out_dir, j.cfg.device.die))) for j in jobs]
         pool = (process_pool(min(workers or available_cores(), len(tasks)))
                 if len(tasks) > 1 else None)
         try:
@@ -142,23 +151,17 @@ def _run_dies(configs: list[LearnConfig], out_dir: Path, workers: int | None,
                 pool.shutdown(wait=True, cancel_futures=True)
         return
     todo = []
-    for i, c in enumerate(configs):
-        report_file = die_dir(out_dir, c.device.die) / REPORT_FILE
+    for i, j in enumerate(jobs):
+        report_file = die_dir(out_dir, j.cfg.device.die) / REPORT_FILE
         if report_file.is_file():
             yield i, json.loads(report_file.read_text())
         else:
             todo.append(i)
-    dirs = [die_dir(out_dir, configs[i].device.die) for i in todo]
-    tasks = [(configs[i], d.name, resumable_files(d)) for i, d in zip(todo, dirs, strict=True)]
+    dirs = [die_dir(out_dir, jobs[i].cfg.device.die) for i in todo]
+    tasks = [(jobs[i].cfg, d.name, resumable_files(d)) for i, d in zip(todo, dirs, strict=True)]
     for k, files in run_dask(learn_remote, tasks, scheduler):
         write_run_files(dirs[k], files)
         yield todo[k], json.loads(files[REPORT_FILE])
-
-
-def check_resumable_job(cfg: LearnConfig, out_dir: Path) -> None:
-    """A job continues only with the config it was started with (its checkpoints are per
-    die)."""
-    check_resumable(cfg, out_dir, state_file=None)
 
 
 def _success(report: dict[str, Any], mode: str) -> float:

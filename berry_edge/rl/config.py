@@ -21,7 +21,7 @@ from typing import Any, ClassVar, Self
 
 from berry_edge.accelerator.spec import DEVICE_FIELDS, FAULT_FREE, DeviceSpec
 from berry_edge.errors import BerryError
-from berry_edge.runio import write_text_atomic
+from berry_edge.runio import RunKind, write_text_atomic
 
 
 @dataclass
@@ -288,6 +288,10 @@ class LearnConfig(DQNConfig):
     DEVICE_FIELDS = ("chip", "vdd_rel", "die", "activation_faults", "unsigned_activations",
                      "write_verify", "steer_masters", "remap_activations")
 
+    def on_die(self, die: int) -> LearnConfig:
+        """The single-die run of die `die` (one of a job over many dies)."""
+        return dataclasses.replace(self, device=self.device.on_die(die), dies=1)
+
     def validate(self) -> Self:
         if self.device.chip is None or self.device.vdd_rel is None:
             raise BerryError("on-device learning needs a --chip and a --vdd")
@@ -313,3 +317,9 @@ def command_of(config: dict[str, Any]) -> str | None:
     fits = [name for name, kind in COMMANDS.items()
             if set(config) <= {f.name for f in kind.flat_fields()}]
     return fits[0] if len(fits) == 1 else None
+
+
+TRAIN_RUN = RunKind("train", "training", TrainConfig, command_of)
+"""A `berry-edge train` run directory (`berry_edge.runio.RunDir`)."""
+LEARN_RUN = RunKind("learn", "learning", LearnConfig, command_of)
+"""A `berry-edge learn` run directory, of one die or of a job over many dies."""

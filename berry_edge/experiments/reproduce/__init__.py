@@ -19,6 +19,7 @@ from typing import Any
 from berry_edge.errors import BerryError
 from berry_edge.experiments.backends import close_dask, connect_dask
 from berry_edge.experiments.evaluate import validate_case
+from berry_edge.experiments.ondevice import check_inputs
 from berry_edge.experiments.reproduce import ablation
 from berry_edge.experiments.reproduce.budget import Budget
 from berry_edge.experiments.reproduce.policies import Policies
@@ -41,11 +42,15 @@ from berry_edge.experiments.reproduce.tables import TABLES, Plan, Results
 from berry_edge.interrupts import Stopped, requested
 from berry_edge.nav.flight import Airframe
 from berry_edge.rl.config import command_of
-from berry_edge.rl.ondevice import STATE_FILE, check_learning_inputs
-from berry_edge.rl.ondevice import Interrupted as LearningInterrupted
-from berry_edge.runio import check_output_location, claim_dir, guess_maker
+from berry_edge.runio import (
+    STATE_FILE,
+    Interrupted,
+    check_output_location,
+    claim_dir,
+    guess_maker,
+)
 
-__all__ = ["TABLES", "Budget", "Interrupted", "Policies", "reproduce"]
+__all__ = ["TABLES", "Budget", "Policies", "ReproduceStopped", "reproduce"]
 
 # The ablation goes beyond the paper and builds on the tables' machinery (it imports
 # `tables`), so it joins the registry here, where every use of the package finds it.
@@ -65,7 +70,7 @@ def _validate(plans: dict[str, Plan]) -> None:
         validate_case(case)
     for plan in plans.values():
         for cfg in plan.learns.values():
-            check_learning_inputs(cfg)
+            check_inputs(cfg)
 
 
 def _results(plan: Plan, budget: Budget, out: Path) -> tuple[Results, dict[str, Any]]:
@@ -108,8 +113,8 @@ def reproduce(tables: Sequence[str], budget: Budget, out: Path, workers: int = 1
     started, finished_before = time.perf_counter(), finished_tasks(out / TASKS_DIR)
     try:
         execute(list(tasks.values()), out / TASKS_DIR, workers, client, progress)
-    except (KeyboardInterrupt, LearningInterrupted) as exc:
-        raise Interrupted.of(exc, tasks, out / TASKS_DIR) from None
+    except (KeyboardInterrupt, Interrupted) as exc:
+        raise ReproduceStopped.of(exc, tasks, out / TASKS_DIR) from None
     finally:
         if isinstance(scheduler, str):
             close_dask(client)
@@ -123,8 +128,8 @@ def reproduce(tables: Sequence[str], budget: Budget, out: Path, workers: int = 1
             outcomes.append(write_table(TABLES[name], res, per_map, out / name, command))
         if len(tables) > 1:
             write_index(outcomes, out, budget.label, command, invocations)
-    except (KeyboardInterrupt, LearningInterrupted) as exc:
-        raise Interrupted.of(exc, tasks, out / TASKS_DIR) from None
+    except (KeyboardInterrupt, Interrupted) as exc:
+        raise ReproduceStopped.of(exc, tasks, out / TASKS_DIR) from None
     return outcomes
 
 
@@ -157,7 +162,7 @@ def _index_label(index: Path) -> str | None:
     return line.strip("*").removeprefix("Budget: ").removesuffix(".")
 
 
-class Interrupted(Stopped):
+class ReproduceStopped(Stopped):
     """Ctrl-C or SIGTERM during `reproduce`: `kept` of the invocation's `total` tasks are in
     `store` (the same command runs the others), and `learning` learning runs under way keep
     their checkpoints (they resume from them)."""
@@ -168,7 +173,7 @@ class Interrupted(Stopped):
         self.kept, self.total, self.learning, self.store = kept, total, learning, store
 
     @classmethod
-    def of(cls, exc: BaseException, tasks: dict[str, Task], store: Path) -> Interrupted:
+    def of(cls, exc: BaseException, tasks: dict[str, Task], store: Path) -> ReproduceStopped:
         """What the store keeps of `tasks` when `exc` stopped the run."""
         done = {key for key in tasks if (store / f"{key}.json").is_file()}
         learning = sum(1 for key, (spec, _) in tasks.items()

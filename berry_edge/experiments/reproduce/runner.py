@@ -31,8 +31,7 @@ from berry_edge.experiments.ondevice import REPORT_FILE, learn
 from berry_edge.experiments.ondevice_dies import learn_remote, resumable_files, write_run_files
 from berry_edge.experiments.sweep import task_id
 from berry_edge.rl.config import LearnConfig
-from berry_edge.rl.ondevice import METRICS_FILE, STATE_FILE
-from berry_edge.runio import atomic_path, prepare_run_dir, write_csv
+from berry_edge.runio import METRICS_FILE, STATE_FILE, atomic_path, prepare_run_dir, write_csv
 
 TASKS_DIR, RUNS_DIR = "tasks", "runs"
 INVOCATIONS_FILE = "invocations.csv"

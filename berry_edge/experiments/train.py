@@ -8,16 +8,15 @@ selection maps every `eval_every` updates and keep the best checkpoint (in berry
 best after the classical warm-up). Acting, storing and the update schedule are
 `berry_edge.rl.loop.Lockstep`, shared with on-device learning.
 
-The run directory holds config.json (resolved), metrics.csv (one row per episode), eval.csv,
-learning_curve.png, last.npz, best.npz and state.npz: the resumable checkpoint, written
-atomically with last.npz every `checkpoint_every` updates and on Ctrl-C or SIGTERM (after
-the env step under way). `resume` continues from it to the numbers of an uninterrupted run
-(the update_ms column, a wall time, aside).
+The run directory (`berry_edge.runio.RunDir`) holds config.json (resolved), metrics.csv (one
+row per episode), eval.csv, learning_curve.png, last.npz, best.npz and state.npz: the
+resumable checkpoint, written atomically with last.npz every `checkpoint_every` updates and
+on Ctrl-C or SIGTERM (after the env step under way). `resume` continues from it to the
+numbers of an uninterrupted run (the update_ms column, a wall time, aside).
 """
 
 from __future__ import annotations
 
-import csv
 import json
 import time
 from pathlib import Path
@@ -26,7 +25,6 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from berry_edge import runio
 from berry_edge.accelerator import Accelerator
 from berry_edge.errors import BerryError
 from berry_edge.hw.biterrors import PersistentBitErrors
@@ -37,19 +35,12 @@ from berry_edge.nn.network import Network
 from berry_edge.nn.policies import ARCHITECTURES
 from berry_edge.nn.summary import load_policy
 from berry_edge.rl.agent import DQNAgent
-from berry_edge.rl.config import TrainConfig, command_of
+from berry_edge.rl.config import TRAIN_RUN, TrainConfig
 from berry_edge.rl.loop import Lockstep
 from berry_edge.rl.plots import plot_learning_curve
 from berry_edge.rl.rollout import SELECTION_SEED_BASE, fly_missions
 from berry_edge.rl.update import BerryPass
-from berry_edge.runio import (
-    keep_first_rows,
-    load_arrays,
-    record_run,
-    recorded_config,
-    remove_stale_temporaries,
-    save_arrays,
-)
+from berry_edge.runio import METRICS_FILE, RunDir
 
 EPISODE_FIELDS = ["episode", "env_step", "update", "return", "success", "collided", "length",
                   "epsilon", "loss", "update_ms"]
@@ -60,12 +51,9 @@ SELECTION_FAULT_MAPS = 10
 (seeded apart from the report maps' maps)."""
 SELECTION_MAP_SEED = 0x5E1EC7
 ERROR_FREE_BEST = "best-error-free.npz"
-CONFIG_FILE = "config.json"
-STATE_FILE = "state.npz"
-
-
-class Interrupted(Exception):
-    """Ctrl-C or SIGTERM: the run saved its state and can be resumed."""
+EVAL_FILE = "eval.csv"
+TABLES = {METRICS_FILE: EPISODE_FIELDS, EVAL_FILE: EVAL_FIELDS}
+"""The CSV files of a training run and their fields."""
 
 
 def selectable(cfg: TrainConfig, updates: int) -> bool:
@@ -137,30 +125,27 @@ def evaluate_checkpoint(acc: Accelerator, cfg: TrainConfig, updates: int, run: d
             "best": int(is_best), "best_error_free": int(best_error_free)}
 
 
+def restore(agent: DQNAgent, loop: Lockstep, state: dict[str, Any]) -> dict[str, Any]:
+    """The agent and the loop as the checkpoint `state` has them; returns the run's own
+    counters (best scores, last loss, wall time, eval rows)."""
+    agent.restore(state)
+    loop.restore(state)
+    return json.loads(str(state["train"]))
+
+
 def policy_metadata(cfg: TrainConfig, acc: Accelerator) -> dict[str, Any]:
     return {"quant": acc.quant_config.to_dict(), "train_config": cfg.to_dict()}
 
 
-def load_run_config(out_dir: Path) -> TrainConfig:
-    """The config a training run directory was started with (its config.json, verified
-    against the run's record: `berry_edge.runio.recorded_config`)."""
-    return TrainConfig.from_dict(recorded_config(out_dir, "train", "training run", command_of))
-
-
-def check_resumable(cfg: TrainConfig, out_dir: Path) -> None:
-    """A run continues only with the config it was started with, from a checkpoint
-    (`berry_edge.runio.check_resumable`)."""
-    runio.check_resumable(out_dir, "train", cfg, STATE_FILE, "training run", command_of)
-
-
 def train(cfg: TrainConfig, out_dir: Path, progress: bool = True,
           resume: bool = False) -> dict[str, Any]:
-    """Runs one training (or continues an interrupted one in `out_dir` with `resume`);
-    returns a summary (best selection score, paths, timings)."""
+    """Runs one training in `out_dir` (made if missing), or continues an interrupted one
+    there with `resume` (only with the config it was started with); returns a summary
+    (best selection score, paths, timings). Ctrl-C or SIGTERM saves the checkpoint and
+    raises `runio.Interrupted`."""
     cfg.validate()
-    if resume:
-        check_resumable(cfg, out_dir)
-        remove_stale_temporaries(out_dir)
+    run_dir = RunDir(out_dir, TRAIN_RUN)
+    state = run_dir.resume(cfg) if resume else None
     out_dir.mkdir(parents=True, exist_ok=True)
     net = initial_network(cfg).astype(np.float32)
     acc = Accelerator.from_spec(cfg.device, net)
@@ -173,37 +158,24 @@ def train(cfg: TrainConfig, out_dir: Path, progress: bool = True,
 
     loop = Lockstep(agent, [UavNavEnv(cfg.world, cfg.uav) for _ in range(cfg.num_envs)],
                     cfg.seed)
-    run = {"best": -1.0, "best_error_free": -1.0, "loss": float("nan"), "ms": float("nan"),
-           "wall_time_s": 0.0, "eval_rows": 0}
-    if resume:
-        state = load_arrays(out_dir / STATE_FILE, "training checkpoint")
-        try:
-            agent.restore(state)
-            loop.restore(state)
-            run = json.loads(str(state["train"]))
-        except (KeyError, ValueError, TypeError) as exc:
-            raise BerryError(f"{out_dir / STATE_FILE}: not a checkpoint of this run "
-                             f"({exc!r})") from None
-        keep_first_rows(out_dir / "metrics.csv", loop.episodes)
-        keep_first_rows(out_dir / "eval.csv", run["eval_rows"])
+    if state is not None:
+        run = run_dir.restored(lambda: restore(agent, loop, state))
+        run_dir.keep_rows(METRICS_FILE, loop.episodes)
+        run_dir.keep_rows(EVAL_FILE, run["eval_rows"])
     else:
-        record_run(out_dir, "train", cfg.to_dict())
-    mode = "a" if resume else "w"
-    episodes_csv = (out_dir / "metrics.csv").open(mode, newline="")
-    eval_csv = (out_dir / "eval.csv").open(mode, newline="")
-    ep_writer = csv.DictWriter(episodes_csv, EPISODE_FIELDS)
-    ev_writer = csv.DictWriter(eval_csv, EVAL_FIELDS)
-    if not resume:
-        ep_writer.writeheader()
-        ev_writer.writeheader()
+        run = {"best": -1.0, "best_error_free": -1.0, "loss": float("nan"),
+               "ms": float("nan"), "wall_time_s": 0.0, "eval_rows": 0}
+        run_dir.start(cfg, TABLES)
+    episodes_csv, ep_writer = run_dir.append(METRICS_FILE, EPISODE_FIELDS)
+    eval_csv, ev_writer = run_dir.append(EVAL_FILE, EVAL_FIELDS)
 
     def save_state() -> None:
         run["wall_time_s"] = round(spent + time.perf_counter() - started, 3)
         save_checkpoint(out_dir / "last.npz", net, **meta)
         episodes_csv.flush()
         eval_csv.flush()
-        save_arrays(out_dir / STATE_FILE, {**agent.state(), **loop.state(),
-                                           "train": np.array(json.dumps(run))})
+        run_dir.save_checkpoint({**agent.state(), **loop.state(),
+                                 "train": np.array(json.dumps(run))})
 
     bar = tqdm(total=cfg.steps, initial=loop.env_step, disable=not progress, unit="step",
                desc=f"train {cfg.mode}")
@@ -239,7 +211,7 @@ def train(cfg: TrainConfig, out_dir: Path, progress: bool = True,
                 if checkpoint or requested():
                     save_state()
                 if requested():
-                    raise Interrupted(str(out_dir))
+                    raise run_dir.interrupted()
             save_state()
     finally:
         bar.close()
