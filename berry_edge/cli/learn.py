@@ -49,7 +49,10 @@ bit errors are added: the chip's own faults are the perturbation.
 
 At the end it evaluates, on the same die and the same missions, the on-device policy, the
 offline BERRY policy at --vdd and the classical policy at nominal 1 V, and prints the paper's
-on-device table. Ctrl-C saves a checkpoint; continue with --resume RUN_DIR.
+on-device table. The device options (--weights-only to --remap-activations) hold while
+learning and in the table: the faults and the decoding in every row, the protection in the
+rows at --vdd (steering acts on the learner's write-backs only). Ctrl-C saves a checkpoint;
+continue with --resume RUN_DIR.
 
 --dies K learns on dies --die .. --die + K - 1, each its own UAV and run directory
 (RUN_DIR/die-D), on --workers processes, and prints the table over the dies: per die the

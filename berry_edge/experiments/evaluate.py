@@ -31,6 +31,7 @@ import numpy as np
 from tqdm import tqdm
 
 from berry_edge.accelerator import FAULT_FREE, Accelerator, DeviceSpec
+from berry_edge.accelerator.spec import DEVICE_FIELDS
 from berry_edge.blas import one_blas_thread
 from berry_edge.errors import BerryError
 from berry_edge.experiments.backends import run_tasks
@@ -52,10 +53,9 @@ MISSIONS_AT_ONCE = 32
 """Missions a task flies side by side, with batched inference (`fly_missions`)."""
 
 
-CASE_DEVICE_FIELDS = ("chip", "vdd_rel", "activation_faults", "unsigned_activations", "ecc",
-                      "uncorrectable", "write_verify", "remap_activations")
-"""The device options of an evaluation (its die is the map index; a deployment learns
-nothing, so it does not steer)."""
+CASE_DEVICE_FIELDS = tuple(f for f in DEVICE_FIELDS if f not in ("die", "steer_masters"))
+"""The device options of an evaluation: all but the die (the map index is) and the steering
+(a deployment learns nothing)."""
 
 
 @dataclass(frozen=True)

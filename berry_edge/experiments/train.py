@@ -65,6 +65,8 @@ def selectable(cfg: TrainConfig, updates: int) -> bool:
 
 
 def initial_network(cfg: TrainConfig) -> Network:
+    """The network the run starts from: the warm start's (a Q-network, else one line), or a
+    fresh `cfg.policy` seeded by the run's seed."""
     if cfg.init_from:
         net = load_policy(cfg.init_from)
         if net.outputs != "q_values":
@@ -134,6 +136,7 @@ def restore(agent: DQNAgent, loop: Lockstep, state: dict[str, Any]) -> dict[str,
 
 
 def policy_metadata(cfg: TrainConfig, acc: Accelerator) -> dict[str, Any]:
+    """What every policy file of the run records: its quantization and its config."""
     return {"quant": acc.quant_config.to_dict(), "train_config": cfg.to_dict()}
 
 
