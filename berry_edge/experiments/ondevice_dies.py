@@ -97,9 +97,10 @@ def write_run_files(run_dir: Path, files: dict[str, bytes]) -> None:
 def learn_dies(job: LearnJob | LearnConfig, out_dir: Path, resume: bool = False,
                workers: int | None = None, progress: bool = True,
                scheduler: Any = None) -> dict[str, Any]:
-    """Learns on dies cfg.die .. cfg.die + cfg.dies - 1 on `workers` processes, or as one
-    task per die on the Dask cluster `scheduler` (each die's files written into DIR/die-D
-    as it finishes: the same layout and files as locally), and writes the table over them.
+    """Learns on dies D .. D + cfg.dies - 1 (D: cfg.device.die) on `workers` processes, or
+    as one task per die on the Dask cluster `scheduler` (each die's files written into
+    DIR/die-D as it finishes: the same layout and files as locally), and writes the table
+    over them.
     A config is checked first (`ondevice.check_inputs`); a job was. `resume` continues a
     job started with its config in `out_dir` (the job's directory holds its config, each
     die's its checkpoint)."""

@@ -67,7 +67,7 @@ def learn_id(cfg: LearnConfig) -> str:
 
 
 def learn_task(cfg: LearnConfig, out_dir: Path) -> Task:
-    return LearnTask(cfg, str(out_dir / RUNS_DIR / learn_id(cfg))), cfg.die
+    return LearnTask(cfg, str(out_dir / RUNS_DIR / learn_id(cfg))), cfg.device.die
 
 
 def key_of(task: Task) -> str:
