@@ -14,13 +14,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import assert_names_the_field
+from conftest import assert_names_the_field, load_script
 
 from berry_edge.cli import main
 from berry_edge.experiments.evaluate import on_board
 from berry_edge.hw import energy
 from berry_edge.hw.chip import parse_vdd
-from berry_edge.nav import calibrate
 from berry_edge.nav.flight import (
     C3F2,
     Airframe,
@@ -33,8 +32,9 @@ from berry_edge.nav.flight import (
     straight_mission,
 )
 from berry_edge.nn.summary import load_policy
-from berry_edge.rl.rollout import REPORT_SEED_BASE
+from berry_edge.stats import mean_interval
 
+calibrate = load_script("tools/calibrate_flight.py")
 DATA = Path(__file__).parent / "data"
 PAPER_SR = 0.884
 UAV_YAML = (Path(__file__).parents[1] / "sim" / "uavs" / "crazyflie.yaml").read_text()
@@ -107,11 +107,11 @@ def test_calibration_regression_planner_mission_within_2_percent_of_the_paper():
     times = flight_times(chain, MISSIONS.lengths, MISSIONS.turns)
     assert times.mean() == pytest.approx(6.81, rel=0.02)
     assert (times * chain.total_power_W).mean() == pytest.approx(53.19, rel=0.02)
-    assert calibrate.ci95(times) < 0.02 * times.mean()
+    assert mean_interval(times).half_width < 0.02 * times.mean()
 
 
 def test_calibration_regression_the_script_reproduces_the_constants():
-    """`python -m berry_edge.nav.calibrate` fitted on the stored missions gives the constants
+    """`python tools/calibrate_flight.py` fitted on the stored missions gives the constants
     of sim/uavs/*.yaml and berry_edge/hw/energy.py (to their printed 5 digits)."""
     cf, tello = Airframe.load("crazyflie"), Airframe.load("tello")
     result = calibrate.fit(MISSIONS, cf, tello)
@@ -137,7 +137,6 @@ def test_calibration_prints_every_target_and_its_error():
 def test_stored_missions_are_the_planners():
     """The stored legs are what the planner flies now (the first three report maps, legs
     read back from the visited positions as the environment times them)."""
-    assert calibrate.REPORT_SEED_BASE == REPORT_SEED_BASE
     flown = calibrate.fly_planner(3)
     width = flown.lengths.shape[1]
     np.testing.assert_array_equal(flown.seeds, MISSIONS.seeds[:3])

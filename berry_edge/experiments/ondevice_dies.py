@@ -16,13 +16,11 @@ the per-die mean and spread of the learning missions' success over the steps.
 from __future__ import annotations
 
 import json
-import math
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from tqdm import tqdm
 
 from berry_edge.blas import available_cores
@@ -38,6 +36,7 @@ from berry_edge.runio import (
     write_bytes_atomic,
     write_text_atomic,
 )
+from berry_edge.stats import mean_interval
 
 MODES = ("offline_berry", "on_device_berry", "baseline")
 
@@ -184,11 +183,11 @@ def dies_table(cfg: LearnConfig, reports: list[dict[str, Any]]) -> dict[str, Any
                      "learning_wall_time_s": r["learning_wall_time_s"]})
     mean = {}
     for key in (*MODES, "diff_points"):
-        values = np.array([d[key] for d in dies], float)
-        std = float(values.std(ddof=1)) if len(values) > 1 else 0.0
-        mean[key] = {"mean": round(float(values.mean()), 1), "std": round(std, 1),
-                     "ci95": round(1.96 * std / math.sqrt(len(values)), 1),
-                     "min": float(values.min()), "max": float(values.max())}
+        values = [d[key] for d in dies]
+        over = mean_interval(values)  # the dies as independent draws
+        mean[key] = {"mean": round(over.mean, 1), "std": round(over.sd, 1),
+                     "ci95": round(over.half_width, 1),
+                     "min": float(min(values)), "max": float(max(values))}
     device = {k: v for k, v in cfg.device_record().items() if k != "die"}  # dies: the rows
     return {**device, "chip": reports[0]["chip"], "uav": cfg.uav,
             "world": cfg.world, "eval_missions": cfg.eval_episodes,

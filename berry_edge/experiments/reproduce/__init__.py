@@ -37,7 +37,7 @@ from berry_edge.experiments.reproduce.runner import (
     load_result,
     record_invocation,
 )
-from berry_edge.experiments.reproduce.stats import Missions, Resampler
+from berry_edge.experiments.reproduce.stats import Missions
 from berry_edge.experiments.reproduce.tables import TABLES, Plan, Results
 from berry_edge.interrupts import Stopped, requested
 from berry_edge.nav.flight import Airframe
@@ -49,6 +49,7 @@ from berry_edge.runio import (
     claim_dir,
     guess_maker,
 )
+from berry_edge.stats import Resampler
 
 __all__ = ["TABLES", "Budget", "Policies", "ReproduceStopped", "reproduce"]
 
