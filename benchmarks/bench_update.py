@@ -152,7 +152,7 @@ def torch_rate(updates: int, p: float, threads: int, policy: str) -> tuple[str, 
 
 
 def main() -> None:
-    from berry_edge.accelerator import Accelerator
+    from berry_edge.accelerator import FAULT_FREE, Accelerator
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--updates", type=int, default=20)
@@ -174,8 +174,7 @@ def main() -> None:
         theirs = max(rates)
     rng = np.random.default_rng(0)
     batches = [make_batch(rng) for _ in range(4)]
-    acc = Accelerator()
-    acc.load(Network(ARCHITECTURES[args.policy](), seed=0))
+    acc = Accelerator.from_spec(FAULT_FREE, Network(ARCHITECTURES[args.policy](), seed=0))
     opt = Adam()
     berry_update(acc, opt, batches[0], args.p, seed=0)  # warm-up (numba cache)
     t = time.perf_counter()

@@ -26,7 +26,7 @@ from bench_update import make_batch
 
 
 def profile_update(policy: str, n: int) -> cProfile.Profile:
-    from berry_edge.accelerator import Accelerator
+    from berry_edge.accelerator import FAULT_FREE, Accelerator
     from berry_edge.nn.network import Network
     from berry_edge.nn.optim import Adam
     from berry_edge.nn.policies import ARCHITECTURES
@@ -40,8 +40,7 @@ def profile_update(policy: str, n: int) -> cProfile.Profile:
                 "discount": (0.98 ** 3 * (1 - b["done"])).astype(np.float32)}
 
     batches = [batch() for _ in range(4)]
-    acc = Accelerator()
-    acc.load(Network(ARCHITECTURES[policy](), seed=0))
+    acc = Accelerator.from_spec(FAULT_FREE, Network(ARCHITECTURES[policy](), seed=0))
     opt = Adam()
     kw = {"delta": 1.0, "max_grad_norm": 10.0, "weight_clip_std": 3.0,
           "berry": BerryPass(0.01, activations=True), "seed": 1}

@@ -26,6 +26,7 @@ import numpy as np
 from tqdm import tqdm
 
 from berry_edge.accelerator import Accelerator
+from berry_edge.constants import SELECTION_SEED_BASE
 from berry_edge.errors import BerryError
 from berry_edge.hw.biterrors import PersistentBitErrors
 from berry_edge.interrupts import handle_signals, requested
@@ -38,7 +39,7 @@ from berry_edge.rl.agent import DQNAgent
 from berry_edge.rl.config import TRAIN_RUN, TrainConfig
 from berry_edge.rl.loop import Lockstep
 from berry_edge.rl.plots import plot_learning_curve
-from berry_edge.rl.rollout import SELECTION_SEED_BASE, fly_missions
+from berry_edge.rl.rollout import fly_missions
 from berry_edge.rl.update import BerryPass
 from berry_edge.runio import METRICS_FILE, RunDir
 
