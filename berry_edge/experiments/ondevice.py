@@ -121,8 +121,10 @@ def on_device_table(cfg: LearnConfig, chip: Chip, policy_path: Path,
                     workers: int | None = None) -> dict[str, Any]:
     """The paper's on-device table on this die: on-device vs offline BERRY at vdd, and the
     classical policy at nominal, all on the same die and the same missions (with
-    protection, both policies at vdd run with it), plus the paired
-    difference of the first two."""
+    protection, both policies at vdd run with it), plus the paired difference of the
+    first two. The report names the device by the keys it always had (config.json beside
+    it holds every device option), so the reports, and the reproduce task files holding
+    them, read as before."""
     device = deployed(cfg.device)
     base = Case(policy=str(policy_path), device=device, world=cfg.world, uav=cfg.uav,
                 episodes=cfg.eval_episodes)
@@ -150,10 +152,12 @@ def on_device_table(cfg: LearnConfig, chip: Chip, policy_path: Path,
             "missions": round(s["missions"], 2),
             "ber": s["ber"],
         })
-    return {**cfg.device_record(), "chip": chip.name, "uav": cfg.uav, "world": cfg.world,
-            "eval_missions": cfg.eval_episodes,
+    return {"chip": chip.name, "die": device.die, "vdd_rel": device.vdd_rel, "uav": cfg.uav,
+            "world": cfg.world, "eval_missions": cfg.eval_episodes,
+            "unsigned_activations": device.unsigned_activations,
             "learning_flight_energy_J": counters["flight_J"],
             "learning_processing_energy_J": counters["processing_J"],
+            "write_verify": device.write_verify, "remap_activations": device.remap_activations,
             "on_device_vs_offline": paired_difference(results[0], results[1]),
             "rows": rows}
 

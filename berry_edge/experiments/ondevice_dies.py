@@ -188,9 +188,11 @@ def dies_table(cfg: LearnConfig, reports: list[dict[str, Any]]) -> dict[str, Any
         mean[key] = {"mean": round(over.mean, 1), "std": round(over.sd, 1),
                      "ci95": round(over.half_width, 1),
                      "min": float(min(values)), "max": float(max(values))}
-    device = {k: v for k, v in cfg.device_record().items() if k != "die"}  # dies: the rows
-    return {**device, "chip": reports[0]["chip"], "uav": cfg.uav,
+    device = cfg.device  # named by the keys the single-die report has (`on_device_table`)
+    return {"chip": reports[0]["chip"], "vdd_rel": device.vdd_rel, "uav": cfg.uav,
             "world": cfg.world, "eval_missions": cfg.eval_episodes,
+            "unsigned_activations": device.unsigned_activations,
+            "write_verify": device.write_verify, "remap_activations": device.remap_activations,
             "guard_window": cfg.guard_window, "lr": cfg.lr, "steps": cfg.steps,
             "dies": dies, "mean": mean,
             "dies_worse": sum(d["verdict"] == "worse" for d in dies),

@@ -7,8 +7,9 @@ study's measured recipe (docs/training-notes.md): Double DQN with 3-step returns
 one update per 4 env steps.
 
 A config is recorded flat (`to_dict`, the run's config.json): the device's fields a run
-takes (`DEVICE_FIELDS`) stand under their own names where `device` is, as they did before
-the device had its own type, so every config.json written since reads back (`from_dict`).
+takes (`DEVICE_FIELDS`) stand under their own names, in the places they had before the
+device had its own type (`DEVICE_PLACES`), so every config.json written since reads back
+(`from_dict`) and a new one is laid out as an old one was.
 """
 
 from __future__ import annotations
@@ -61,6 +62,9 @@ class DQNConfig:
     _positive = ("n_step", "batch_size", "buffer_size", "train_frequency", "target_update")
     DEVICE_FIELDS: ClassVar[tuple[str, ...]] = ()
     """The fields of the run's `device` it takes and records (none: a config without one)."""
+    DEVICE_PLACES: ClassVar[dict[str, tuple[str, ...]]] = {}
+    """Where the record puts the `DEVICE_FIELDS`: each group right after the own field
+    named, "device" meaning `device`'s place (empty: all of them there)."""
 
     def validate(self) -> Self:
         for f in dataclasses.fields(self):
@@ -87,23 +91,19 @@ class DQNConfig:
 
     @classmethod
     def flat_fields(cls) -> list[dataclasses.Field]:
-        """The fields as the config is recorded: its own, with the `DEVICE_FIELDS` of its
-        device in place of `device`."""
+        """The fields as the config is recorded: its own but `device`, with the
+        `DEVICE_FIELDS` of its device in their `DEVICE_PLACES`."""
+        places = cls.DEVICE_PLACES or {"device": cls.DEVICE_FIELDS}
         out = []
         for f in dataclasses.fields(cls):
-            out += [DEVICE_FIELDS[n] for n in cls.DEVICE_FIELDS] if f.name == "device" else [f]
+            out += [f] if f.name != "device" else []
+            out += [DEVICE_FIELDS[n] for n in places.get(f.name, ())]
         return out
 
     def to_dict(self) -> dict[str, Any]:
         """The config as config.json records it: flat, in `flat_fields` order."""
-        out: dict[str, Any] = {}
-        for f in dataclasses.fields(self):
-            out |= self.device_record() if f.name == "device" else {f.name: getattr(self, f.name)}
-        return out
-
-    def device_record(self) -> dict[str, Any]:
-        """The device's fields the run takes (`DEVICE_FIELDS`), by name."""
-        return {n: getattr(self.device, n) for n in self.DEVICE_FIELDS}
+        return {f.name: getattr(self.device if f.name in self.DEVICE_FIELDS else self, f.name)
+                for f in self.flat_fields()}
 
     def save(self, path: Path) -> None:
         write_text_atomic(path, json.dumps(self.to_dict(), indent=2) + "\n")
@@ -285,8 +285,11 @@ class LearnConfig(DQNConfig):
     weight_clip_std: float | None = 3.0
 
     _positive = (*DQNConfig._positive, "steps", "eval_episodes", "checkpoint_every_episodes")
-    DEVICE_FIELDS = ("chip", "vdd_rel", "die", "activation_faults", "unsigned_activations",
-                     "write_verify", "steer_masters", "remap_activations")
+    DEVICE_PLACES: ClassVar[dict[str, tuple[str, ...]]] = {
+        "device": ("chip", "vdd_rel", "die"),
+        "checkpoint_every_episodes": ("activation_faults", "unsigned_activations"),
+        "guard_rollback_confidence": ("write_verify", "steer_masters", "remap_activations")}
+    DEVICE_FIELDS = tuple(name for group in DEVICE_PLACES.values() for name in group)
 
     def on_die(self, die: int) -> LearnConfig:
         """The single-die run of die `die` (one of a job over many dies)."""
