@@ -161,7 +161,7 @@ def torch_rate(updates: int, p: float, threads: int, policy: str, float_clean: b
 
 
 def main() -> None:
-    from berry_edge.accelerator import Accelerator
+    from berry_edge.accelerator import FAULT_FREE, Accelerator
     from berry_edge.rl.float_pass import FloatPasses
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -190,8 +190,7 @@ def main() -> None:
         theirs = max(rates)
     rng = np.random.default_rng(0)
     batches = [make_batch(rng) for _ in range(4)]
-    acc = Accelerator()
-    acc.load(Network(ARCHITECTURES[args.policy](), seed=0))
+    acc = Accelerator.from_spec(FAULT_FREE, Network(ARCHITECTURES[args.policy](), seed=0))
     opt = Adam()
     clean = FloatPasses(acc) if float_clean else acc
     berry_update(acc, opt, batches[0], args.p, seed=0, clean=clean)  # warm-up (numba cache)

@@ -52,11 +52,11 @@ import numpy as np
 
 from berry_edge.blas import one_blas_thread
 from berry_edge.experiments.evaluate import Case, run_task
+from berry_edge.experiments.learning import learn_on_device
 from berry_edge.experiments.ondevice import check_inputs, on_device_table
 from berry_edge.experiments.reproduce import TABLES, Budget, Policies, plan_tables, planned_tasks
 from berry_edge.experiments.reproduce.runner import LearnTask, Task, learn_id
 from berry_edge.rl.config import LearnConfig
-from berry_edge.rl.ondevice import learn_on_device
 
 
 @dataclass(frozen=True)
@@ -93,15 +93,15 @@ def kind_of(cfg: LearnConfig) -> str:
     """A learning run's kind: its steps, voltage and guard, all that the plan's learning
     runs differ in but the die."""
     guarded = f", guard window {cfg.guard_window}" if cfg.guard_window else ""
-    return f"{cfg.steps} steps at {cfg.vdd_rel:g} Vmin{guarded}"
+    return f"{cfg.steps} steps at {cfg.device.vdd_rel:g} Vmin{guarded}"
 
 
 def learn_seconds(cfg: LearnConfig) -> tuple[float, float, float]:
     """One learning run's (learning, report evaluation) CPU seconds and its learning's
     wall time."""
-    chip = check_inputs(cfg)
+    chip = check_inputs(cfg).chip
     with tempfile.TemporaryDirectory(prefix="makespan-") as tmp:
-        learn_s, learned = cpu_seconds(learn_on_device, cfg, Path(tmp), False, False)
+        learn_s, learned = cpu_seconds(learn_on_device, cfg, chip, Path(tmp), False, False)
         report_s, _ = cpu_seconds(on_device_table, cfg, chip, learned.path, learned.counters,
                                   False, 1)
     return learn_s, report_s, learned.wall_time_s

@@ -52,8 +52,8 @@ def label(policy: str) -> str:
 
 def condition(case: Case) -> str:
     """A case's row name in the table."""
-    if case.chip is not None:
-        return f"{case.chip} at {case.vdd_rel:g} Vmin"
+    if case.device.chip is not None:
+        return f"{case.device.chip} at {case.device.vdd_rel:g} Vmin"
     return f"p = {100 * case.ber:g} %"
 
 
@@ -62,7 +62,8 @@ def table_cases(policies: Sequence[str], vdds: Sequence[float], episodes: int, w
     """The robustness grid's cases of every policy, then chip 2 at each vdd."""
     base = Case(policy=policies[0], world=world, episodes=episodes)
     return robustness_cases(policies, base) + [
-        replace(base, policy=pol, chip=CHIP, vdd_rel=v) for pol in policies for v in vdds]
+        replace(base.with_device(chip=CHIP, vdd_rel=v), policy=pol)
+        for pol in policies for v in vdds]
 
 
 def _cell(successes: int, n: int) -> str:
@@ -89,11 +90,11 @@ def markdown(cases: Sequence[Case], summaries: Sequence[dict[str, Any]],
              f"interval; \"vs {label(reference)}\": the paired difference on those missions "
              "(points, 95 % interval).", ""]
     head = [label(p) for p in policies] + [f"{label(p)} vs {label(reference)}" for p in others]
-    groups = [(f"Random bit errors in {kind}", [c for c in cases if c.chip is None
-                                                 and c.activation_faults is act])
+    groups = [(f"Random bit errors in {kind}", [c for c in cases if c.device.chip is None
+                                                 and c.device.activation_faults is act])
               for act, kind in FAULT_KINDS.items()]
     groups.append((f"{CHIP}, faults in weights and activations",
-                   [c for c in cases if c.chip is not None]))
+                   [c for c in cases if c.device.chip is not None]))
     for title, group in groups:
         lines += [f"**{title}**", "", "| | " + " | ".join(head) + " |",
                   "|---" * (len(head) + 1) + "|"]
@@ -139,7 +140,7 @@ def main(argv: list[str] | None = None) -> None:
     per_case = {c: [r for k in range(args.maps) for r in json.loads(
         (args.work / "tasks" / f"{task_id(c, k)}.json").read_text())["rows"]] for c in cases}
     missions = [{"policy": label(c.policy), "case": condition(c),
-                 "faults": FAULT_KINDS[c.activation_faults], **r}
+                 "faults": FAULT_KINDS[c.device.activation_faults], **r}
                 for c, rows in per_case.items() for r in rows]
     args.out.mkdir(parents=True, exist_ok=True)
     write_csv(args.out / "summary.csv", summaries)

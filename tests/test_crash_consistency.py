@@ -32,6 +32,7 @@ import pytest
 from conftest import EASY_WORLD
 
 from berry_edge import cli
+from berry_edge.accelerator import DeviceSpec
 from berry_edge.nn.checkpoint import load_checkpoint
 from berry_edge.rl.config import LearnConfig, TrainConfig
 
@@ -42,7 +43,7 @@ KILLS_PER_CHAIN = 10
 
 
 def learn_config(policy: str) -> LearnConfig:
-    return LearnConfig(chip="chip2", vdd_rel=0.66, init_from=policy, baseline=policy,
+    return LearnConfig(device=DeviceSpec("chip2", 0.66), init_from=policy, baseline=policy,
                        world=EASY_WORLD, steps=240, eval_episodes=2, learning_starts=64,
                        checkpoint_every_episodes=1, target_update=25)
 
@@ -85,7 +86,7 @@ def _run_cli(argv: list[str], err_path: str, file_size_limit: int | None = None)
 
 
 def _start_train(cfg: dict, out: str, err_path: str) -> None:
-    from berry_edge.rl.train import train
+    from berry_edge.experiments.train import train
     from berry_edge.runio import prepare_run_dir
 
     _quiet(err_path)
@@ -95,7 +96,7 @@ def _start_train(cfg: dict, out: str, err_path: str) -> None:
 @pytest.fixture(scope="module")
 def forks():
     ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(["berry_edge.experiments.ondevice", "berry_edge.rl.train",
+    ctx.set_forkserver_preload(["berry_edge.experiments.ondevice", "berry_edge.experiments.train",
                                 "berry_edge.cli", "conftest", "test_crash_consistency"])
     return ctx
 

@@ -9,8 +9,15 @@ from dataclasses import replace
 from pathlib import Path
 
 from berry_edge.blas import available_cores
-from berry_edge.cli.util import add_unsigned_argument, command_line, output_path
-from berry_edge.experiments.reproduce import TABLES, Budget, Interrupted, Policies, reproduce
+from berry_edge.cli.device import add_device_arguments, device_argv, device_from_args
+from berry_edge.cli.util import command_line, output_path
+from berry_edge.experiments.reproduce import (
+    TABLES,
+    Budget,
+    Policies,
+    ReproduceStopped,
+    reproduce,
+)
 from berry_edge.experiments.reproduce.policies import parse_policy_files
 from berry_edge.experiments.reproduce.runner import TASKS_DIR
 from berry_edge.interrupts import Stopped
@@ -59,7 +66,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--policy", action="append", default=[], metavar="NAME=FILE",
                    help="use FILE for the policy NAME (e.g. a freshly trained "
                         "c3f2-berry-sparse) instead of policies/NAME.npz (repeatable)")
-    add_unsigned_argument(p)
+    add_device_arguments(p, Budget.DEVICE_FIELDS)
     p.add_argument("--workers", type=int, default=available_cores(),
                    help="processes (default: all cores)")
     p.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786) for the "
@@ -73,7 +80,7 @@ def _reproduce(args: argparse.Namespace) -> int:
     budget = Budget.smoke() if args.quick else Budget()
     given = {k: v for k, v in (("maps", args.maps), ("episodes", args.episodes),
                                ("dies", args.dies)) if v is not None}
-    budget = replace(budget, unsigned_activations=args.unsigned_activations, **given)
+    budget = replace(budget, device=device_from_args(args, Budget.DEVICE_FIELDS), **given)
     command = _command(args)
     budget.validate()  # bad input: its one line, not after the banner
     print(budget.label)
@@ -83,7 +90,7 @@ def _reproduce(args: argparse.Namespace) -> int:
                              policies=Policies(parse_policy_files(args.policy)),
                              progress=not args.no_progress, command=command,
                              force=args.force)
-    except Interrupted as exc:
+    except ReproduceStopped as exc:
         print(interrupted_message(exc, args.argv), file=sys.stderr)
         return exc.exit_code
     except Stopped as exc:  # while planning and checking the tables
@@ -101,7 +108,7 @@ def _reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
-def interrupted_message(exc: Interrupted, argv: list[str]) -> str:
+def interrupted_message(exc: ReproduceStopped, argv: list[str]) -> str:
     """What an interrupted `reproduce` kept and the command that continues it."""
     learning = (f"; {exc.learning} learning run{'s' * (exc.learning != 1)} under way "
                 f"keep{'s' * (exc.learning == 1)} {'its' if exc.learning == 1 else 'their'} "
@@ -117,7 +124,8 @@ def _command(args: argparse.Namespace) -> str:
                         ("--dies", args.dies)):
         if value is not None:
             words += [flag, str(value)]
-    words += ["--quick"] * args.quick + ["--unsigned-activations"] * args.unsigned_activations
+    words += ["--quick"] * args.quick
+    words += device_argv(device_from_args(args, Budget.DEVICE_FIELDS), Budget.DEVICE_FIELDS)
     for item in args.policy:
         words += ["--policy", item]
     words += ["--out", str(args.out)]

@@ -3,32 +3,22 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
-import zipfile
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
+from berry_edge.cli.device import add_device_arguments, device_from_args
 from berry_edge.cli.util import (
-    add_unsigned_argument,
     command_line,
     output_text,
     stop_exit_code,
     warn_if_no_updates,
 )
 from berry_edge.errors import BerryError
+from berry_edge.experiments.train import initial_network, train
 from berry_edge.interrupts import Stopped
-from berry_edge.rl.config import TrainConfig
-from berry_edge.rl.train import (
-    STATE_FILE,
-    Interrupted,
-    initial_network,
-    load_run_config,
-    train,
-)
-from berry_edge.runio import prepare_run_dir
+from berry_edge.rl.config import TRAIN_RUN, DQNConfig, TrainConfig
+from berry_edge.runio import Interrupted, RunDir, prepare_run_dir
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -63,7 +53,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="how best.npz is picked: error-free success on the selection maps, "
                         "or its mean with the success under random bit-error maps at --ber "
                         "(default auto: robust in berry mode, error-free in classical)")
-    add_unsigned_argument(p)
+    add_device_arguments(p, TrainConfig.DEVICE_FIELDS, defaults.device)
     p.add_argument("--warmup-updates", type=int, default=defaults.berry_warmup_updates,
                    metavar="N", help="berry mode: N classical updates before BERRY starts, "
                                      "in the same run (default 0: Algorithm 1 as written)")
@@ -96,7 +86,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _train(args: argparse.Namespace) -> int:
     if args.resume:
         out = Path(args.resume)
-        cfg = load_run_config(out)
+        cfg = RunDir(out, TRAIN_RUN).config()
     else:
         if args.out is None:
             raise BerryError("give --out DIR for a new run, or --resume RUN_DIR")
@@ -107,11 +97,11 @@ def _train(args: argparse.Namespace) -> int:
                           perturb_activations=args.perturb_activations,
                           shared_activation_errors=not args.per_sample_activation_errors,
                           selection=args.selection,
-                          unsigned_activations=args.unsigned_activations,
+                          device=device_from_args(args, TrainConfig.DEVICE_FIELDS),
                           berry_warmup_updates=args.warmup_updates, policy=args.policy,
                           init_from=args.init_from, world=args.world, uav=args.uav,
                           steps=args.steps, seed=args.seed, weight_clip_std=clip or None)
-        cfg = apply_overrides(cfg, args.set).validate()
+        cfg = apply_overrides(cfg, args.set)
         initial_network(cfg)  # a bad --policy or --from: one line before --out is made
         out = prepare_run_dir(args.out, args.force,
                               command_line(["train", "--resume", args.out]))
@@ -141,21 +131,21 @@ def summary_line(cfg: TrainConfig, summary: dict[str, Any]) -> str:
 
 def interrupted_message(argv: list[str], out: Path, cfg: TrainConfig) -> str:
     """What an interrupted `train` saved and the command that continues it."""
-    try:
-        with np.load(out / STATE_FILE, allow_pickle=False) as state:
-            updates, _, _, _ = (int(x) for x in state["counters"])
-            step = int(state["loop/counters"][0])
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+    run_dir = RunDir(out, TRAIN_RUN)
+    state = run_dir.last_checkpoint()
+    if state is None or "counters" not in state or "loop/counters" not in state:
         return ("berry-edge: interrupted before the first checkpoint; nothing to resume\n"
                 f"start again with: {command_line(argv, '--force')}")
-    return (f"berry-edge: interrupted; {out / STATE_FILE} holds update {updates} at step "
+    updates, step = int(state["counters"][0]), int(state["loop/counters"][0])
+    return (f"berry-edge: interrupted; {run_dir.state_file} holds update {updates} at step "
             f"{step} of {cfg.steps} (and {out / 'last.npz'} its policy)\n"
             f"resume with: {command_line(['train', '--resume', str(out)])}")
 
 
-def apply_overrides(cfg: TrainConfig, items: list[str]) -> TrainConfig:
-    """KEY=VALUE strings -> a config with those fields replaced, typed by the field."""
-    fields = {f.name: str(f.type) for f in dataclasses.fields(cfg)}
+def apply_overrides(cfg: DQNConfig, items: list[str]) -> DQNConfig:
+    """KEY=VALUE strings -> a config with those fields replaced, typed by the field: any
+    field config.json records (`flat_fields`: the device's among them), validated."""
+    fields = {f.name: str(f.type) for f in cfg.flat_fields()}
     parsers = {"bool": lambda t: t.lower() in ("1", "true", "yes"), "int": int, "float": float,
                "str": str}
     changes = {}
@@ -171,4 +161,4 @@ def apply_overrides(cfg: TrainConfig, items: list[str]) -> TrainConfig:
             changes[key] = parsers[kind](text)
         except ValueError:
             raise BerryError(f"--set {item!r}: cannot read {text!r} as {kind}") from None
-    return dataclasses.replace(cfg, **changes)
+    return type(cfg).from_dict({**cfg.to_dict(), **changes})

@@ -1,10 +1,12 @@
 """The main job, `berry-edge learn --chip chip2 --vdd 0.70`: learn on the device, then the
 paper's on-device table.
 
-`learn` composes the on-device learning (`berry_edge.rl.ondevice`: setup, loop, checkpoint
-and resume) with the evaluation of three policies on the same die and the same missions:
-the on-device policy and the offline BERRY policy at vdd, and the classical policy at
-nominal 1 V. It adds report.json, table.txt and learning.png to the run directory.
+`learn` composes the on-device learning (`berry_edge.experiments.learning`: setup, loop,
+checkpoint and resume of the learner, `berry_edge.rl.ondevice`) with the evaluation of three
+policies on the same die and the same missions: the on-device policy and the offline BERRY
+policy at vdd, and the classical policy at nominal 1 V. It adds report.json, table.txt and
+learning.png to the run directory. Its inputs are checked once, before anything is written
+(`check_inputs`, whose `LearnJob` the job then runs).
 
 Learning energy two ways: `learning_compute_J`, the processor's energy for the learning steps
 at vdd with the step time stretched by the lower clock (berry_edge.hw.energy.
@@ -18,19 +20,20 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from berry_edge import stats
+from berry_edge.accelerator import DeviceSpec
 from berry_edge.errors import BerryError
 from berry_edge.experiments.evaluate import Case, run_all, summarize, validate_case
+from berry_edge.experiments.learning import learn_on_device
 from berry_edge.hw.chip import Chip
 from berry_edge.hw.energy import learning_compute_energy_J
-from berry_edge.hw.protection import Protection
 from berry_edge.rl.config import LearnConfig
-from berry_edge.rl.ondevice import check_learning_inputs, learn_on_device, learning_protection
 from berry_edge.rl.plots import plot_on_device
+from berry_edge.rl.rollout import check_policy_fits
 from berry_edge.runio import write_text_atomic
 
 PAPER_WARM_START = "c3f2-berry"
@@ -41,12 +44,8 @@ LEARNING_NOTE = ("learning compute J: the processor's energy for the learning st
                  "paper's learning energy); learning flight J: flying the learning episodes")
 
 
-def check_inputs(cfg: LearnConfig) -> Chip:
-    """Every bad-input check of the job, before anything is written."""
-    chip = check_learning_inputs(cfg)
-    validate_case(Case(policy=cfg.baseline, chip=cfg.chip, vdd_rel=cfg.vdd_rel,
-                       world=cfg.world, uav=cfg.uav))
-    return chip
+MAX_BER = 0.5
+"""The highest BER a learning run accepts: at 50 % random data reads as noise."""
 
 
 def row_label(mode: str, warm_start: str) -> str:
@@ -61,19 +60,68 @@ def row_label(mode: str, warm_start: str) -> str:
             }.get(mode, mode)
 
 
-def learn(cfg: LearnConfig, out_dir: Path, resume: bool = False,
+@dataclass(frozen=True, eq=False)
+class LearnJob:
+    """A learning job whose inputs passed every check (`check_inputs`): its config and its
+    chip's profile."""
+
+    cfg: LearnConfig
+    chip: Chip
+
+    def on_die(self, die: int) -> LearnJob:
+        """The single-die job of die `die` (the same chip and checks)."""
+        return LearnJob(self.cfg.on_die(die), self.chip)
+
+
+def check_inputs(cfg: LearnConfig) -> LearnJob:
+    """Every bad-input check of the job, before anything is written, each a one-line
+    BerryError: the config, the chip and the vdd in its range (with a BER below
+    MAX_BER), the warm start (a Q-network the world and airframe fit) and the baseline."""
+    cfg.validate()
+    vdd = cfg.device.vdd_rel
+    chip = Chip.load(cfg.device.chip)
+    chip.check_vdd(vdd)
+    ber = chip.ber(vdd)
+    if ber >= MAX_BER:
+        raise BerryError(f"at {vdd:g} Vmin chip {chip.name}'s BER is {ber:.0%}: random data "
+                         f"reads as noise (give a vdd where the BER is below {MAX_BER:.0%})")
+    net = check_policy_fits(cfg.init_from, cfg.world, cfg.uav)
+    if net.outputs != "q_values":
+        raise BerryError(f"--from {cfg.init_from}: its outputs are an actor-critic policy's "
+                         f"{net.outputs} (imported from PPO / A2C), not Q-values; on-device "
+                         "learning is DQN's TD update and warm-starts from a Q-network only")
+    validate_case(Case(policy=cfg.baseline, device=deployed(cfg.device), world=cfg.world,
+                       uav=cfg.uav))
+    return LearnJob(cfg, chip)
+
+
+def checked(job: LearnJob | LearnConfig) -> LearnJob:
+    """A job as it is; a config once its inputs are checked (`check_inputs`)."""
+    return job if isinstance(job, LearnJob) else check_inputs(job)
+
+
+def deployed(device: DeviceSpec) -> DeviceSpec:
+    """The device the table's rows at vdd fly on: the learner's, but a deployment writes its
+    codes and learns nothing, so it does not steer."""
+    return replace(device, steer_masters=0.0)
+
+
+def learn(job: LearnJob | LearnConfig, out_dir: Path, resume: bool = False,
           progress: bool = True, workers: int | None = None) -> dict[str, Any]:
-    """Learns on the device for cfg.steps steps, then evaluates the on-device, offline-BERRY
-    and nominal classical policies on the same die and missions and writes the report.
+    """Learns on the device for cfg.steps steps in the run directory `out_dir` (which
+    exists), then evaluates the on-device, offline-BERRY and nominal classical policies on
+    the same die and missions and writes the report. A config is checked first
+    (`check_inputs`); a job was.
 
     `resume` continues an interrupted run in `out_dir`, which must have been started with
-    `cfg`, hold a checkpoint and not be finished yet (a BerryError otherwise: a finished
-    run's report is never overwritten). `workers`: processes of the final evaluation
-    (default: all cores)."""
+    the job's config, hold a checkpoint and not be finished yet (a BerryError otherwise: a
+    finished run's report is never overwritten). `workers`: processes of the final
+    evaluation (default: all cores)."""
     if resume and (out_dir / REPORT_FILE).is_file():
         raise BerryError(f"{out_dir} has already finished ({REPORT_FILE} is there)")
-    chip = check_inputs(cfg)
-    learned = learn_on_device(cfg, out_dir, resume, progress)
+    job = checked(job)
+    cfg, chip = job.cfg, job.chip
+    learned = learn_on_device(cfg, chip, out_dir, resume, progress)
     report = on_device_table(cfg, chip, learned.path, learned.counters, progress, workers)
     report["learning_wall_time_s"] = round(learned.wall_time_s, 1)
     if learned.guard is not None:
@@ -87,18 +135,18 @@ def on_device_table(cfg: LearnConfig, chip: Chip, policy_path: Path,
                     workers: int | None = None) -> dict[str, Any]:
     """The paper's on-device table on this die: on-device vs offline BERRY at vdd, and the
     classical policy at nominal, all on the same die and the same missions (with
-    protection, both policies at vdd run with it), plus the paired
-    difference of the first two."""
-    base = Case(policy=str(policy_path), chip=cfg.chip, vdd_rel=cfg.vdd_rel, world=cfg.world,
-                uav=cfg.uav, episodes=cfg.eval_episodes,
-                activation_faults=cfg.activation_faults,
-                unsigned_activations=cfg.unsigned_activations,
-                protection=learning_protection(cfg))
+    protection, both policies at vdd run with it), plus the paired difference of the
+    first two. The report names the device by the keys it always had (config.json beside
+    it holds every device option), so the reports, and the reproduce task files holding
+    them, read as before."""
+    device = deployed(cfg.device)
+    base = Case(policy=str(policy_path), device=device, world=cfg.world, uav=cfg.uav,
+                episodes=cfg.eval_episodes)
+    nominal = replace(device.unprotected(), vdd_rel=chip.nominal_rel)
     cases = {"on_device_berry": base,
              "offline_berry": replace(base, policy=cfg.init_from),
-             "baseline": replace(base, policy=cfg.baseline, vdd_rel=chip.nominal_rel,
-                                 protection=Protection())}
-    results = run_all([(c, cfg.die) for c in cases.values()], workers, progress=progress,
+             "baseline": replace(base, policy=cfg.baseline, device=nominal)}
+    results = run_all([(c, device.die) for c in cases.values()], workers, progress=progress,
                       desc=f"evaluate {len(cases)} policies x {cfg.eval_episodes} missions")
     rows = []
     for (mode, case), per_map in zip(cases.items(), results, strict=True):
@@ -107,10 +155,11 @@ def on_device_table(cfg: LearnConfig, chip: Chip, policy_path: Path,
             "mode": mode,
             "label": row_label(mode, cfg.init_from),
             "learning_steps": int(counters["env_step"]) if mode == "on_device_berry" else 0,
-            "vdd_rel": "nominal_1V" if mode == "baseline" else round(cfg.vdd_rel, 4),
+            "vdd_rel": "nominal_1V" if mode == "baseline" else round(device.vdd_rel, 4),
             "learning_energy_J": (round(counters["flight_J"] + counters["processing_J"], 1)
                                   if mode == "on_device_berry" else None),
-            **learning_energies(counters, chip.to_volts(cfg.vdd_rel), mode == "on_device_berry"),
+            **learning_energies(counters, chip.to_volts(device.vdd_rel),
+                                mode == "on_device_berry"),
             "processing_energy_savings_x": round(s["energy_savings_vs_nominal"], 2),
             "success_rate_percent": round(100 * s["success_rate"], 1),
             "flight_energy_J": (round(s["flight_energy_J"], 2)
@@ -118,12 +167,12 @@ def on_device_table(cfg: LearnConfig, chip: Chip, policy_path: Path,
             "missions": round(s["missions"], 2),
             "ber": s["ber"],
         })
-    return {"chip": chip.name, "die": cfg.die, "vdd_rel": cfg.vdd_rel, "uav": cfg.uav,
+    return {"chip": chip.name, "die": device.die, "vdd_rel": device.vdd_rel, "uav": cfg.uav,
             "world": cfg.world, "eval_missions": cfg.eval_episodes,
-            "unsigned_activations": cfg.unsigned_activations,
+            "unsigned_activations": device.unsigned_activations,
             "learning_flight_energy_J": counters["flight_J"],
             "learning_processing_energy_J": counters["processing_J"],
-            "write_verify": cfg.write_verify, "remap_activations": cfg.remap_activations,
+            "write_verify": device.write_verify, "remap_activations": device.remap_activations,
             "on_device_vs_offline": paired_difference(results[0], results[1]),
             "rows": rows}
 

@@ -18,7 +18,7 @@ import hashlib
 import json
 import os
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -31,8 +31,7 @@ from berry_edge.experiments.ondevice import REPORT_FILE, learn
 from berry_edge.experiments.ondevice_dies import learn_remote, resumable_files, write_run_files
 from berry_edge.experiments.sweep import task_id
 from berry_edge.rl.config import LearnConfig
-from berry_edge.rl.ondevice import METRICS_FILE, STATE_FILE
-from berry_edge.runio import atomic_path, prepare_run_dir, write_csv
+from berry_edge.runio import METRICS_FILE, STATE_FILE, atomic_path, prepare_run_dir, write_csv
 
 TASKS_DIR, RUNS_DIR = "tasks", "runs"
 INVOCATIONS_FILE = "invocations.csv"
@@ -68,7 +67,7 @@ def learn_id(cfg: LearnConfig) -> str:
 
 
 def learn_task(cfg: LearnConfig, out_dir: Path) -> Task:
-    return LearnTask(cfg, str(out_dir / RUNS_DIR / learn_id(cfg))), cfg.die
+    return LearnTask(cfg, str(out_dir / RUNS_DIR / learn_id(cfg))), cfg.device.die
 
 
 def key_of(task: Task) -> str:
@@ -130,7 +129,7 @@ def _record(task: Task, result: Any) -> dict[str, Any]:
     spec, index = task
     if isinstance(spec, LearnTask):
         return {"config": spec.cfg.to_dict(), "die": index, "result": result}
-    return {"case": asdict(spec), "map": index, "rows": result}
+    return {"case": spec.to_dict(), "map": index, "rows": result}
 
 
 def load_result(store: Path, task: Task) -> Any:
