@@ -25,7 +25,7 @@ test (tests/test_examples.py).
 from __future__ import annotations
 
 import argparse
-import copy
+import sys
 import time
 from pathlib import Path
 
@@ -36,33 +36,25 @@ import torch
 import torch.nn.functional as F
 from gymnasium.wrappers import FlattenObservation
 from stable_baselines3 import DQN
-from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
 import berry_edge
-from berry_edge.constants import REPORT_SEED_BASE, SELECTION_SEED_BASE
+from berry_edge.constants import REPORT_SEED_BASE
 from berry_edge.nav.camera import HEIGHT, WIDTH
-from berry_edge.rl.rollout import training_seed
-from berry_edge.stats import wilson
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling script, run or loaded
+from sb3_stock import (
+    REPORT_MISSIONS,
+    SELECTION_MISSIONS,
+    KeepBestOnSelectionMaps,
+    TrainingMaps,
+    fly,
+    positive,
+    success_line,
+)
 
 DEPTH_SIZE = HEIGHT * WIDTH
-REPORT_MISSIONS = 200
-"""`--maps 100 --episodes 2`: mission seeds REPORT_SEED_BASE + i, i < 200."""
-SELECTION_MISSIONS = 100
-
-
-class TrainingMaps(gym.Wrapper):
-    """Every training episode on its own map from the project's training seed range (below
-    the selection and report seeds, so no training map is ever evaluated)."""
-
-    def __init__(self, env: gym.Env, run_seed: int):
-        super().__init__(env)
-        self.run_seed, self.episode = run_seed, 0
-
-    def reset(self, *, seed=None, options=None):
-        self.episode += 1
-        return self.env.reset(seed=training_seed(self.run_seed, 0, self.episode), options=options)
 
 
 def make_env(world: str) -> gym.Env:
@@ -115,54 +107,6 @@ class DoubleDQN(DQN):
         self.logger.record("train/loss", np.mean(losses))
 
 
-def fly(model: DQN, env: gym.Env, seeds: range) -> list[dict]:
-    """The final info of one greedy mission per seed."""
-    ends = []
-    for seed in seeds:
-        obs, _ = env.reset(seed=seed)
-        done = False
-        while not done:
-            action, _ = model.predict(obs, deterministic=True)
-            obs, _, terminated, truncated, info = env.step(int(action))
-            done = terminated or truncated
-        ends.append(info)
-    return ends
-
-
-class KeepBestOnSelectionMaps(BaseCallback):
-    """Every `every` env steps and at the end, flies the selection missions and keeps the
-    best weights."""
-
-    def __init__(self, world: str, every: int, missions: int = SELECTION_MISSIONS):
-        super().__init__()
-        self.env, self.every, self.missions = make_env(world), every, missions
-        self.best, self.weights = -1.0, None
-
-    def _on_step(self) -> bool:
-        if self.num_timesteps % self.every == 0:
-            self._evaluate()
-        return True
-
-    def _on_training_end(self) -> None:
-        if self.num_timesteps % self.every:
-            self._evaluate()
-
-    def _evaluate(self) -> None:
-        seeds = range(SELECTION_SEED_BASE, SELECTION_SEED_BASE + self.missions)
-        rate = np.mean([i["success"] for i in fly(self.model, self.env, seeds)])
-        print(f"step {self.num_timesteps}: {100 * rate:.0f} % on the selection maps", flush=True)
-        if rate > self.best:
-            self.best, self.weights = rate, copy.deepcopy(self.model.policy.state_dict())
-
-
-def positive(text: str) -> int:
-    """An argparse type: an integer >= 1."""
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
-    return value
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--steps", type=positive, default=60_000)
@@ -180,7 +124,7 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    env = TrainingMaps(make_env(args.world), args.seed)
+    env = TrainingMaps(make_env(args.world), args.seed, 0)
     model = DoubleDQN(
         "MlpPolicy", env, learning_rate=2.5e-4, buffer_size=args.steps,
         learning_starts=args.learning_starts, batch_size=32, gamma=0.98, train_freq=4,
@@ -189,23 +133,21 @@ def main(argv: list[str] | None = None) -> None:
         policy_kwargs={"features_extractor_class": C3F2, "net_arch": [1024],
                        "optimizer_kwargs": {"eps": 1e-4}},
         seed=args.seed, device="cpu")
-    keep_best = KeepBestOnSelectionMaps(args.world, args.eval_every, args.selection_missions)
+    keep_best = KeepBestOnSelectionMaps(make_env(args.world), args.eval_every,
+                                        args.selection_missions)
     model.learn(args.steps, callback=keep_best)
     model.policy.load_state_dict(keep_best.weights)
     model.save(args.out / "best.zip")
     ends = fly(model, make_env(args.world), range(REPORT_SEED_BASE,
                                                   REPORT_SEED_BASE + args.report_missions))
-    successes = sum(bool(i["success"]) for i in ends)
-    low, high = wilson(successes, len(ends))
-    ok = [i for i in ends if i["success"]] or ends
+    ok = [i for i in ends if i["success"]]
     minutes = (time.perf_counter() - started) / 60
     print(f"SB3 {stable_baselines3.__version__}, torch {torch.__version__}, {args.steps} steps, "
           f"seed {args.seed}, {minutes:.1f} min")
-    print(f"success on the {len(ends)} report missions: {100 * successes / len(ends):.1f} % "
-          f"({successes}/{len(ends)}, 95 % Wilson interval {100 * low:.1f}-{100 * high:.1f})")
-    print(f"{'successful' if successes else 'all'} missions: "
-          f"{np.mean([i['flight_time_s'] for i in ok]):.2f} s, "
-          f"{np.mean([i['flight_energy_J'] for i in ok]):.2f} J on average")
+    print(success_line(ends))
+    print(f"{'successful' if ok else 'all'} missions: "
+          f"{np.mean([i['flight_time_s'] for i in ok or ends]):.2f} s, "
+          f"{np.mean([i['flight_energy_J'] for i in ok or ends]):.2f} J on average")
 
 
 if __name__ == "__main__":

@@ -107,9 +107,9 @@ class KeepBestOnSelectionMaps(BaseCallback):
     """Every `every` env steps (a multiple of the number of envs) and at the end, flies the
     selection missions greedily and keeps the best weights (the first of equals)."""
 
-    def __init__(self, world: str, every: int, missions: int = SELECTION_MISSIONS):
+    def __init__(self, env: gym.Env, every: int, missions: int = SELECTION_MISSIONS):
         super().__init__()
-        self.env, self.every, self.missions = make_env(world), every, missions
+        self.env, self.every, self.missions = env, every, missions
         self.best, self.weights = -1.0, None
         self.last = 0
 
@@ -144,6 +144,14 @@ def build(args: argparse.Namespace) -> BaseAlgorithm:
                **copy.deepcopy(DQN_RECIPE))
 
 
+def success_line(ends: list[dict[str, Any]]) -> str:
+    """The success rate of the missions that ended in `ends`, with its Wilson interval."""
+    successes = sum(bool(i["success"]) for i in ends)
+    low, high = wilson(successes, len(ends))
+    return (f"success on the {len(ends)} report missions: {100 * successes / len(ends):.1f} % "
+            f"({successes}/{len(ends)}, 95 % Wilson interval {100 * low:.1f}-{100 * high:.1f})")
+
+
 def positive(text: str) -> int:
     """An argparse type: an integer >= 1."""
     value = int(text)
@@ -173,19 +181,17 @@ def main(argv: list[str] | None = None) -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     model = build(args)
-    keep_best = KeepBestOnSelectionMaps(args.world, args.eval_every, args.selection_missions)
+    keep_best = KeepBestOnSelectionMaps(make_env(args.world), args.eval_every,
+                                        args.selection_missions)
     model.learn(args.steps, callback=keep_best)
     model.policy.load_state_dict(keep_best.weights)
     model.save(args.out / f"{args.algo}.zip")
     ends = fly(model, make_env(args.world),
                range(REPORT_SEED_BASE, REPORT_SEED_BASE + args.report_missions))
-    successes = sum(bool(i["success"]) for i in ends)
-    low, high = wilson(successes, len(ends))
     minutes = (time.perf_counter() - started) / 60
     print(f"{args.algo.upper()}: SB3 {stable_baselines3.__version__}, torch {torch.__version__}, "
           f"{model.num_timesteps} steps, seed {args.seed}, {minutes:.1f} min")
-    print(f"success on the {len(ends)} report missions: {100 * successes / len(ends):.1f} % "
-          f"({successes}/{len(ends)}, 95 % Wilson interval {100 * low:.1f}-{100 * high:.1f})")
+    print(success_line(ends))
 
 
 if __name__ == "__main__":
